@@ -1,0 +1,492 @@
+"""Scene format v1: reader (`Scene`, `open_scene`) and writer (`SceneWriter`).
+
+```
+scene.json                         format, version, name, sensors, reference sensor, source, metadata
+sensors/<sensor>/timestamps_ns.npy int64, strictly increasing
+sensors/<sensor>/data/000000.png   camera images (8-bit RGB, or .jpg)    | LiDAR scans .npy float32 (N, C), sensor frame
+sensors/<sensor>/masks/000000.png  optional per-frame dynamic masks (255 = dynamic)
+pose_sets/<name>/pose_set.json     reference sensor, T_rig_from_sensor per sensor, provenance
+pose_sets/<name>/trajectory.npz    timestamps_ns (N,) int64, T_world_from_rig (N, 4, 4) float64
+pose_sets/<name>/sensor_trajectories.npz  optional per-sensor per-frame overrides <sensor>.timestamps_ns / .T_world_from_sensor
+boxes.npz                          optional 3D boxes (world frame)
+subsequences.json                  list of subsequences
+```
+A scene directory is built in a temporary sibling and renamed into place, so a scene that opens is complete.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+from .. import __version__
+from ..atomic import atomic_directory, write_json, write_npy, write_npz
+from ..errors import DriveposeError, SceneFormatError
+from ..model import Boxes, PoseSet, Sensor, Subsequence, Trajectory
+
+FORMAT_NAME = "drivepose-scene"
+FORMAT_VERSION = 1
+PROTECTED_POSE_SETS = ("original", "ground_truth")
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+
+
+@dataclass(frozen=True)
+class Frame:
+    index: int
+    timestamp_ns: int
+    path: Path
+    mask_path: Path | None
+
+
+class Frames(Sequence[Frame]):
+    """The frames of one sensor: a sequence of `Frame` with vectorised `.timestamps_ns`."""
+
+    def __init__(self, sensor_dir: Path, timestamps_ns: np.ndarray, ext: str, has_masks: bool):
+        self._dir = sensor_dir
+        self.timestamps_ns = timestamps_ns
+        self._ext = ext
+        self._has_masks = has_masks
+
+    def __len__(self) -> int:
+        return len(self.timestamps_ns)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"frame {i} out of range (0..{len(self) - 1})")
+        i = i % len(self)
+        mask = self._dir / "masks" / f"{i:06d}.png" if self._has_masks else None
+        return Frame(i, int(self.timestamps_ns[i]), self._dir / "data" / f"{i:06d}{self._ext}", mask)
+
+
+def _fail(what: str, where: Path | str, fix: str | None = None) -> SceneFormatError:
+    return SceneFormatError(what, str(where), fix)
+
+
+def _read_json(path: Path) -> Any:
+    if not path.is_file():
+        raise _fail("file is missing", path, "reconvert the scene")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise _fail(f"corrupt JSON: {e}", path, "reconvert the scene") from None
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise _fail("file is missing", path, "reconvert the scene")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise _fail(f"corrupt array file: {e}", path, "reconvert the scene") from None
+
+
+def _read_npz(path: Path, fields: Sequence[str]) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise _fail("file is missing", path, "reconvert the scene")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [f for f in fields if f not in z.files]
+            if missing:
+                raise _fail(f"missing field {missing[0]!r}", path)
+            return {k: z[k] for k in z.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        raise _fail(f"corrupt array file: {e}", path, "reconvert the scene") from None
+
+
+def _matrix(value: Any, where: str) -> np.ndarray:
+    try:
+        T = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise _fail("not a numeric 4x4 matrix", where) from None
+    if T.shape != (4, 4):
+        raise _fail(f"expected a 4x4 matrix, got shape {T.shape}", where)
+    return T
+
+
+def read_pose_set(directory: Path) -> PoseSet:
+    """Read and validate one pose set directory."""
+    meta_path = directory / "pose_set.json"
+    meta = _read_json(meta_path)
+    for key in ("name", "reference_sensor", "T_rig_from_sensor"):
+        if key not in meta:
+            raise _fail(f"missing field {key!r}", meta_path)
+    extrinsics = {s: _matrix(T, f"{meta_path}: T_rig_from_sensor.{s}") for s, T in meta["T_rig_from_sensor"].items()}
+    traj_path = directory / "trajectory.npz"
+    arrays = _read_npz(traj_path, ("timestamps_ns", "T_world_from_rig"))
+    try:
+        trajectory = Trajectory(arrays["timestamps_ns"], arrays["T_world_from_rig"], where=f"{traj_path}: T_world_from_rig")
+        sensor_trajectories = {}
+        st_path = directory / "sensor_trajectories.npz"
+        if st_path.exists():
+            st = _read_npz(st_path, ())
+            for sensor in sorted({k.split(".")[0] for k in st}):
+                sensor_trajectories[sensor] = Trajectory(st[f"{sensor}.timestamps_ns"], st[f"{sensor}.T_world_from_sensor"],
+                                                         where=f"{st_path}: {sensor}")
+        return PoseSet(meta["name"], meta["reference_sensor"], extrinsics, trajectory, sensor_trajectories,
+                       meta.get("metadata", {}))
+    except SceneFormatError:
+        raise
+    except DriveposeError as e:
+        # Model validation names the field; add the file so the user knows where to look.
+        where = e.where if e.where and str(directory) in e.where else f"{meta_path}: {e.where}"
+        raise SceneFormatError(e.what, where, e.fix) from None
+
+
+def write_pose_set(directory: Path, pose_set: PoseSet, overwrite: bool = False) -> Path:
+    """Write one pose set atomically (the whole directory appears at once)."""
+    for sensor, traj in [("rig", pose_set.trajectory), *pose_set.sensor_trajectories.items()]:
+        if not np.isfinite(traj.T_world_from_x).all():
+            raise DriveposeError("refusing to write non-finite poses", f"pose set {pose_set.name}: {sensor}")
+    with atomic_directory(directory, overwrite=overwrite) as tmp:
+        write_npz(tmp / "trajectory.npz", timestamps_ns=pose_set.trajectory.timestamps_ns,
+                  T_world_from_rig=pose_set.trajectory.T_world_from_x)
+        if pose_set.sensor_trajectories:
+            arrays = {}
+            for sensor, traj in pose_set.sensor_trajectories.items():
+                arrays[f"{sensor}.timestamps_ns"] = traj.timestamps_ns
+                arrays[f"{sensor}.T_world_from_sensor"] = traj.T_world_from_x
+            write_npz(tmp / "sensor_trajectories.npz", **arrays)
+        write_json(tmp / "pose_set.json", {
+            "name": pose_set.name,
+            "reference_sensor": pose_set.reference_sensor,
+            "T_rig_from_sensor": {s: T.tolist() for s, T in pose_set.extrinsics.items()},
+            "metadata": pose_set.metadata,
+            "drivepose_version": __version__,
+        })
+    return directory
+
+
+class Scene:
+    """An opened, validated scene. Use `open_scene(path)`."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        meta_path = self.path / "scene.json"
+        if not self.path.is_dir():
+            raise _fail("scene directory does not exist", self.path, "run `drivepose convert` first")
+        meta = _read_json(meta_path)
+        if meta.get("format") != FORMAT_NAME:
+            raise _fail(f"not a drivepose scene (format={meta.get('format')!r})", f"{meta_path}: format")
+        version = meta.get("format_version")
+        if version != FORMAT_VERSION:
+            raise _fail(f"unknown format version {version!r} (this drivepose reads {FORMAT_VERSION})",
+                        f"{meta_path}: format_version", "upgrade drivepose or reconvert the scene")
+        self.meta = meta
+        self.name: str = meta.get("name", self.path.name)
+        try:
+            self.sensors: dict[str, Sensor] = {n: Sensor.from_dict(n, d) for n, d in meta["sensors"].items()}
+        except (KeyError, TypeError, ValueError) as e:
+            raise _fail(f"invalid sensor description ({e})", f"{meta_path}: sensors") from None
+        except DriveposeError as e:
+            raise _fail(e.what, f"{meta_path}: sensors ({e.where})") from None
+        self.reference_sensor: str = meta.get("reference_sensor", "")
+        if self.reference_sensor not in self.sensors:
+            raise _fail(f"reference sensor {self.reference_sensor!r} is not a sensor", f"{meta_path}: reference_sensor")
+        self._frames: dict[str, Frames] = {}
+        for name, d in meta["sensors"].items():
+            sdir = self.path / "sensors" / name
+            t_path = sdir / "timestamps_ns.npy"
+            t = _read_npy(t_path)
+            try:
+                from ..model import _check_timestamps
+
+                t = _check_timestamps(t, str(t_path))
+            except DriveposeError as e:
+                raise SceneFormatError(e.what, e.where, e.fix) from None
+            ext = d.get("data_ext", ".png" if d["kind"] == "camera" else ".npy")
+            frames = Frames(sdir, t, ext, bool(d.get("has_masks", False)))
+            if len(frames) and not frames[-1].path.is_file():
+                raise _fail("frame file is missing", frames[-1].path, "reconvert the scene")
+            self._frames[name] = frames
+        self._pose_set_cache: dict[str, PoseSet] = {}
+        for name in self.pose_sets():  # validate every pose set on open
+            self.pose_set(name)
+
+    def __repr__(self) -> str:
+        return f"Scene({self.name!r}, {len(self.sensors)} sensors, pose sets {self.pose_sets()})"
+
+    # --- sensors and frames -------------------------------------------------------------------------------
+    def cameras(self) -> list[str]:
+        return [n for n, s in self.sensors.items() if s.kind == "camera"]
+
+    def lidars(self) -> list[str]:
+        return [n for n, s in self.sensors.items() if s.kind == "lidar"]
+
+    def _sensor(self, sensor: str) -> Sensor:
+        if sensor not in self.sensors:
+            raise DriveposeError(f"scene has no sensor {sensor!r}", str(self.path), f"use one of {sorted(self.sensors)}")
+        return self.sensors[sensor]
+
+    def frames(self, sensor: str) -> Frames:
+        self._sensor(sensor)
+        return self._frames[sensor]
+
+    def load_image(self, sensor: str, i: int) -> np.ndarray:
+        """(H, W, 3) uint8 RGB."""
+        from PIL import Image, UnidentifiedImageError
+
+        s = self._sensor(sensor)
+        path = self.frames(sensor)[i].path
+        try:
+            with Image.open(path) as im:
+                rgb = np.asarray(im.convert("RGB"))
+        except FileNotFoundError:
+            raise _fail("image is missing", path, "reconvert the scene") from None
+        except (UnidentifiedImageError, OSError) as e:
+            raise _fail(f"corrupt image: {e}", path, "reconvert the scene") from None
+        if rgb.shape[:2] != (s.height, s.width):
+            raise _fail(f"image is {rgb.shape[1]}x{rgb.shape[0]}, the sensor says {s.width}x{s.height}", path)
+        return rgb
+
+    def load_mask(self, sensor: str, i: int) -> np.ndarray | None:
+        """(H, W) bool, True = dynamic; None when the scene has no masks for this sensor."""
+        from PIL import Image, UnidentifiedImageError
+
+        frame = self.frames(sensor)[i]
+        if frame.mask_path is None:
+            return None
+        try:
+            with Image.open(frame.mask_path) as im:
+                return np.asarray(im.convert("L")) > 127
+        except FileNotFoundError:
+            raise _fail("mask is missing", frame.mask_path, "reconvert the scene") from None
+        except (UnidentifiedImageError, OSError) as e:
+            raise _fail(f"corrupt mask: {e}", frame.mask_path, "reconvert the scene") from None
+
+    def load_points(self, sensor: str, i: int) -> np.ndarray:
+        """(N, C >= 3) float32 points in the sensor frame; columns are `sensors[sensor].point_columns`."""
+        s = self._sensor(sensor)
+        path = self.frames(sensor)[i].path
+        pts = _read_npy(path)
+        if pts.ndim != 2 or pts.shape[1] != len(s.point_columns) or pts.dtype != np.float32:
+            raise _fail(f"scan has shape {pts.shape} {pts.dtype}, expected (N, {len(s.point_columns)}) float32", path)
+        return pts
+
+    # --- poses ---------------------------------------------------------------------------------------------
+    def pose_sets(self) -> list[str]:
+        root = self.path / "pose_sets"
+        if not root.is_dir():
+            return []
+        return sorted(p.name for p in root.iterdir() if (p / "pose_set.json").is_file() and not p.name.startswith("."))
+
+    def pose_set(self, name: str) -> PoseSet:
+        if name not in self._pose_set_cache:
+            directory = self.path / "pose_sets" / name
+            if not (directory / "pose_set.json").is_file():
+                raise DriveposeError(f"scene has no pose set {name!r}", str(self.path), f"use one of {self.pose_sets()}")
+            ps = read_pose_set(directory)
+            unknown = set(ps.extrinsics) - set(self.sensors)
+            if unknown:
+                raise _fail(f"extrinsics for unknown sensors {sorted(unknown)}", directory / "pose_set.json")
+            missing = set(self.sensors) - set(ps.extrinsics)
+            if missing:
+                raise _fail(f"no extrinsic for sensors {sorted(missing)}", directory / "pose_set.json")
+            self._pose_set_cache[name] = ps
+        return self._pose_set_cache[name]
+
+    def write_pose_set(self, pose_set: PoseSet, overwrite: bool = False) -> Path:
+        """Add a pose set next to the others; `original` and `ground_truth` are never overwritten."""
+        directory = self.path / "pose_sets" / pose_set.name
+        if directory.exists():
+            if pose_set.name in PROTECTED_POSE_SETS:
+                raise DriveposeError(f"pose set {pose_set.name!r} is protected", str(directory), "choose another name")
+            if not overwrite:
+                raise DriveposeError(f"pose set {pose_set.name!r} exists", str(directory),
+                                     "choose another name (--out-poses) or pass overwrite")
+        if set(pose_set.extrinsics) != set(self.sensors):
+            raise DriveposeError("pose set sensors differ from the scene's", f"pose set {pose_set.name}",
+                                 f"give an extrinsic for each of {sorted(self.sensors)}")
+        write_pose_set(directory, pose_set, overwrite=overwrite)
+        self._pose_set_cache.pop(pose_set.name, None)
+        return directory
+
+    # --- annotations ---------------------------------------------------------------------------------------
+    def subsequences(self) -> list[Subsequence]:
+        path = self.path / "subsequences.json"
+        if not path.exists():
+            return []
+        data = _read_json(path)
+        try:
+            return [Subsequence.from_dict(d) for d in data]
+        except (KeyError, TypeError, ValueError) as e:
+            raise _fail(f"invalid subsequence ({e})", path) from None
+
+    def subsequence(self, sub_id: str) -> Subsequence:
+        for s in self.subsequences():
+            if s.id == sub_id:
+                return s
+        raise DriveposeError(f"scene has no subsequence {sub_id!r}", str(self.path),
+                             f"use one of {[s.id for s in self.subsequences()]}")
+
+    def boxes(self) -> Boxes:
+        path = self.path / "boxes.npz"
+        if not path.exists():
+            return Boxes.empty()
+        a = _read_npz(path, ("timestamps_ns", "instance_ids", "T_world_from_box", "size_lwh", "moving", "category"))
+        return Boxes(a["timestamps_ns"], a["instance_ids"], a["T_world_from_box"], a["size_lwh"], a["moving"],
+                     a["category"])
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        return self.meta.get("metadata", {})
+
+
+def open_scene(path: str | os.PathLike) -> Scene:
+    """Open and validate a scene directory (format v1)."""
+    return Scene(Path(path))
+
+
+class SceneWriter:
+    """Builds a scene in a temporary directory; `close()` (or leaving the `with` block) renames it into place.
+
+    ```python
+    with SceneWriter(out, name="demo", reference_sensor="lidar") as w:
+        w.add_sensor(sensor, timestamps_ns)
+        w.write_image("cam_front", 0, rgb)
+        w.write_points("lidar", 0, points)
+        w.add_pose_set(pose_set)
+    ```
+    An exception inside the block leaves no scene behind.
+    """
+
+    def __init__(self, out: str | os.PathLike, name: str, reference_sensor: str, overwrite: bool = False,
+                 source: dict[str, Any] | None = None):
+        self.out = Path(out)
+        self.name = name
+        self.reference_sensor = reference_sensor
+        self.source = source or {}
+        self.metadata: dict[str, Any] = {}
+        self._ctx = atomic_directory(self.out, overwrite=overwrite)
+        self.dir: Path | None = None
+        self._sensors: dict[str, Sensor] = {}
+        self._timestamps: dict[str, np.ndarray] = {}
+        self._ext: dict[str, str] = {}
+        self._masks: set[str] = set()
+        self._pose_sets: list[str] = []
+
+    def __enter__(self) -> "SceneWriter":
+        self.dir = self._ctx.__enter__()
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self._finish()
+        return self._ctx.__exit__(exc_type, exc, tb)
+
+    def _sensor_dir(self, sensor: str) -> Path:
+        if sensor not in self._sensors:
+            raise DriveposeError(f"sensor {sensor!r} was not added", "scene writer")
+        return self.dir / "sensors" / sensor
+
+    def add_sensor(self, sensor: Sensor, timestamps_ns: np.ndarray, data_ext: str | None = None) -> None:
+        from ..model import _check_timestamps
+
+        t = _check_timestamps(timestamps_ns, f"sensor {sensor.name}: timestamps_ns")
+        self._sensors[sensor.name] = sensor
+        self._timestamps[sensor.name] = t
+        self._ext[sensor.name] = data_ext or (".png" if sensor.kind == "camera" else ".npy")
+        sdir = self.dir / "sensors" / sensor.name
+        (sdir / "data").mkdir(parents=True, exist_ok=True)
+        write_npy(sdir / "timestamps_ns.npy", t)
+
+    def frame_path(self, sensor: str, i: int) -> Path:
+        return self._sensor_dir(sensor) / "data" / f"{i:06d}{self._ext[sensor]}"
+
+    def write_image(self, sensor: str, i: int, rgb: np.ndarray) -> None:
+        from PIL import Image
+
+        s = self._sensors[sensor]
+        if rgb.shape[:2] != (s.height, s.width) or rgb.dtype != np.uint8:
+            raise DriveposeError(f"image {i} is {rgb.shape} {rgb.dtype}, expected ({s.height}, {s.width}, 3) uint8",
+                                 f"sensor {sensor}")
+        Image.fromarray(rgb).save(self.frame_path(sensor, i))
+
+    def link_image(self, sensor: str, i: int, source: Path, copy: bool = False) -> None:
+        """Use an existing image file (symlink by default, copy with `copy=True`)."""
+        target = self.frame_path(sensor, i)
+        if copy:
+            shutil.copyfile(source, target)
+        else:
+            os.symlink(Path(source).resolve(), target)
+
+    def write_points(self, sensor: str, i: int, points: np.ndarray) -> None:
+        s = self._sensors[sensor]
+        pts = np.asarray(points, dtype=np.float32)
+        if pts.ndim != 2 or pts.shape[1] != len(s.point_columns):
+            raise DriveposeError(f"scan {i} has shape {pts.shape}, expected (N, {len(s.point_columns)})", f"sensor {sensor}")
+        if not np.isfinite(pts).all():
+            raise DriveposeError(f"scan {i} has non-finite points", f"sensor {sensor}", "drop them before writing")
+        np.save(self.frame_path(sensor, i), pts, allow_pickle=False)
+
+    def write_mask(self, sensor: str, i: int, mask: np.ndarray) -> None:
+        from PIL import Image
+
+        s = self._sensors[sensor]
+        if mask.shape != (s.height, s.width):
+            raise DriveposeError(f"mask {i} is {mask.shape}, expected ({s.height}, {s.width})", f"sensor {sensor}")
+        d = self._sensor_dir(sensor) / "masks"
+        d.mkdir(exist_ok=True)
+        Image.fromarray((np.asarray(mask, bool) * 255).astype(np.uint8)).save(d / f"{i:06d}.png")
+        self._masks.add(sensor)
+
+    def add_pose_set(self, pose_set: PoseSet) -> None:
+        write_pose_set(self.dir / "pose_sets" / pose_set.name, pose_set)
+        self._pose_sets.append(pose_set.name)
+
+    def set_boxes(self, boxes: Boxes) -> None:
+        write_npz(self.dir / "boxes.npz", timestamps_ns=boxes.timestamps_ns.astype(np.int64),
+                  instance_ids=boxes.instance_ids.astype(np.int64), T_world_from_box=boxes.T_world_from_box,
+                  size_lwh=boxes.size_lwh, moving=boxes.moving.astype(bool),
+                  category=np.asarray(boxes.category, dtype=str))
+
+    def set_subsequences(self, subsequences: Sequence[Subsequence]) -> None:
+        write_json(self.dir / "subsequences.json", [s.to_dict() for s in subsequences])
+
+    def _finish(self) -> None:
+        if self.reference_sensor not in self._sensors:
+            raise DriveposeError(f"reference sensor {self.reference_sensor!r} was not added", "scene writer")
+        for name in self._sensors:
+            n = len(self._timestamps[name])
+            missing = [i for i in range(n) if not self.frame_path(name, i).exists()]
+            if missing:
+                raise DriveposeError(f"sensor {name}: {len(missing)} of {n} frames were not written "
+                                     f"(first: {missing[0]})", "scene writer")
+            if name in self._masks:
+                no_mask = [i for i in range(n) if not (self._sensor_dir(name) / "masks" / f"{i:06d}.png").exists()]
+                if no_mask:
+                    raise DriveposeError(f"sensor {name}: masks missing for {len(no_mask)} of {n} frames "
+                                         f"(first: {no_mask[0]})", "scene writer", "write a mask for every frame")
+        if "original" not in self._pose_sets:
+            raise DriveposeError("a scene needs an 'original' pose set", "scene writer")
+        sensors = {}
+        for name, s in self._sensors.items():
+            d = s.to_dict()
+            d.update(data_ext=self._ext[name], has_masks=name in self._masks, frame_count=len(self._timestamps[name]))
+            sensors[name] = d
+        # scene.json is written last: it is what makes the directory a scene.
+        write_json(self.dir / "scene.json", {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "name": self.name,
+            "reference_sensor": self.reference_sensor,
+            "sensors": sensors,
+            "source": self.source,
+            "metadata": self.metadata,
+            "created_by": {"drivepose_version": __version__},
+        })
+
+
+def iter_frames_in(scene: Scene, sensor: str, subsequence: Subsequence | None) -> Iterator[Frame]:
+    """Frames of `sensor` inside `subsequence` (all frames when None)."""
+    frames = scene.frames(sensor)
+    for f in frames:
+        if subsequence is None or subsequence.contains(f.timestamp_ns):
+            yield f

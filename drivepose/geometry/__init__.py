@@ -1,0 +1,1 @@
+"""Geometry: SE(3) in numpy (`se3`) and torch (`se3_torch`), camera models, pose interpolation."""

@@ -1,0 +1,111 @@
+"""Camera models (OpenCV axes: x right, y down, z forward).
+
+Pixel convention is OpenCV's, as the datasets' intrinsics are: the centre of pixel (col, row) is at (u, v) =
+(col, row). COLMAP puts it at (col + 0.5, row + 0.5): add 0.5 to cx, cy when handing K to COLMAP.
+
+`pinhole` and `opencv` (radial-tangential k1, k2, p1, p2, k3, the model of OpenCV, COLMAP `FULL_OPENCV` with
+k4..k6 = 0 and Waymo) are implemented here in numpy; undistortion is the fixed-point iteration OpenCV's
+`undistortPoints` uses, vectorised. OpenCV itself is not a dependency of drivepose, hence the few lines here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import DriveposeError
+
+OPENCV_KEYS = ("k1", "k2", "p1", "p2", "k3")
+CAMERA_MODELS = ("pinhole", "opencv")
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    width: int
+    height: int
+    K: np.ndarray
+    model: str = "pinhole"
+    distortion: dict[str, float] | None = field(default=None)
+
+    def __post_init__(self):
+        if self.model not in CAMERA_MODELS:
+            raise DriveposeError(f"unknown camera model {self.model!r}", "camera", f"use one of {CAMERA_MODELS}")
+        if self.model == "opencv":
+            extra = set(self.distortion or {}) - set(OPENCV_KEYS)
+            if extra:
+                raise DriveposeError(f"unknown distortion keys {sorted(extra)}", "camera.distortion", f"use {OPENCV_KEYS}")
+
+    @property
+    def coeffs(self) -> tuple[float, float, float, float, float]:
+        d = self.distortion or {}
+        return tuple(float(d.get(k, 0.0)) for k in OPENCV_KEYS)  # type: ignore[return-value]
+
+    @property
+    def is_distorted(self) -> bool:
+        return self.model == "opencv" and any(c != 0.0 for c in self.coeffs)
+
+    def distort(self, xy: np.ndarray) -> np.ndarray:
+        """Normalised undistorted image coordinates (N, 2) -> distorted."""
+        if not self.is_distorted:
+            return xy
+        k1, k2, p1, p2, k3 = self.coeffs
+        x, y = xy[..., 0], xy[..., 1]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return np.stack([xd, yd], axis=-1)
+
+    def undistort(self, xy_distorted: np.ndarray, iterations: int = 20) -> np.ndarray:
+        """Inverse of `distort` by fixed-point iteration (as OpenCV's undistortPoints)."""
+        if not self.is_distorted:
+            return xy_distorted
+        k1, k2, p1, p2, k3 = self.coeffs
+        xd, yd = xy_distorted[..., 0], xy_distorted[..., 1]
+        x, y = xd.copy(), yd.copy()
+        for _ in range(iterations):
+            r2 = x * x + y * y
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+            dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+            x = (xd - dx) / radial
+            y = (yd - dy) / radial
+        return np.stack([x, y], axis=-1)
+
+    def project(self, points_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) of camera-frame points (N, 3) and a mask of points in front of the camera (z > 0)."""
+        p = np.asarray(points_camera, dtype=np.float64)
+        z = p[..., 2]
+        in_front = z > 1e-9
+        xy = p[..., :2] / np.where(in_front, z, 1.0)[..., None]
+        xy = self.distort(xy)
+        K = self.K
+        uv = np.stack([K[0, 0] * xy[..., 0] + K[0, 1] * xy[..., 1] + K[0, 2], K[1, 1] * xy[..., 1] + K[1, 2]], axis=-1)
+        return uv, in_front
+
+    def unproject(self, uv: np.ndarray) -> np.ndarray:
+        """Unit-z ray directions (N, 3) in the camera frame for pixel coordinates (N, 2)."""
+        uv = np.asarray(uv, dtype=np.float64)
+        K = self.K
+        y = (uv[..., 1] - K[1, 2]) / K[1, 1]
+        x = (uv[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        xy = self.undistort(np.stack([x, y], axis=-1))
+        return np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
+
+    def in_image(self, uv: np.ndarray) -> np.ndarray:
+        """Pixels whose nearest pixel centre lies inside the image."""
+        return (uv[..., 0] >= -0.5) & (uv[..., 0] < self.width - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < self.height - 0.5)
+
+    def pixel_centers(self, stride: int = 1) -> np.ndarray:
+        """(H*W, 2) pixel-centre coordinates, row-major, (u, v) = (col, row)."""
+        v, u = np.mgrid[0 : self.height : stride, 0 : self.width : stride]
+        return np.stack([u.ravel(), v.ravel()], axis=-1).astype(np.float64)
+
+    def scaled(self, factor: float) -> "CameraModel":
+        """The same camera for an image resized by `factor` (e.g. 0.5 for --downscale 2)."""
+        # Scale about the image corner (-0.5, -0.5) so pixel areas, not centres, line up.
+        K = self.K.copy()
+        K[:2] *= factor
+        K[0, 2] = (self.K[0, 2] + 0.5) * factor - 0.5
+        K[1, 2] = (self.K[1, 2] + 0.5) * factor - 0.5
+        return CameraModel(round(self.width * factor), round(self.height * factor), K, self.model, self.distortion)

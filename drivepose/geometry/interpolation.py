@@ -1,0 +1,55 @@
+"""Continuous pose interpolation: linear in translation, SLERP in rotation (the seed paper's trajectory model)."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from ..errors import DriveposeError
+from . import se3
+
+OUTSIDE_POLICIES = ("raise", "clamp")
+
+
+def interpolate_poses(
+    timestamps_ns: np.ndarray,
+    T_world_from_x: np.ndarray,
+    query_ns: np.ndarray,
+    outside: str = "raise",
+    where: str = "trajectory",
+) -> np.ndarray:
+    """Poses at `query_ns` from samples `(timestamps_ns, T_world_from_x)`.
+
+    `outside` says what happens to query times outside [first, last] sample: `"raise"` (default) raises a
+    `DriveposeError` naming the offending time, `"clamp"` holds the first/last pose.
+    """
+    if outside not in OUTSIDE_POLICIES:
+        raise ValueError(f"outside must be one of {OUTSIDE_POLICIES}, got {outside!r}")
+    t = np.asarray(timestamps_ns, dtype=np.int64)
+    q = np.atleast_1d(np.asarray(query_ns, dtype=np.int64))
+    T = np.asarray(T_world_from_x, dtype=np.float64)
+    if len(t) == 0:
+        raise DriveposeError("cannot interpolate an empty trajectory", where)
+    out_of_range = (q < t[0]) | (q > t[-1])
+    if out_of_range.any() and outside == "raise":
+        bad = int(q[out_of_range][0])
+        raise DriveposeError(
+            f"time {bad} ns is outside the trajectory's range [{int(t[0])}, {int(t[-1])}] ns",
+            where,
+            "query times inside the range, or pass outside='clamp' to hold the end poses",
+        )
+    q_clamped = np.clip(q, t[0], t[-1])
+    if len(t) == 1:
+        return np.repeat(T[:1], len(q), axis=0)
+    # Work in float seconds relative to the first sample: int64 ns -> float64 keeps sub-ns precision here.
+    ts = (t - t[0]).astype(np.float64) * 1e-9
+    qs = (q_clamped - t[0]).astype(np.float64) * 1e-9
+    idx = np.clip(np.searchsorted(ts, qs, side="right") - 1, 0, len(ts) - 2)
+    alpha = (qs - ts[idx]) / (ts[idx + 1] - ts[idx])
+    translation = (1.0 - alpha)[:, None] * T[idx, :3, 3] + alpha[:, None] * T[idx + 1, :3, 3]
+    rotations = Slerp(ts, Rotation.from_matrix(T[:, :3, :3]))(qs).as_matrix()
+    # Exact samples are returned bit-for-bit (SLERP round trips are only accurate to ~1e-16).
+    out = se3.make(rotations, translation)
+    exact = np.isin(q_clamped, t)
+    if exact.any():
+        out[exact] = T[np.searchsorted(t, q_clamped[exact])]
+    return out

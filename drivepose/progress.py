@@ -1,0 +1,88 @@
+"""Progress reporting that plugins receive: rich bars on stderr in the CLI, silent in library use and tests.
+
+```python
+with progress.task("rendering", total=len(frames)) as task:
+    for ...:
+        task.advance(1, loss=0.12)   # extra fields show after the bar
+```
+"""
+from __future__ import annotations
+
+import contextlib
+from typing import Any, Iterator, Protocol
+
+
+class Task(Protocol):
+    def advance(self, n: float = 1, **fields: Any) -> None: ...
+    def update(self, **fields: Any) -> None: ...
+
+
+class Progress(Protocol):
+    def task(self, description: str, total: float | None = None) -> contextlib.AbstractContextManager[Task]: ...
+    def log(self, message: str) -> None: ...
+
+
+class _NullTask:
+    def advance(self, n: float = 1, **fields: Any) -> None:
+        pass
+
+    def update(self, **fields: Any) -> None:
+        pass
+
+
+class NullProgress:
+    """Reports nothing (library use, tests)."""
+
+    @contextlib.contextmanager
+    def task(self, description: str, total: float | None = None) -> Iterator[Task]:
+        yield _NullTask()
+
+    def log(self, message: str) -> None:
+        pass
+
+
+def _format_fields(fields: dict[str, Any]) -> str:
+    parts = []
+    for k, v in fields.items():
+        parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
+    return " ".join(parts)
+
+
+class _RichTask:
+    def __init__(self, bar, task_id):
+        self._bar = bar
+        self._id = task_id
+
+    def advance(self, n: float = 1, **fields: Any) -> None:
+        self._bar.update(self._id, advance=n, **({"info": _format_fields(fields)} if fields else {}))
+
+    def update(self, **fields: Any) -> None:
+        self._bar.update(self._id, info=_format_fields(fields))
+
+
+class RichProgress:
+    """rich progress bars on stderr, one line per task, with elapsed time and ETA."""
+
+    def __init__(self, enabled: bool = True):
+        from rich.console import Console
+
+        self.console = Console(stderr=True)
+        self.enabled = enabled and self.console.is_terminal or enabled == "always"
+
+    @contextlib.contextmanager
+    def task(self, description: str, total: float | None = None) -> Iterator[Task]:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichBar, TextColumn, TimeElapsedColumn, \
+            TimeRemainingColumn
+
+        if not self.enabled:
+            self.console.print(f"[dim]{description} ...[/dim]") if self.console.is_terminal else None
+            yield _NullTask()
+            return
+        bar = RichBar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      TimeRemainingColumn(), TextColumn("{task.fields[info]}"), console=self.console, transient=False)
+        with bar:
+            task_id = bar.add_task(description, total=total, info="")
+            yield _RichTask(bar, task_id)
+
+    def log(self, message: str) -> None:
+        self.console.print(message)

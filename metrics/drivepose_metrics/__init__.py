@@ -1,0 +1,1 @@
+"""Built-in metrics of drivepose, registered through the `drivepose.metrics` entry points."""

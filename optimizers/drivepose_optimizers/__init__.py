@@ -1,0 +1,1 @@
+"""Built-in pose optimizers of drivepose, registered through the `drivepose.optimizers` entry points."""
