@@ -1,0 +1,1 @@
+"""Command-line interface (`drivepose ...`): a click group whose subcommands import lazily."""

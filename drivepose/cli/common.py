@@ -1,0 +1,44 @@
+"""Helpers shared by subcommands: JSON output, progress, option parsing."""
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any
+
+import click
+
+
+def emit_json(document: Any) -> None:
+    """Print exactly one JSON document on stdout."""
+    click.echo(json.dumps(document, indent=2, default=_default))
+
+
+def _default(o: Any):
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    return str(o)
+
+
+def progress(quiet: bool = False):
+    """Rich progress on stderr when it is a terminal (or DRIVEPOSE_PROGRESS=always); silent otherwise."""
+    import os
+
+    from drivepose.progress import NullProgress, RichProgress
+
+    if quiet:
+        return NullProgress()
+    mode = os.environ.get("DRIVEPOSE_PROGRESS", "auto")
+    if mode == "never":
+        return NullProgress()
+    p = RichProgress(enabled=True)
+    if mode == "always":
+        p.enabled = True
+    elif not sys.stderr.isatty():
+        p.enabled = False
+    return p
