@@ -1,0 +1,58 @@
+"""`drivepose info SCENE [--json]`."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from .common import emit_json
+
+
+@click.command()
+@click.argument("scene_path", metavar="SCENE", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout.")
+def info(scene_path: Path, as_json: bool) -> None:
+    """Show SCENE's sensors, frames, pose sets and subsequences."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from drivepose import open_scene
+    from drivepose.scene_summary import summarize
+
+    summary = summarize(open_scene(scene_path))
+    if as_json:
+        emit_json(summary)
+        return
+    console = Console()
+    console.print(f"[bold]{summary['name']}[/bold]  {summary['path']}  (source: {summary['source'].get('adapter', '?')})")
+    t = Table(title="sensors")
+    for col in ("name", "kind", "frames", "rate Hz", "size", "fx", "model", "masks"):
+        t.add_column(col)
+    for name, s in summary["sensors"].items():
+        ref = " (ref)" if s["reference"] else ""
+        rate = f"{s['rate_hz']:.2f}" if s.get("rate_hz") else "-"
+        if s["kind"] == "camera":
+            t.add_row(name + ref, "camera", str(s["frames"]), rate, f"{s['width']}x{s['height']}", f"{s['fx']:.1f}",
+                      s["camera_model"], "yes" if s["masks"] else "no")
+        else:
+            t.add_row(name + ref, "lidar", str(s["frames"]), rate, ",".join(s["point_columns"]), "", "", "")
+    console.print(t)
+    t = Table(title="pose sets")
+    for col in ("name", "poses", "length m", "method", "per-frame sensors"):
+        t.add_column(col)
+    for name, p in summary["pose_sets"].items():
+        t.add_row(name, str(p["poses"]), f"{p['length_m']:.1f}", str(p["method"] or "-"),
+                  ", ".join(p["per_frame_sensors"]) or "-")
+    console.print(t)
+    if summary["subsequences"]:
+        t = Table(title="subsequences")
+        for col in ("id", "length m", "duration s", "frames"):
+            t.add_column(col)
+        for s in summary["subsequences"]:
+            t.add_row(s["id"], f"{s['length_m']:.1f}", f"{s['duration_s']:.1f}",
+                      f"{s['first_index']}..{s['last_index']}")
+        console.print(t)
+    else:
+        console.print("no subsequences (the whole scene is one piece)")
+    b = summary["boxes"]
+    console.print(f"boxes: {b['count']} ({b['moving_instances']} moving objects)")

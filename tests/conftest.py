@@ -1,0 +1,29 @@
+"""Shared fixtures: tiny synthetic scenes are generated once per session, never downloaded."""
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("DRIVEPOSE_PROGRESS", "never")
+
+
+@pytest.fixture(scope="session")
+def tiny_scene_master(tmp_path_factory) -> Path:
+    """A `tiny` synthetic scene (seed 0). Treat as read-only; use `tiny_scene` to get a private copy."""
+    from drivepose.progress import NullProgress
+    from drivepose_adapters.synthetic import SyntheticAdapter
+
+    out = tmp_path_factory.mktemp("synthetic") / "tiny"
+    SyntheticAdapter(SyntheticAdapter.Config(preset="tiny", seed=0)).convert(None, None, out, NullProgress())
+    return out
+
+
+@pytest.fixture
+def tiny_scene(tiny_scene_master, tmp_path) -> Path:
+    """A private, writable copy of the tiny synthetic scene."""
+    dst = tmp_path / "tiny"
+    shutil.copytree(tiny_scene_master, dst, symlinks=True)
+    return dst
