@@ -178,7 +178,9 @@ class PoseSet:
         return PoseSet(name or self.name, self.reference_sensor, {k: v.copy() for k, v in self.extrinsics.items()},
                        Trajectory(self.trajectory.timestamps_ns.copy(), self.trajectory.T_world_from_x.copy(),
                                   self.trajectory.where),
-                       dict(self.sensor_trajectories), {**self.metadata, **metadata})
+                       {s: Trajectory(t.timestamps_ns.copy(), t.T_world_from_x.copy(), t.where)
+                        for s, t in self.sensor_trajectories.items()},
+                       {**self.metadata, **metadata})
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Protocol, Sequence, runtime_checkable
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Sequence, runtime_checkable
 
-from .model import PoseSet, Subsequence
-from .progress import Progress
+if TYPE_CHECKING:  # annotations only: `drivepose plugins list` reads KINDS without importing numpy/scipy
+    from .model import PoseSet, Subsequence
+    from .progress import Progress
 
 
 @runtime_checkable

@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -70,35 +69,71 @@ def _fail(what: str, where: Path | str, fix: str | None = None) -> SceneFormatEr
     return SceneFormatError(what, str(where), fix)
 
 
-def _read_json(path: Path) -> Any:
+def _read_json(path: Path, expect: type | None = None) -> Any:
     if not path.is_file():
         raise _fail("file is missing", path, "reconvert the scene")
     try:
-        return json.loads(path.read_text())
+        data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise _fail(f"corrupt JSON: {e}", path, "reconvert the scene") from None
+    if expect is not None and not isinstance(data, expect):
+        kind = {dict: "an object", list: "a list"}.get(expect, expect.__name__)
+        raise _fail(f"corrupt JSON: expected {kind}, got {type(data).__name__}", path, "reconvert the scene")
+    return data
 
 
 def _read_npy(path: Path) -> np.ndarray:
     if not path.is_file():
         raise _fail("file is missing", path, "reconvert the scene")
     try:
-        return np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as e:
-        raise _fail(f"corrupt array file: {e}", path, "reconvert the scene") from None
+        data = np.load(path, allow_pickle=False)
+    except Exception as e:  # numpy raises ValueError, OSError, EOFError, tokenize errors ... on corrupt headers
+        raise _fail(f"corrupt array file: {e or type(e).__name__}", path, "reconvert the scene") from None
+    if not isinstance(data, np.ndarray):  # an .npz archive under an .npy name
+        data.close()
+        raise _fail("corrupt array file: not a single .npy array", path, "reconvert the scene")
+    return data
 
 
 def _read_npz(path: Path, fields: Sequence[str]) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise _fail("file is missing", path, "reconvert the scene")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [f for f in fields if f not in z.files]
-            if missing:
-                raise _fail(f"missing field {missing[0]!r}", path)
-            return {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
-        raise _fail(f"corrupt array file: {e}", path, "reconvert the scene") from None
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise ValueError("not an .npz archive")
+        with z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:  # BadZipFile, bad CRC, NotImplementedError (unknown compression), ValueError ...
+        raise _fail(f"corrupt array file: {e or type(e).__name__}", path, "reconvert the scene") from None
+    missing = [f for f in fields if f not in arrays]
+    if missing:
+        raise _fail(f"missing field {missing[0]!r}", path, "reconvert the scene")
+    return arrays
+
+
+def _check_frame_files(frames: "Frames", sensor_dir: Path) -> None:
+    """Every frame (and mask) file named by the timestamps exists: one listing per folder, no stat per file."""
+    for folder, ext, wanted in (("data", frames._ext, True), ("masks", ".png", frames._has_masks)):
+        if not wanted or not len(frames):
+            continue
+        try:
+            present = set(os.listdir(sensor_dir / folder))
+        except OSError:
+            present = set()
+        missing = [i for i in range(len(frames)) if f"{i:06d}{ext}" not in present]
+        if missing:
+            what = "frame file" if folder == "data" else "mask file"
+            raise _fail(f"{what} is missing ({len(missing)} of {len(frames)} missing)",
+                        sensor_dir / folder / f"{missing[0]:06d}{ext}", "reconvert the scene")
+
+
+def _check_pose_set_name(name: Any) -> None:
+    """A pose set name is one plain folder name: no separators, not hidden, not empty."""
+    if (not isinstance(name, str) or not name or name.startswith(".") or "/" in name or "\\" in name
+            or os.sep in name or name.strip() != name):
+        raise DriveposeError(f"invalid pose set name {name!r}", "pose set",
+                             "use letters, digits, '_', '-', '.' (not first) without path separators")
 
 
 def _matrix(value: Any, where: str) -> np.ndarray:
@@ -114,22 +149,32 @@ def _matrix(value: Any, where: str) -> np.ndarray:
 def read_pose_set(directory: Path) -> PoseSet:
     """Read and validate one pose set directory."""
     meta_path = directory / "pose_set.json"
-    meta = _read_json(meta_path)
+    meta = _read_json(meta_path, dict)
     for key in ("name", "reference_sensor", "T_rig_from_sensor"):
         if key not in meta:
             raise _fail(f"missing field {key!r}", meta_path)
+    if not isinstance(meta["T_rig_from_sensor"], dict):
+        raise _fail("expected an object {sensor: 4x4 matrix}", f"{meta_path}: T_rig_from_sensor")
     extrinsics = {s: _matrix(T, f"{meta_path}: T_rig_from_sensor.{s}") for s, T in meta["T_rig_from_sensor"].items()}
     traj_path = directory / "trajectory.npz"
     arrays = _read_npz(traj_path, ("timestamps_ns", "T_world_from_rig"))
     try:
+        from ..model import _check_timestamps
+
+        # Validated separately so an error names the field that is wrong.
+        _check_timestamps(arrays["timestamps_ns"], f"{traj_path}: timestamps_ns")
         trajectory = Trajectory(arrays["timestamps_ns"], arrays["T_world_from_rig"], where=f"{traj_path}: T_world_from_rig")
         sensor_trajectories = {}
         st_path = directory / "sensor_trajectories.npz"
         if st_path.exists():
             st = _read_npz(st_path, ())
-            for sensor in sorted({k.split(".")[0] for k in st}):
-                sensor_trajectories[sensor] = Trajectory(st[f"{sensor}.timestamps_ns"], st[f"{sensor}.T_world_from_sensor"],
-                                                         where=f"{st_path}: {sensor}")
+            for sensor in sorted({k.rsplit(".", 1)[0] for k in st}):
+                t_key, T_key = f"{sensor}.timestamps_ns", f"{sensor}.T_world_from_sensor"
+                for key in (t_key, T_key):
+                    if key not in st:
+                        raise _fail(f"missing field {key!r}", st_path, "reconvert or rewrite the pose set")
+                _check_timestamps(st[t_key], f"{st_path}: {t_key}")
+                sensor_trajectories[sensor] = Trajectory(st[t_key], st[T_key], where=f"{st_path}: {T_key}")
         return PoseSet(meta["name"], meta["reference_sensor"], extrinsics, trajectory, sensor_trajectories,
                        meta.get("metadata", {}))
     except SceneFormatError:
@@ -172,7 +217,7 @@ class Scene:
         meta_path = self.path / "scene.json"
         if not self.path.is_dir():
             raise _fail("scene directory does not exist", self.path, "run `drivepose convert` first")
-        meta = _read_json(meta_path)
+        meta = _read_json(meta_path, dict)
         if meta.get("format") != FORMAT_NAME:
             raise _fail(f"not a drivepose scene (format={meta.get('format')!r})", f"{meta_path}: format")
         version = meta.get("format_version")
@@ -203,8 +248,7 @@ class Scene:
                 raise SceneFormatError(e.what, e.where, e.fix) from None
             ext = d.get("data_ext", ".png" if d["kind"] == "camera" else ".npy")
             frames = Frames(sdir, t, ext, bool(d.get("has_masks", False)))
-            if len(frames) and not frames[-1].path.is_file():
-                raise _fail("frame file is missing", frames[-1].path, "reconvert the scene")
+            _check_frame_files(frames, sdir)
             self._frames[name] = frames
         self._pose_set_cache: dict[str, PoseSet] = {}
         for name in self.pose_sets():  # validate every pose set on open
@@ -294,6 +338,7 @@ class Scene:
 
     def write_pose_set(self, pose_set: PoseSet, overwrite: bool = False) -> Path:
         """Add a pose set next to the others; `original` and `ground_truth` are never overwritten."""
+        _check_pose_set_name(pose_set.name)
         directory = self.path / "pose_sets" / pose_set.name
         if directory.exists():
             if pose_set.name in PROTECTED_POSE_SETS:
@@ -313,7 +358,7 @@ class Scene:
         path = self.path / "subsequences.json"
         if not path.exists():
             return []
-        data = _read_json(path)
+        data = _read_json(path, list)
         try:
             return [Subsequence.from_dict(d) for d in data]
         except (KeyError, TypeError, ValueError) as e:
@@ -378,7 +423,12 @@ class SceneWriter:
 
     def __exit__(self, exc_type, exc, tb):
         if exc_type is None:
-            self._finish()
+            try:
+                self._finish()
+            except BaseException as e:
+                # Let the atomic directory clean up its temporary folder before the error propagates.
+                self._ctx.__exit__(type(e), e, e.__traceback__)
+                raise
         return self._ctx.__exit__(exc_type, exc, tb)
 
     def _sensor_dir(self, sensor: str) -> Path:
@@ -438,6 +488,7 @@ class SceneWriter:
         self._masks.add(sensor)
 
     def add_pose_set(self, pose_set: PoseSet) -> None:
+        _check_pose_set_name(pose_set.name)
         write_pose_set(self.dir / "pose_sets" / pose_set.name, pose_set)
         self._pose_sets.append(pose_set.name)
 

@@ -4,8 +4,9 @@ Pixel convention is OpenCV's, as the datasets' intrinsics are: the centre of pix
 (col, row). COLMAP puts it at (col + 0.5, row + 0.5): add 0.5 to cx, cy when handing K to COLMAP.
 
 `pinhole` and `opencv` (radial-tangential k1, k2, p1, p2, k3, the model of OpenCV, COLMAP `FULL_OPENCV` with
-k4..k6 = 0 and Waymo) are implemented here in numpy; undistortion is the fixed-point iteration OpenCV's
-`undistortPoints` uses, vectorised. OpenCV itself is not a dependency of drivepose, hence the few lines here.
+k4..k6 = 0 and Waymo) are implemented here in numpy; undistortion is a vectorised damped Newton iteration
+(OpenCV's fixed-point `undistortPoints` scheme diverges at the corners of strong lenses). OpenCV itself is not a
+dependency of drivepose, hence the few lines here.
 """
 from __future__ import annotations
 
@@ -56,21 +57,59 @@ class CameraModel:
         yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         return np.stack([xd, yd], axis=-1)
 
+    def _distort_with_jacobian(self, x: np.ndarray, y: np.ndarray):
+        k1, k2, p1, p2, k3 = self.coeffs
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        j_xx = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+        j_yy = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+        j_xy = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y  # d xd / d y = d yd / d x
+        return xd, yd, j_xx, j_xy, j_yy
+
     def undistort(self, xy_distorted: np.ndarray, iterations: int = 20) -> np.ndarray:
-        """Inverse of `distort` by fixed-point iteration (as OpenCV's undistortPoints)."""
+        """Inverse of `distort`: damped Newton iterations (at most `iterations`) started at the distorted point.
+
+        OpenCV's fixed-point iteration (`undistortPoints`) diverges at the image corners of strongly distorted
+        lenses such as KITTI-360's perspective cameras (k1 = -0.34); Newton converges there in a few steps.
+        """
         if not self.is_distorted:
             return xy_distorted
-        k1, k2, p1, p2, k3 = self.coeffs
-        xd, yd = xy_distorted[..., 0], xy_distorted[..., 1]
+        xy_distorted = np.asarray(xy_distorted, dtype=np.float64)
+        shape = xy_distorted.shape
+        xd, yd = xy_distorted.reshape(-1, 2).T
         x, y = xd.copy(), yd.copy()
-        for _ in range(iterations):
-            r2 = x * x + y * y
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-            dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-            x = (xd - dx) / radial
-            y = (yd - dy) / radial
-        return np.stack([x, y], axis=-1)
+        gx, gy, a, b, d = self._distort_with_jacobian(x, y)
+        e0 = np.hypot(gx - xd, gy - yd)
+        todo = np.flatnonzero(e0 > 1e-14)  # normalised units: 1e-14 is ~1e-11 px
+        gx, gy, a, b, d, e0 = gx[todo], gy[todo], a[todo], b[todo], d[todo], e0[todo]
+        for _ in range(max(int(iterations), 1)):
+            if len(todo) == 0:
+                break
+            px, py, tx, ty = x[todo], y[todo], xd[todo], yd[todo]
+            rx, ry = gx - tx, gy - ty
+            det = a * d - b * b
+            det = np.where(np.abs(det) > 1e-12, det, 1e-12)
+            sx, sy = (d * rx - b * ry) / det, (a * ry - b * rx) / det
+            step = np.ones(len(todo))
+            for _ in range(8):  # halve the step where it does not reduce the residual
+                nx, ny = px - step * sx, py - step * sy
+                hx, hy, ha, hb, hd = self._distort_with_jacobian(nx, ny)
+                e1 = np.hypot(hx - tx, hy - ty)
+                worse = e1 >= e0
+                if not worse.any():
+                    break
+                step = np.where(worse, step * 0.5, step)
+            better = e1 < e0
+            x[todo] = np.where(better, nx, px)
+            y[todo] = np.where(better, ny, py)
+            # keep iterating points that improved and are not yet converged; the others have stalled
+            keep = better & (e1 > 1e-14)
+            todo = todo[keep]
+            gx, gy, a, b, d, e0 = hx[keep], hy[keep], ha[keep], hb[keep], hd[keep], e1[keep]
+        return np.stack([x, y], axis=-1).reshape(shape)
 
     def project(self, points_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels (N, 2) of camera-frame points (N, 3) and a mask of points in front of the camera (z > 0)."""

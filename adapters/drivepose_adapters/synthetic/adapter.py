@@ -1,0 +1,258 @@
+"""`SyntheticAdapter.convert`: generate a street, drive through it, render the sensors, write the scene."""
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drivepose.errors import DriveposeError
+from drivepose.format.v1 import SceneWriter
+from drivepose.geometry import se3
+from drivepose.model import PoseSet, Trajectory
+from drivepose.progress import Progress
+
+from . import render, rig, shading, traffic, world
+from .config import LIDAR_NAME, Config, resolve, scene_name
+from .road import EgoPath, Road, SpeedProfile
+
+EPOCH_NS = 1_600_000_000_123_456_000  # first sweep (2020-09-13), an ordinary int64 ns timestamp
+ROAD_MARGIN_M = 40.0  # street built beyond both ends of the drive
+MESH_PATH = "synthetic/mesh.ply"
+PERTURBATION_PATH = "synthetic/perturbation.npz"
+
+# Independent random streams: changing one part of the config leaves the others' draws unchanged.
+STREAMS = dict(road=1, street=2, drive=3, rig=4, timing=5, extrinsic_error=6, trajectory_error=7, traffic=8,
+               shading=9, lidar_noise=10)
+
+
+def _rng(seed: int, stream: str, *more: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), STREAMS[stream], *more])
+
+
+def _subsequences(trajectory: Trajectory, length_m: float):
+    try:
+        from drivepose.subsequences import split_by_distance
+    except ImportError:
+        return None
+    return split_by_distance(trajectory, length_m, first_index=0, overlap_m=0.0)
+
+
+def _dynamic_module():
+    try:
+        from drivepose import dynamic
+    except ImportError:
+        raise DriveposeError("moving objects are not available yet (drivepose.dynamic is missing)",
+                             "synthetic config: moving_objects", "set moving_objects=0") from None
+    return dynamic
+
+
+@dataclasses.dataclass
+class SceneModel:
+    """Everything generated before rendering (also handy in tests and notebooks)."""
+
+    config: Config
+    road: Road
+    table: world.ObjectTable
+    geometry: world.Geometry
+    layout: world.StreetLayout
+    sensors: list
+    lidar_ns: np.ndarray
+    camera_ns: dict
+    ground_truth: PoseSet
+    original: PoseSet
+    extrinsic_deltas: dict
+    trajectory_perturbation: rig.TrajectoryPerturbation
+    moving: list
+    boxes: object
+    shader: shading.Shader
+
+
+def build(config: Config) -> SceneModel:
+    """Generate the street, the drive, the rig and both pose sets (no rendering)."""
+    c = config
+    road = Road(_rng(c.seed, "road"), -ROAD_MARGIN_M, c.length_m + ROAD_MARGIN_M)
+    table = world.ObjectTable()
+    geometry, layout = world.build_street(_rng(c.seed, "street"), road, table, c.length_m)
+
+    # the drive: sweeps at rate_hz, arc length from a speed profile, poses from the road geometry
+    n = c.frames
+    lidar_ns = EPOCH_NS + np.round(np.arange(n) * (1e9 / c.rate_hz)).astype(np.int64)
+    drive_rng = _rng(c.seed, "drive")
+    speed = SpeedProfile(drive_rng, c.length_m)
+    ego = EgoPath(drive_rng)
+    ego_s = speed(np.arange(n) / (n - 1))
+    gt_trajectory = Trajectory(lidar_ns, ego.T_world_from_rig(road, ego_s), "ground_truth trajectory")
+
+    rig_rng = _rng(c.seed, "rig")
+    sensors = rig.sensors(c, rig_rng)
+    gt_extrinsics = rig.ground_truth_extrinsics(c, rig_rng)
+    camera_ns = rig.camera_timestamps(lidar_ns, c, _rng(c.seed, "timing"))
+
+    err_rng = _rng(c.seed, "extrinsic_error")
+    deltas = {}
+    orig_extrinsics = {LIDAR_NAME: gt_extrinsics[LIDAR_NAME].copy()}
+    for s in sensors:
+        if s.name == LIDAR_NAME:
+            continue
+        delta = se3.random_perturbation(err_rng, c.extrinsic_rotation_deg, c.extrinsic_translation_m)
+        deltas[s.name] = delta
+        orig_extrinsics[s.name] = gt_extrinsics[s.name] @ delta
+    perturbation = rig.trajectory_perturbation(lidar_ns, c, _rng(c.seed, "trajectory_error"))
+    ground_truth = PoseSet("ground_truth", LIDAR_NAME, gt_extrinsics, gt_trajectory,
+                           metadata={"source": "synthetic ground truth (exact)"})
+    original = PoseSet("original", LIDAR_NAME, orig_extrinsics, perturbation.apply(gt_trajectory),
+                       metadata={"source": "synthetic ground truth perturbed, see scene metadata 'synthetic'"})
+
+    moving = traffic.moving_cars(_rng(c.seed, "traffic"), road, table, c.moving_objects, lidar_ns, ego_s,
+                                 first_id=len(layout.parked))
+    boxes = traffic.boxes(layout.parked, moving, lidar_ns)
+    kinds, colours, params = table.arrays()
+    shader = shading.Shader(_rng(c.seed, "shading"), kinds, colours, params, layout.crosswalks, road.theta0)
+    return SceneModel(c, road, table, geometry, layout, sensors, lidar_ns, camera_ns, ground_truth, original,
+                      deltas, perturbation, moving, boxes, shader)
+
+
+def _export_mesh(path: Path, geometry: world.Geometry) -> int:
+    import trimesh
+
+    V, F, _, _ = geometry.arrays()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mesh = trimesh.Trimesh(vertices=V, faces=F, process=False)
+    path.write_bytes(trimesh.exchange.ply.export_ply(mesh, encoding="binary", include_attributes=False))
+    return len(F)
+
+
+def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
+    c = model.config
+    extrinsics = {}
+    for name, delta in model.extrinsic_deltas.items():
+        rot, trans = se3.relative_error(delta, np.eye(4))
+        extrinsics[name] = {"T_delta": delta.tolist(), "rotation_deg": float(rot), "translation_m": float(trans)}
+    p = model.trajectory_perturbation
+    return {
+        "generator": "drivepose_adapters.synthetic",
+        "seed": int(c.seed),
+        "preset": c.preset,
+        "config": dataclasses.asdict(c),
+        "perturbation": {
+            "convention": "T_rig_from_sensor[original] = T_rig_from_sensor[ground_truth] @ T_delta; "
+                          "T_world_from_rig[original] = (R_drift R, t + drift + jitter), world frame",
+            "reference_sensor": LIDAR_NAME,
+            "extrinsics": extrinsics,
+            "trajectory": {
+                "drift_max_m": float(np.linalg.norm(p.drift_m, axis=1).max()),
+                "rotation_drift_max_deg": float(np.degrees(np.linalg.norm(p.rotation_drift_rotvec, axis=1).max())),
+                "jitter_sigma_m": float(c.trajectory_jitter_m),
+                "jitter_rms_m": float(np.sqrt((p.jitter_m ** 2).sum(1).mean())),
+                "se2_poses": bool(p.se2),
+                "per_frame": PERTURBATION_PATH,
+            },
+        },
+        "mesh": {"path": MESH_PATH, "frame": "world", "triangles": mesh_triangles} if mesh_triangles else None,
+        "camera_time_offsets_ns": {k: int(np.median(v - model.lidar_ns[:-1])) for k, v in model.camera_ns.items()},
+        "sun_direction_world": model.shader.sun.tolist(),
+        "moving_objects": len(model.moving),
+        "parked_cars": len(model.layout.parked),
+        "crosswalks_s_m": model.layout.crosswalks.tolist(),
+    }
+
+
+class SyntheticAdapter:
+    """Procedural street scenes with exact ground truth: the embedded default dataset of drivepose."""
+
+    name = "synthetic"
+    Config = Config
+
+    def __init__(self, config: Config | None = None):
+        self.config = config if config is not None else Config()
+
+    def scenes(self, source: Path | None = None) -> list[str]:
+        return [scene_name(resolve(self.config))]
+
+    def convert(self, source: Path | None, scene: str | None, out: Path, progress: Progress) -> Path:
+        c = resolve(self.config)
+        name = scene_name(c)
+        if scene is not None and scene != name:
+            raise DriveposeError(f"the synthetic adapter makes one scene, {name!r}, not {scene!r}", "convert synthetic",
+                                 "leave the scene out, or choose the preset and seed with --set")
+        out = Path(out)
+        if out.exists() and not c.overwrite:
+            raise DriveposeError("output already exists", str(out), "choose another output or set overwrite=true")
+        if c.moving_objects:
+            dynamic = _dynamic_module()
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        with progress.task("building street", total=None):
+            model = build(c)
+            import open3d  # noqa: F401  (import cost counted here, not in rendering)
+
+            V, F, L, O = model.geometry.arrays()
+            static = render.MeshScene(V, F, L, O)
+            kinds, colours, params = model.table.arrays()
+            renderer = render.Renderer(static, model.shader.extend(kinds, colours, params), shadows=c.shadows)
+        timings["build"] = time.perf_counter() - t0
+        gt = model.ground_truth
+        moving_boxes = model.boxes.select(model.boxes.moving)
+
+        with SceneWriter(out, name=name, reference_sensor=LIDAR_NAME, overwrite=c.overwrite,
+                         source={"adapter": "synthetic", "preset": c.preset, "seed": int(c.seed)}) as w:
+            for s in model.sensors:
+                w.add_sensor(s, model.lidar_ns if s.kind == "lidar" else model.camera_ns[s.name])
+            w.add_pose_set(gt)
+            w.add_pose_set(model.original)
+
+            t1 = time.perf_counter()
+            directions = render.lidar_directions(c.lidar_beams, c.lidar_azimuth_steps, c.lidar_min_elevation_deg,
+                                                 c.lidar_max_elevation_deg)
+            T_lidar = gt.T_world_from_sensor(LIDAR_NAME, model.lidar_ns)
+            with progress.task("rendering LiDAR", total=len(model.lidar_ns)) as task:
+                for i, t_ns in enumerate(model.lidar_ns):
+                    dyn = traffic.scene_at(model.moving, model.lidar_ns, int(t_ns))
+                    pts = renderer.render_lidar(directions, T_lidar[i], c.lidar_max_range_m, dyn,
+                                                c.lidar_range_noise_m, _rng(c.seed, "lidar_noise", i))
+                    if c.remove_dynamic_points and len(moving_boxes):
+                        world_pts = se3.transform_points(T_lidar[i], pts[:, :3].astype(np.float64))
+                        keep = dynamic.points_outside_boxes(world_pts, dynamic.boxes_at(moving_boxes, int(t_ns)),
+                                                            c.dynamic_mask_margin_m)
+                        pts = pts[keep]
+                    w.write_points(LIDAR_NAME, i, pts)
+                    task.advance(1)
+            timings["lidar"] = time.perf_counter() - t1
+
+            t2 = time.perf_counter()
+            cameras = [s for s in model.sensors if s.kind == "camera"]
+            total = sum(len(model.camera_ns[s.name]) for s in cameras)
+            with progress.task("rendering cameras", total=total) as task:
+                for s in cameras:
+                    cam = s.camera
+                    rays = render.camera_rays(cam, c.supersample)
+                    times = model.camera_ns[s.name]
+                    T_cam = gt.T_world_from_sensor(s.name, times)
+                    for i, t_ns in enumerate(times):
+                        dyn = traffic.scene_at(model.moving, model.lidar_ns, int(t_ns))
+                        w.write_image(s.name, i, renderer.render_camera(rays, c.supersample, T_cam[i], dyn))
+                        if model.moving:
+                            mask = dynamic.camera_mask(cam, T_cam[i], dynamic.boxes_at(moving_boxes, int(t_ns)),
+                                                       c.dynamic_mask_margin_m)
+                            w.write_mask(s.name, i, mask)
+                        task.advance(1)
+            timings["cameras"] = time.perf_counter() - t2
+
+            if len(model.boxes):
+                w.set_boxes(model.boxes)
+            subs = _subsequences(model.original.trajectory, c.subsequence_length_m)
+            if subs is not None:
+                w.set_subsequences(subs)
+            triangles = _export_mesh(w.dir / MESH_PATH, model.geometry) if c.export_mesh else None
+            p = model.trajectory_perturbation
+            (w.dir / PERTURBATION_PATH).parent.mkdir(parents=True, exist_ok=True)
+            np.savez(w.dir / PERTURBATION_PATH, timestamps_ns=model.lidar_ns, drift_m=p.drift_m,
+                     rotation_drift_rotvec=p.rotation_drift_rotvec, jitter_m=p.jitter_m)
+            w.metadata["synthetic"] = _metadata(model, triangles)
+            if subs is None:
+                w.metadata["synthetic"]["subsequences"] = "not written: drivepose.subsequences is missing"
+        timings["total"] = time.perf_counter() - t0
+        progress.log("synthetic: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
+        return out

@@ -1,0 +1,541 @@
+"""Plugin configuration: dataclasses loaded from YAML and `--set key=value` overrides, saved back as plain YAML.
+
+```python
+@dataclass
+class Schedule:
+    warmup: int = 100
+
+@dataclass
+class Config:
+    lr: float = 1e-3
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    schedule: Schedule = field(default_factory=Schedule)
+
+config = load_config(Config, Path("opt.yaml"), ["lr=0.01", "schedule.warmup=50"])
+save_config(config, run_dir / "config.yaml", extra={"method": "moisst"})
+```
+
+Values of `--set` are parsed as YAML (`3`, `0.5`, `true`, `[1, 2]`, `null`); a `str` field keeps the text as
+typed. Values are checked and coerced against the field types (int, float, bool, str, Path, Optional/Union,
+list, tuple, dict, Literal, Enum, nested dataclasses). Unknown keys are errors that name the key, the file and
+close matches.
+
+A file written by `save_config` has the config under `config:` next to `drivepose_version` and `git_commit`;
+`load_config` accepts it as well as a plain mapping of fields, so a saved `config.yaml` can be passed back to
+`--config` to rerun with the same settings.
+"""
+from __future__ import annotations
+
+import collections.abc as _abc
+import dataclasses
+import difflib
+import enum
+import functools
+import hashlib
+import json
+import subprocess
+import sys
+import types
+import typing
+from pathlib import Path, PurePath
+from typing import Any, Iterable, Literal, Union
+
+from .errors import ConfigError
+
+_MISSING = object()
+
+
+class _Raw:
+    """A `--set` value: the text as typed and its YAML parse (or `_MISSING` if it is not valid YAML)."""
+
+    __slots__ = ("text", "parsed")
+
+    def __init__(self, text: str, parsed: Any):
+        self.text = text
+        self.parsed = parsed
+
+
+class _Mismatch(Exception):
+    """A value does not fit a type; the message says what was expected."""
+
+
+# --- type resolution --------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=None)
+def _hints(cls: type) -> dict[str, Any]:
+    try:
+        return typing.get_type_hints(cls)
+    except Exception:  # noqa: BLE001 - classes defined in functions, forward refs: resolve field by field
+        module = sys.modules.get(cls.__module__)
+        namespace = {**vars(typing), **(vars(module) if module else {})}
+        hints = {}
+        for f in dataclasses.fields(cls):
+            tp = f.type
+            if isinstance(tp, str):
+                try:
+                    tp = eval(tp, namespace, {cls.__name__: cls})  # noqa: S307 - annotations of the plugin's own code
+                except Exception:  # noqa: BLE001
+                    tp = Any
+            hints[f.name] = tp
+        return hints
+
+
+def field_types(cls: type) -> dict[str, Any]:
+    """Resolved annotation of each dataclass field."""
+    hints = _hints(cls)
+    return {f.name: hints.get(f.name, Any) for f in dataclasses.fields(cls)}
+
+
+def type_name(tp: Any) -> str:
+    """A short human name of a type annotation (`float`, `list[int]`, `'cpu' | 'cuda'`, `int | None`)."""
+    if tp is Any:
+        return "any"
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in args)
+    if origin in (Union, types.UnionType):
+        return " | ".join(type_name(a) for a in args)
+    if origin is not None:
+        name = getattr(origin, "__name__", str(origin))
+        return f"{name}[{', '.join('...' if a is Ellipsis else type_name(a) for a in args)}]" if args else name
+    if tp is type(None):
+        return "None"
+    return getattr(tp, "__name__", str(tp))
+
+
+# --- coercion ---------------------------------------------------------------------------------------------
+def _value(v: Any) -> Any:
+    if isinstance(v, _Raw):
+        if v.parsed is _MISSING:
+            raise _Mismatch(f"{v.text!r} is not a valid YAML value")
+        return v.parsed
+    return v
+
+
+def _describe(v: Any) -> str:
+    if isinstance(v, _Raw):
+        return repr(v.text)
+    return f"{v!r} ({type(v).__name__})"
+
+
+def _coerce(v: Any, tp: Any, path: str, ctx: "_Context") -> Any:
+    if tp is Any or tp is object:
+        return _plain(_value(v))
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin is typing.Annotated:
+        return _coerce(v, args[0], path, ctx)
+    if origin in (Union, types.UnionType):
+        if type(None) in args and (_value_or_none(v) is None):
+            return None
+        others = [a for a in args if a is not type(None)]
+        # A string alternative takes the text as typed only when nothing else fits.
+        ordered = [a for a in others if a is not str] + [a for a in others if a is str]
+        for a in ordered:
+            try:
+                return _coerce(v, a, path, ctx)
+            except _Mismatch:
+                pass
+        raise _Mismatch(f"expected {type_name(tp)}, got {_describe(v)}")
+    if origin is Literal:
+        candidates = [v.parsed, v.text] if isinstance(v, _Raw) else [v]
+        for c in candidates:
+            for a in args:
+                if c == a and type(c) is type(a):
+                    return a
+        raise _Mismatch(f"expected one of {', '.join(repr(a) for a in args)}, got {_describe(v)}")
+    if tp is type(None):
+        if _value_or_none(v) is None:
+            return None
+        raise _Mismatch(f"expected null, got {_describe(v)}")
+    if tp is str:
+        if isinstance(v, _Raw):
+            return v.text
+        if isinstance(v, str):
+            return v
+        raise _Mismatch(f"expected a string, got {_describe(v)}; quote it")
+    if isinstance(tp, type) and issubclass(tp, PurePath):
+        if isinstance(v, _Raw):
+            return tp(v.text)
+        if isinstance(v, (str, PurePath)):
+            return tp(v)
+        raise _Mismatch(f"expected a path, got {_describe(v)}")
+    if tp is bool:
+        x = _value(v)
+        if isinstance(x, bool):
+            return x
+        raise _Mismatch(f"expected true or false, got {_describe(v)}")
+    if tp is int:
+        x = _value(v)
+        if isinstance(x, int) and not isinstance(x, bool):
+            return x
+        if isinstance(x, float) and x.is_integer():
+            return int(x)
+        raise _Mismatch(f"expected an integer, got {_describe(v)}")
+    if tp is float:
+        x = _value(v)
+        if isinstance(x, (int, float)) and not isinstance(x, bool):
+            return float(x)
+        if isinstance(x, str):  # YAML 1.1 reads `1e-3` (no dot) as a string
+            try:
+                return float(x)
+            except ValueError:
+                pass
+        raise _Mismatch(f"expected a number, got {_describe(v)}")
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        x = _value(v)
+        for member in tp:
+            if x == member.value or x == member.name or x is member:
+                return member
+        raise _Mismatch(f"expected one of {', '.join(repr(m.value) for m in tp)}, got {_describe(v)}")
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        x = _value(v)
+        if isinstance(x, tp):
+            return x
+        if x is None:
+            x = {}
+        if not isinstance(x, dict):
+            raise _Mismatch(f"expected a mapping of {tp.__name__} fields, got {_describe(v)}")
+        return _build(tp, x, path, ctx)
+    if origin in (list, typing.List, tuple, set, frozenset) or tp in (list, tuple, set, frozenset) or \
+            origin in _SEQUENCE_ORIGINS:
+        x = _value(v)
+        if not isinstance(x, (list, tuple)):
+            raise _Mismatch(f"expected a list, got {_describe(v)}")
+        if (origin or tp) is tuple and args and not (len(args) == 2 and args[1] is Ellipsis):
+            if len(x) != len(args):
+                raise _Mismatch(f"expected {len(args)} items ({type_name(tp)}), got {len(x)}")
+            return tuple(_coerce(item, a, f"{path}[{i}]", ctx) for i, (item, a) in enumerate(zip(x, args)))
+        item_type = args[0] if args else Any
+        items = [_coerce(item, item_type, f"{path}[{i}]", ctx) for i, item in enumerate(x)]
+        container = origin or tp
+        if container in (tuple, set, frozenset):
+            return container(items)
+        return items
+    if origin in (dict, typing.Dict) or tp is dict or origin in _MAPPING_ORIGINS:
+        x = _value(v)
+        if not isinstance(x, dict):
+            raise _Mismatch(f"expected a mapping, got {_describe(v)}")
+        kt, vt = args if len(args) == 2 else (Any, Any)
+        return {_coerce(k, kt, path, ctx): _coerce(val, vt, f"{path}.{k}", ctx) for k, val in x.items()}
+    # Anything else (a class the plugin chose): accept an instance, else try calling the type with the value.
+    x = _value(v)
+    if isinstance(tp, type) and isinstance(x, tp):
+        return x
+    try:
+        return tp(x)
+    except Exception:  # noqa: BLE001
+        raise _Mismatch(f"expected {type_name(tp)}, got {_describe(v)}") from None
+
+
+_SEQUENCE_ORIGINS = (_abc.Sequence, _abc.MutableSequence)
+_MAPPING_ORIGINS = (_abc.Mapping, _abc.MutableMapping)
+
+
+def _value_or_none(v: Any) -> Any:
+    if isinstance(v, _Raw):
+        return None if v.text.strip() in ("", "null", "~", "None", "none") or v.parsed is None else v.parsed
+    return v
+
+
+def _plain(x: Any) -> Any:
+    return x.text if isinstance(x, _Raw) else x
+
+
+class _Context:
+    def __init__(self, file: Path | None, overridden: set[str]):
+        self.file = file
+        self.overridden = overridden
+
+    def where(self, path: str) -> str:
+        if path.split("[")[0] in self.overridden:
+            return f"--set {path}"
+        if self.file is not None:
+            return f"{self.file}: {path}" if path else str(self.file)
+        return path or "config"
+
+
+def _unknown_key(cls: type, key: str, path: str, ctx: _Context) -> ConfigError:
+    names = [f.name for f in dataclasses.fields(cls)]
+    close = difflib.get_close_matches(key, names, n=3, cutoff=0.5)
+    hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
+    full = f"{path}.{key}" if path else key
+    where = f"--set {full}" if full in ctx.overridden else (f"{ctx.file}" if ctx.file else "config")
+    return ConfigError(f"unknown config key {full!r} for {cls.__name__}", where,
+                       f"{hint}valid keys{' of ' + path if path else ''}: {', '.join(names) or '(none)'}")
+
+
+def _default_of(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return _MISSING
+
+
+def _build(cls: type, data: dict, path: str, ctx: _Context) -> Any:
+    types_ = field_types(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, v in data.items():
+        key = str(key)
+        if key not in fields:
+            raise _unknown_key(cls, key, path, ctx)
+        if not fields[key].init:
+            raise ConfigError(f"config key {key!r} of {cls.__name__} cannot be set", ctx.where(path))
+        full = f"{path}.{key}" if path else key
+        tp = types_[key]
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp) and isinstance(v, dict):
+            # A partial mapping keeps the other fields of the field's own default (not only the class defaults).
+            default = _default_of(fields[key])
+            if dataclasses.is_dataclass(default) and not isinstance(default, type):
+                v = {**config_to_dict(default), **v}
+        try:
+            kwargs[key] = _coerce(v, tp, full, ctx)
+        except _Mismatch as e:
+            raise ConfigError(f"invalid value for {full!r}: {e}", ctx.where(full),
+                              f"{full} takes {type_name(tp)}") from None
+    missing = [n for n, f in fields.items() if f.init and n not in kwargs and f.default is dataclasses.MISSING
+               and f.default_factory is dataclasses.MISSING]
+    if missing:
+        full = f"{path}.{missing[0]}" if path else missing[0]
+        raise ConfigError(f"config key {full!r} of {cls.__name__} is required", ctx.where(path),
+                          f"set it with --set {full}=VALUE or in the config file")
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as e:  # __post_init__ validation of the plugin
+        raise ConfigError(f"invalid {cls.__name__} config: {e}", ctx.where(path)) from None
+
+
+# --- public API -------------------------------------------------------------------------------------------
+def read_config_file(config_file: Path) -> dict:
+    """The config mapping of a YAML file (the `config:` part of a file written by `save_config`)."""
+    import yaml
+
+    config_file = Path(config_file)
+    if not config_file.is_file():
+        raise ConfigError("config file does not exist", str(config_file), "check the path given to --config")
+    try:
+        data = yaml.safe_load(config_file.read_text())
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"{config_file}:{mark.line + 1}" if mark is not None else str(config_file)
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ConfigError(f"invalid YAML: {problem}", where, "fix the syntax") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"not a text file ({e})", str(config_file)) from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"a config file must hold a mapping of keys, got a {type(data).__name__}",
+                          str(config_file), "write `key: value` lines")
+    if "drivepose_version" in data and isinstance(data.get("config"), dict):
+        return data["config"]
+    return data
+
+
+def parse_override(text: str) -> tuple[list[str], _Raw]:
+    """`a.b=c` -> (['a', 'b'], value)."""
+    import yaml
+
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} is not KEY=VALUE", f"--set {text}", "write e.g. --set lr=0.01")
+    key, value = text.split("=", 1)
+    key = key.strip()
+    parts = key.split(".")
+    if not key or any(not p for p in parts):
+        raise ConfigError(f"override {text!r} has an empty key", f"--set {text}", "write e.g. --set optim.lr=0.01")
+    try:
+        parsed = yaml.safe_load(value) if value.strip() else None
+    except yaml.YAMLError:
+        parsed = _MISSING
+    return parts, _Raw(value, parsed)
+
+
+def apply_overrides(data: dict, overrides: Iterable[str]) -> tuple[dict, set[str]]:
+    """A copy of `data` with each `a.b=c` set (nested mappings created as needed); also the overridden keys."""
+    out = _deep_copy(data)
+    overridden: set[str] = set()
+    for text in overrides:
+        parts, raw = parse_override(text)
+        node = out
+        for i, p in enumerate(parts[:-1]):
+            child = node.get(p)
+            if isinstance(child, _Raw) and isinstance(child.parsed, dict):  # `--set a={b: 1} --set a.c=2`
+                child = dict(child.parsed)
+            if not isinstance(child, dict):  # a mapping replaces a scalar set before
+                child = {}
+            node[p] = child
+            node = child
+        node[parts[-1]] = raw
+        overridden.add(".".join(parts))
+    return out, overridden
+
+
+def _deep_copy(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _deep_copy(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_deep_copy(v) for v in d]
+    return d
+
+
+def build_config(cls: type, data: dict | None = None, overrides: Iterable[str] = (),
+                 source: Path | str | None = None) -> Any:
+    """An instance of dataclass `cls` from a mapping plus `key=value` overrides; `source` names where data came from."""
+    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+        raise ConfigError(f"{cls!r} is not a dataclass", "plugin Config", "decorate Config with @dataclass")
+    merged, overridden = apply_overrides(data or {}, overrides)
+    # Dataclass-valued defaults are merged: `--set schedule.warmup=5` keeps the other schedule fields.
+    return _build(cls, merged, "", _Context(Path(source) if source is not None else None, overridden))
+
+
+def load_config(cls: type, config_file: Path | str | None = None, overrides: Iterable[str] = ()) -> Any:
+    """An instance of dataclass `cls`: defaults, then `config_file` (YAML), then `--set a.b=c` overrides."""
+    data = read_config_file(Path(config_file)) if config_file is not None else {}
+    return build_config(cls, data, overrides, config_file)
+
+
+def config_to_dict(instance: Any) -> dict[str, Any]:
+    """Plain YAML/JSON-ready dict of a config dataclass (tuples -> lists, paths -> str, enums -> values)."""
+    if not dataclasses.is_dataclass(instance) or isinstance(instance, type):
+        raise ConfigError(f"{instance!r} is not a dataclass instance", "config")
+    return {f.name: _to_plain(getattr(instance, f.name)) for f in dataclasses.fields(instance)}
+
+
+def _to_plain(x: Any) -> Any:
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return config_to_dict(x)
+    if isinstance(x, enum.Enum):
+        return _to_plain(x.value)
+    if isinstance(x, PurePath):
+        return str(x)
+    if isinstance(x, dict):
+        return {str(_to_plain(k)): _to_plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple, set, frozenset)):
+        return [_to_plain(v) for v in (sorted(x) if isinstance(x, (set, frozenset)) else x)]
+    if isinstance(x, (bool, int, float, str)) or x is None:
+        return x
+    if hasattr(x, "item") and callable(x.item):  # numpy scalar
+        return x.item()
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    return str(x)
+
+
+def config_hash(instance_or_dict: Any, length: int = 12) -> str:
+    """A short stable hash of a config's values (key order does not matter)."""
+    d = instance_or_dict if isinstance(instance_or_dict, dict) else config_to_dict(instance_or_dict)
+    text = json.dumps(_to_plain(d), sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+@functools.lru_cache(maxsize=1)
+def git_commit() -> str | None:
+    """The commit of the drivepose source checkout (`git rev-parse HEAD` in the package dir), or None."""
+    package_dir = Path(__file__).resolve().parent
+    try:
+        top = subprocess.run(["git", "-C", str(package_dir), "rev-parse", "--show-toplevel", "HEAD"],
+                             capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if top.returncode != 0:
+        return None
+    lines = top.stdout.split()
+    if len(lines) != 2:
+        return None
+    # Only a checkout of drivepose itself counts, not some other repository the package is installed inside.
+    if (Path(lines[0]) / "drivepose").resolve() != package_dir:
+        return None
+    return lines[1]
+
+
+def save_config(instance: Any, path: Path | str, extra: dict[str, Any] | None = None) -> Path:
+    """Write `instance` as plain YAML (atomically) with the drivepose version, git commit and `extra` keys."""
+    import yaml
+
+    from . import __version__
+    from .atomic import write_text
+
+    doc: dict[str, Any] = {"drivepose_version": __version__, "git_commit": git_commit()}
+    doc.update(_to_plain(extra or {}))
+    doc["config"] = config_to_dict(instance)
+    path = Path(path)
+    write_text(path, yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, allow_unicode=True))
+    return path
+
+
+# --- description (for `drivepose plugins show`) ------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class FieldInfo:
+    name: str  # dotted for nested dataclasses
+    type: str
+    default: Any
+    help: str | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """Attribute docstrings and trailing `# comments` of a dataclass's fields, read from its source."""
+    import ast
+    import inspect
+    import io
+    import textwrap
+    import tokenize
+
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return {}
+    if not tree.body or not isinstance(tree.body[0], ast.ClassDef):
+        return {}
+    lines = source.splitlines()
+    comments: dict[int, str] = {}
+    try:
+        for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+            if tok.type == tokenize.COMMENT:
+                comments[tok.start[0]] = tok.string.lstrip("#").strip()
+    except (tokenize.TokenError, IndentationError):
+        pass
+    docs = {}
+    body = tree.body[0].body
+    for i, node in enumerate(body):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            name = node.target.id
+            nxt = body[i + 1] if i + 1 < len(body) else None
+            if isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant) and \
+                    isinstance(nxt.value.value, str):
+                docs[name] = inspect.cleandoc(nxt.value.value)
+            elif node.end_lineno in comments and node.end_lineno <= len(lines):
+                docs[name] = comments[node.end_lineno]
+    return docs
+
+
+def describe_config(cls: type, prefix: str = "", defaults: Any = None) -> list[FieldInfo]:
+    """Each field of dataclass `cls` (nested dataclasses flattened to dotted names) with type, default and help."""
+    out = []
+    docs = _field_docs(cls)
+    types_ = field_types(cls)
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        tp = types_[f.name]
+        default = getattr(defaults, f.name) if defaults is not None else _default_of(f)
+        help_ = f.metadata.get("help") or f.metadata.get("doc") or docs.get(f.name)
+        name = f"{prefix}{f.name}"
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+            nested = default if isinstance(default, tp) else None
+            out.extend(describe_config(tp, prefix=f"{name}.", defaults=nested))
+            continue
+        out.append(FieldInfo(name, type_name(tp), "(required)" if default is _MISSING else _to_plain(default), help_))
+    return out
+
+
+__all__ = ["load_config", "build_config", "read_config_file", "parse_override", "apply_overrides", "config_to_dict",
+           "config_hash", "save_config", "git_commit", "describe_config", "FieldInfo", "field_types", "type_name"]
