@@ -10,7 +10,8 @@ Error conventions (as `se3.relative_error`): the error of an estimate `T_est` ag
 - `extrinsics`: per sensor, the error of `T_rig_from_sensor`.
 - `trajectory`: the rig trajectory `T_world_from_rig` at the estimate's rig timestamps.
   ATE (absolute trajectory error) is the position error |p_est - p_ref| without alignment and after the rigid
-  (rotation + translation, no scale) alignment of the estimated positions onto the reference ones (Kabsch).
+  (rotation + translation, no scale) alignment of the estimated poses onto the reference ones (Kabsch on the
+  positions and the unit-axis tips of every pose, so a straight drive has a well-defined alignment).
   RPE (relative pose error) compares the motion between consecutive frames (`rpe_*`) and, with
   `rpe_delta_m`, between frames that distance apart along the reference path (`rpe_distance`).
 - `sensors`: per sensor, the error of `T_world_from_sensor` at that sensor's frame timestamps; this includes
@@ -61,6 +62,13 @@ def align_rigid(points_estimate: np.ndarray, points_reference: np.ndarray) -> np
     return se3.make(R, mq - R @ mp)
 
 
+def _pose_points(T: np.ndarray) -> np.ndarray:
+    """(4N, 3): each pose's position and the tips of its unit axes."""
+    positions = T[:, :3, 3]
+    tips = positions[:, None, :] + np.swapaxes(T[:, :3, :3], 1, 2)  # rows = axis directions in the world
+    return np.concatenate([positions, tips.reshape(-1, 3)], axis=0)
+
+
 def _overlap(t: np.ndarray, trajectory: Trajectory, tolerance_ns: int) -> np.ndarray:
     return (t >= trajectory.start_ns - tolerance_ns) & (t <= trajectory.end_ns + tolerance_ns)
 
@@ -91,7 +99,10 @@ def trajectory_errors(estimate: Trajectory, reference: Trajectory, rpe_delta_m: 
     err = T_est[:, :3, 3] - T_ref[:, :3, 3]
     ate = np.linalg.norm(err, axis=1)
     rot_deg, _ = se3.relative_error(T_est, T_ref)
-    T_align = align_rigid(T_est[:, :3, 3], T_ref[:, :3, 3])
+    # Align poses, not only positions: on a nearly straight drive the rotation about the path is otherwise free
+    # and a position-only Kabsch picks it from noise. Each pose contributes its position and the tips of its three
+    # axes at 1 m (the same trick evo's SE(3) alignment amounts to for small errors).
+    T_align = align_rigid(_pose_points(T_est), _pose_points(T_ref))
     T_est_aligned = T_align @ T_est
     ate_aligned = np.linalg.norm(T_est_aligned[:, :3, 3] - T_ref[:, :3, 3], axis=1)
     rot_aligned_deg, _ = se3.relative_error(T_est_aligned, T_ref)

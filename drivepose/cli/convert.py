@@ -35,9 +35,9 @@ def _extra_options(args: list[str]) -> list[str]:
     return overrides
 
 
-@click.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
+@click.command(context_settings={"ignore_unknown_options": True})
 @click.argument("dataset")
-@click.argument("source", required=False, type=click.Path(path_type=Path))
+@click.argument("args", nargs=-1, type=click.UNPROCESSED, metavar="[SOURCE] [--OPTION VALUE]...")
 @click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="Scene directory to write.")
 @click.option("--scene", "scene_name", default=None, help="Scene/sequence name inside SOURCE.")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -45,15 +45,19 @@ def _extra_options(args: list[str]) -> list[str]:
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one adapter option.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing scene at --out.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
-@click.pass_context
-def convert(ctx, dataset, source, out, scene_name, config_file, overrides, overwrite, as_json):
-    """Convert DATASET (an adapter name, e.g. `synthetic`, `kitti360`) at SOURCE into a scene at --out."""
+def convert(dataset, args, out, scene_name, config_file, overrides, overwrite, as_json):
+    """Convert DATASET (an adapter name, e.g. `synthetic`, `kitti360`) at SOURCE into a scene at --out.
+
+    Further `--option value` pairs set the adapter's options, e.g. `--preset tiny --seed 3` for `synthetic`;
+    `drivepose plugins show adapter DATASET` lists them."""
     from drivepose.config import load_config
     from drivepose.errors import DriveposeError
     from drivepose.plugins import load_plugin
 
+    args = list(args)
+    source = Path(args.pop(0)) if args and not args[0].startswith("--") else None
     adapter_cls = load_plugin("adapter", dataset)
-    config = load_config(adapter_cls.Config, config_file, list(overrides) + _extra_options(ctx.args))
+    config = load_config(adapter_cls.Config, config_file, list(overrides) + _extra_options(args))
     if out.exists() and not overwrite:
         raise DriveposeError("output already exists", str(out), "choose another --out or pass --overwrite")
     if out.exists() and overwrite and not (out / "scene.json").exists():
