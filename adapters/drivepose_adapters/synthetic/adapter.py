@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -31,12 +33,13 @@ def _rng(seed: int, stream: str, *more: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), STREAMS[stream], *more])
 
 
-def _subsequences(trajectory: Trajectory, length_m: float):
+def _subsequences(pose_set: PoseSet, lidar_ns: np.ndarray, length_m: float):
+    """Pieces of `length_m` metres of the reference sensor's path (the last, partial piece is dropped)."""
     try:
-        from drivepose.subsequences import split_by_distance
+        from drivepose.subsequences import frames_trajectory, split_by_distance
     except ImportError:
         return None
-    return split_by_distance(trajectory, length_m, first_index=0, overlap_m=0.0)
+    return split_by_distance(frames_trajectory(pose_set, lidar_ns), length_m, first_index=0, overlap_m=0.0)
 
 
 def _dynamic_module():
@@ -46,6 +49,27 @@ def _dynamic_module():
         raise DriveposeError("moving objects are not available yet (drivepose.dynamic is missing)",
                              "synthetic config: moving_objects", "set moving_objects=0") from None
     return dynamic
+
+
+def _ordered_map(fn, items, threads: int):
+    """`map(fn, items)` computed `threads` at a time (results in order, a bounded look-ahead); pending work is
+    cancelled when the consumer stops early or an item fails, so an interrupt does not wait for the rest."""
+    items = list(items)
+    if threads <= 1:
+        yield from map(fn, items)
+        return
+    ex = ThreadPoolExecutor(threads, thread_name_prefix="synthetic")
+    try:
+        pending = [ex.submit(fn, x) for x in items[: 2 * threads]]
+        nxt = len(pending)
+        while pending:
+            result = pending.pop(0).result()
+            if nxt < len(items):
+                pending.append(ex.submit(fn, items[nxt]))
+                nxt += 1
+            yield result
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
 
 
 @dataclasses.dataclass
@@ -135,7 +159,7 @@ def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
         "generator": "drivepose_adapters.synthetic",
         "seed": int(c.seed),
         "preset": c.preset,
-        "config": dataclasses.asdict(c),
+        "config": {k: v for k, v in dataclasses.asdict(c).items() if k != "threads"},  # threads change nothing
         "perturbation": {
             "convention": "T_rig_from_sensor[original] = T_rig_from_sensor[ground_truth] @ T_delta; "
                           "T_world_from_rig[original] = (R_drift R, t + drift + jitter), world frame",
@@ -151,7 +175,8 @@ def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
             },
         },
         "mesh": {"path": MESH_PATH, "frame": "world", "triangles": mesh_triangles} if mesh_triangles else None,
-        "camera_time_offsets_ns": {k: int(np.median(v - model.lidar_ns[:-1])) for k, v in model.camera_ns.items()},
+        "camera_time_offsets_ns": {name: rig.camera_offset_ns(i) for i, name in enumerate(model.camera_ns)},
+        "camera_time_jitter_ns": rig.CAMERA_JITTER_NS,
         "sun_direction_world": model.shader.sun.tolist(),
         "moving_objects": len(model.moving),
         "parked_cars": len(model.layout.parked),
@@ -178,25 +203,22 @@ class SyntheticAdapter:
             raise DriveposeError(f"the synthetic adapter makes one scene, {name!r}, not {scene!r}", "convert synthetic",
                                  "leave the scene out, or choose the preset and seed with --set")
         out = Path(out)
-        if out.exists() and not c.overwrite:
-            raise DriveposeError("output already exists", str(out), "choose another output or set overwrite=true")
-        if c.moving_objects:
-            dynamic = _dynamic_module()
+        if out.exists():
+            raise DriveposeError("output already exists", str(out), "choose another output (the CLI has --overwrite)")
+        dynamic = _dynamic_module() if c.moving_objects else None
+        threads = c.threads or min(4, os.cpu_count() or 1)
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         with progress.task("building street", total=None):
             model = build(c)
-            import open3d  # noqa: F401  (import cost counted here, not in rendering)
-
             V, F, L, O = model.geometry.arrays()
             static = render.MeshScene(V, F, L, O)
             kinds, colours, params = model.table.arrays()
             renderer = render.Renderer(static, model.shader.extend(kinds, colours, params), shadows=c.shadows)
         timings["build"] = time.perf_counter() - t0
         gt = model.ground_truth
-        moving_boxes = model.boxes.select(model.boxes.moving)
 
-        with SceneWriter(out, name=name, reference_sensor=LIDAR_NAME, overwrite=c.overwrite,
+        with SceneWriter(out, name=name, reference_sensor=LIDAR_NAME,
                          source={"adapter": "synthetic", "preset": c.preset, "seed": int(c.seed)}) as w:
             for s in model.sensors:
                 w.add_sensor(s, model.lidar_ns if s.kind == "lidar" else model.camera_ns[s.name])
@@ -207,42 +229,52 @@ class SyntheticAdapter:
             directions = render.lidar_directions(c.lidar_beams, c.lidar_azimuth_steps, c.lidar_min_elevation_deg,
                                                  c.lidar_max_elevation_deg)
             T_lidar = gt.T_world_from_sensor(LIDAR_NAME, model.lidar_ns)
+
+            def sweep(i: int) -> np.ndarray:
+                t_ns = int(model.lidar_ns[i])
+                dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
+                pts = renderer.render_lidar(directions, T_lidar[i], c.lidar_max_range_m, dyn, c.lidar_range_noise_m,
+                                            _rng(c.seed, "lidar_noise", i))
+                if c.remove_dynamic_points and model.moving:
+                    pts = dynamic.filter_scan(pts, T_lidar[i], dynamic.boxes_at(model.boxes, t_ns),
+                                              c.dynamic_mask_margin_m)
+                return pts
+
             with progress.task("rendering LiDAR", total=len(model.lidar_ns)) as task:
-                for i, t_ns in enumerate(model.lidar_ns):
-                    dyn = traffic.scene_at(model.moving, model.lidar_ns, int(t_ns))
-                    pts = renderer.render_lidar(directions, T_lidar[i], c.lidar_max_range_m, dyn,
-                                                c.lidar_range_noise_m, _rng(c.seed, "lidar_noise", i))
-                    if c.remove_dynamic_points and len(moving_boxes):
-                        world_pts = se3.transform_points(T_lidar[i], pts[:, :3].astype(np.float64))
-                        keep = dynamic.points_outside_boxes(world_pts, dynamic.boxes_at(moving_boxes, int(t_ns)),
-                                                            c.dynamic_mask_margin_m)
-                        pts = pts[keep]
+                for i, pts in enumerate(_ordered_map(sweep, range(len(model.lidar_ns)), threads)):
                     w.write_points(LIDAR_NAME, i, pts)
                     task.advance(1)
             timings["lidar"] = time.perf_counter() - t1
 
             t2 = time.perf_counter()
-            cameras = [s for s in model.sensors if s.kind == "camera"]
-            total = sum(len(model.camera_ns[s.name]) for s in cameras)
-            with progress.task("rendering cameras", total=total) as task:
-                for s in cameras:
-                    cam = s.camera
-                    rays = render.camera_rays(cam, c.supersample)
-                    times = model.camera_ns[s.name]
-                    T_cam = gt.T_world_from_sensor(s.name, times)
-                    for i, t_ns in enumerate(times):
-                        dyn = traffic.scene_at(model.moving, model.lidar_ns, int(t_ns))
-                        w.write_image(s.name, i, renderer.render_camera(rays, c.supersample, T_cam[i], dyn))
-                        if model.moving:
-                            mask = dynamic.camera_mask(cam, T_cam[i], dynamic.boxes_at(moving_boxes, int(t_ns)),
-                                                       c.dynamic_mask_margin_m)
-                            w.write_mask(s.name, i, mask)
-                        task.advance(1)
+            cameras = {s.name: (s.camera, render.CameraRays.of(s.camera, c.supersample),
+                                gt.T_world_from_sensor(s.name, model.camera_ns[s.name]))
+                       for s in model.sensors if s.kind == "camera"}
+            jobs = [(name, i) for name in cameras for i in range(len(model.camera_ns[name]))]
+
+            def image(job: tuple[str, int]) -> tuple[np.ndarray, np.ndarray | None]:
+                name, i = job
+                cam, rays, T_cam = cameras[name]
+                t_ns = int(model.camera_ns[name][i])
+                dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
+                rgb = renderer.render_camera(rays, T_cam[i], dyn, c.adaptive_supersampling)
+                mask = None
+                if model.moving:
+                    mask = dynamic.camera_mask(cam, T_cam[i], dynamic.boxes_at(model.boxes, t_ns),
+                                               c.dynamic_mask_margin_m)
+                return rgb, mask
+
+            with progress.task("rendering cameras", total=len(jobs)) as task:
+                for (name, i), (rgb, mask) in zip(jobs, _ordered_map(image, jobs, threads)):
+                    w.write_image(name, i, rgb)
+                    if mask is not None:
+                        w.write_mask(name, i, mask)
+                    task.advance(1)
             timings["cameras"] = time.perf_counter() - t2
 
             if len(model.boxes):
                 w.set_boxes(model.boxes)
-            subs = _subsequences(model.original.trajectory, c.subsequence_length_m)
+            subs = _subsequences(model.original, model.lidar_ns, c.subsequence_length_m)
             if subs is not None:
                 w.set_subsequences(subs)
             triangles = _export_mesh(w.dir / MESH_PATH, model.geometry) if c.export_mesh else None

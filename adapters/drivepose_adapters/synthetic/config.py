@@ -27,7 +27,7 @@ LIDAR_POSITION = (1.0, 0.0, 1.80)
 PRESETS: dict[str, dict[str, Any]] = {
     # A few seconds: tests.
     "tiny": dict(cameras=3, width=96, height=64, frames=16, length_m=10.0, rate_hz=10.0, supersample=3,
-                 lidar_beams=16, lidar_azimuth_steps=512, moving_objects=0, subsequence_length_m=5.0),
+                 lidar_beams=16, lidar_azimuth_steps=512, moving_objects=0, subsequence_length_m=4.5),
     # The demo and benchmark scene: cheap enough for a CPU NeRF, two subsequences.
     "default": dict(cameras=3, width=240, height=160, frames=70, length_m=45.0, rate_hz=10.0, supersample=3,
                     lidar_beams=32, lidar_azimuth_steps=1024, moving_objects=2, subsequence_length_m=22.0),
@@ -41,28 +41,29 @@ PRESETS: dict[str, dict[str, Any]] = {
 class Config:
     """Synthetic street scene. `None` fields take the preset's value (see `PRESETS`)."""
 
-    preset: Literal["tiny", "default", "wide"] = "default"
-    seed: int = 0
+    preset: Literal["tiny", "default", "wide"] = "default"  # tiny: tests; default: demo/benchmark; wide: 6 cameras
+    seed: int = 0  # everything (street, drive, rig, perturbation) follows from it
     # --- sensors
     cameras: int | None = None  # 1..6, taken in the order of CAMERA_LAYOUT
-    width: int | None = None
+    width: int | None = None  # image size in pixels (None: the preset's)
     height: int | None = None
     hfov_deg: float = 70.0  # horizontal field of view of every camera
     distortion: bool = False  # OpenCV k1, k2, p1, p2, k3 model instead of pinhole
     supersample: int | None = None  # s x s rays per pixel, averaged (anti-aliasing)
+    adaptive_supersampling: bool = True  # supersample only pixels at edges and details (about 2x faster)
     shadows: bool = True  # cast shadows from a fixed sun (view-independent)
     lidar_beams: int | None = None  # from lidar_min_elevation_deg to lidar_max_elevation_deg
-    lidar_azimuth_steps: int | None = None
+    lidar_azimuth_steps: int | None = None  # rays per beam and sweep
     lidar_min_elevation_deg: float = -25.0
     lidar_max_elevation_deg: float = 15.0
-    lidar_max_range_m: float = 80.0
+    lidar_max_range_m: float = 80.0  # no return beyond (nor from the sky)
     lidar_range_noise_m: float = 0.0  # Gaussian sigma on each range
     # --- drive
     frames: int | None = None  # LiDAR sweeps = trajectory samples; cameras get frames - 1 images each
     length_m: float | None = None  # distance driven between the first and the last sweep
     rate_hz: float | None = None  # LiDAR (and camera) rate
     moving_objects: int | None = None  # cars driving along the road (dynamic masks, moving boxes)
-    subsequence_length_m: float | None = None
+    subsequence_length_m: float | None = None  # pieces of the drive (the last, partial piece is dropped)
     # --- perturbation of the `original` pose set (the MOISST benchmark's setting by default)
     extrinsic_rotation_deg: float = 2.0  # exact angle of every non-reference sensor's extrinsic error
     extrinsic_translation_m: float = 0.20  # exact norm of every non-reference sensor's extrinsic error
@@ -72,9 +73,9 @@ class Config:
     se2_poses: bool = False  # drop z, roll and pitch of the original trajectory (nuScenes-style ego poses)
     # --- output
     export_mesh: bool = True  # synthetic/mesh.ply, the static scene in world coordinates
-    dynamic_mask_margin_m: float = 0.3
+    dynamic_mask_margin_m: float = 0.3  # boxes grown by this on every side for masks and point removal
     remove_dynamic_points: bool = False  # drop LiDAR points inside moving boxes (default: keep them, as datasets do)
-    overwrite: bool = False  # replace an existing scene at `out`
+    threads: int = 0  # rendering threads; 0 = one per CPU core (at most 4). The output does not depend on it.
 
 
 def _check(cond: bool, field: str, what: str, fix: str) -> None:
@@ -110,6 +111,7 @@ def resolve(config: Config) -> Config:
     _check(c.lidar_min_elevation_deg < c.lidar_max_elevation_deg, "lidar_min_elevation_deg",
            "the minimum elevation is not below the maximum", "swap them")
     _check(c.lidar_max_range_m > 1.0, "lidar_max_range_m", f"{c.lidar_max_range_m} m", "use more than 1 m")
+    _check(c.threads >= 0, "threads", f"{c.threads}", "use 0 (automatic) or more")
     _check(c.moving_objects >= 0, "moving_objects", f"{c.moving_objects}", "use 0 or more")
     _check(c.subsequence_length_m > 0, "subsequence_length_m", f"{c.subsequence_length_m}", "use a positive length")
     for name in ("extrinsic_rotation_deg", "extrinsic_translation_m", "trajectory_drift_m",

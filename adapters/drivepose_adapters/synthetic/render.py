@@ -11,7 +11,7 @@ import numpy as np
 
 from drivepose.geometry.camera import CameraModel
 
-from .shading import Shader
+from .shading import Shader, mm
 
 SHADOW_OFFSET_M = 0.01
 LIDAR_MIN_RANGE_M = 0.5
@@ -28,15 +28,21 @@ class MeshScene:
         self.local = np.asarray(local, np.float64)
         self.face_object = np.asarray(face_object, np.int64)
         self._o3d = o3d
-        self._face_local = None
+        tri = self.local[self.faces]  # (F, 3 vertices, 3) -> corner 0 and the two edge vectors, per face
+        self._face_local = np.concatenate([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]],
+                                          axis=1).astype(np.float32)
         self.scene = o3d.t.geometry.RaycastingScene()
         if len(self.faces):
             self.scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
                                      o3d.core.Tensor(self.faces.astype(np.uint32)))
+            # open3d commits (builds) the scene on the first query: do it here, before threads share the scene
+            self.scene.cast_rays(self._rays(np.zeros(3), np.array([[0.0, 0.0, 1.0]])))
 
     def _rays(self, origins: np.ndarray, directions: np.ndarray):
-        o = np.broadcast_to(origins, directions.shape)
-        return self._o3d.core.Tensor(np.concatenate([o, directions], axis=-1).astype(np.float32))
+        rays = np.empty((len(directions), 6), np.float32)
+        rays[:, :3] = origins
+        rays[:, 3:] = directions
+        return self._o3d.core.Tensor(rays)
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
         if not len(self.faces):
@@ -53,10 +59,6 @@ class MeshScene:
 
     def local_at(self, prim: np.ndarray, uv: np.ndarray) -> np.ndarray:
         """Barycentric interpolation of local coordinates: p = (1 - u - v) p0 + u p1 + v p2 (open3d's order)."""
-        if self._face_local is None:
-            tri = self.local[self.faces]  # (F, 3 vertices, 3)
-            self._face_local = np.concatenate([tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]],
-                                              axis=1).astype(np.float32)
         g = self._face_local[prim]
         return g[:, 0:3] + uv[:, 0:1] * g[:, 3:6] + uv[:, 1:2] * g[:, 6:9]
 
@@ -123,28 +125,46 @@ class Renderer:
             albedo, _ = self.shader.albedo(hits.obj, hits.local, hits.points)
             lit = np.ones(len(hits.obj))
             if self.shadows:
-                facing = hits.normals @ self.shader.sun > 0
+                facing = mm(hits.normals, self.shader._sun32) > 0
                 origins = hits.points[facing] + SHADOW_OFFSET_M * hits.normals[facing]
                 lit[facing] = ~self.static.occluded(origins, np.broadcast_to(self.shader.sun, origins.shape))
             rgb[hits.hit] = self.shader.shade(albedo, hits.normals, lit)
         return rgb
 
-    def render_camera(self, rays_camera: np.ndarray, samples: int, T_world_from_camera: np.ndarray,
-                      dynamic: MeshScene | None = None) -> np.ndarray:
-        """(H, W, 3) uint8 image; `rays_camera` (H, S, W, S, 3) are sub-pixel ray directions in the camera frame."""
-        H, S, Wd = rays_camera.shape[0], rays_camera.shape[1], rays_camera.shape[2]
+    def render_camera(self, rays: "CameraRays", T_world_from_camera: np.ndarray, dynamic: MeshScene | None = None,
+                      adaptive: bool = True) -> np.ndarray:
+        """(H, W, 3) uint8 image, each pixel the mean of its S x S sub-pixel samples (box filter).
+
+        `adaptive` first traces the pixel centres and supersamples only pixels whose 8 neighbours differ from them
+        (another object, or a colour step above `ADAPTIVE_THRESHOLD`): edges, texture details and anything nearby;
+        elsewhere the pixel is smooth and its centre stands for the mean.
+        """
+        H, Wd, S = rays.height, rays.width, rays.samples
         R, origin = T_world_from_camera[:3, :3], T_world_from_camera[:3, 3]
-        dirs = (rays_camera.reshape(-1, 3) @ R.T).astype(np.float32)
-        rgb = self.radiance(self.intersect(origin, dirs, dynamic), dirs)
-        img = rgb.reshape(H, S, Wd, S, 3).mean(axis=(1, 3))
-        return np.round(np.clip(img, 0.0, 1.0) * 255.0).astype(np.uint8)
+        R32 = R.T.astype(np.float32)
+        if not adaptive or S == 1:
+            dirs = mm(rays.sub.reshape(-1, 3), R32)
+            rgb = self.radiance(self.intersect(origin, dirs, dynamic), dirs)
+            img = rgb.reshape(H * Wd, S * S, 3).mean(axis=1)
+        else:
+            dirs = mm(rays.centre, R32)
+            hits = self.intersect(origin, dirs, dynamic)
+            img = self.radiance(hits, dirs)
+            obj = np.full(H * Wd, -1, np.int64)
+            obj[hits.hit] = hits.obj
+            idx = np.flatnonzero(_needs_supersampling(img.reshape(H, Wd, 3), obj.reshape(H, Wd)))
+            if len(idx):
+                dirs = mm(rays.sub[idx].reshape(-1, 3), R32)
+                rgb = self.radiance(self.intersect(origin, dirs, dynamic), dirs)
+                img[idx] = rgb.reshape(len(idx), S * S, 3).mean(axis=1)
+        return np.round(np.clip(img.reshape(H, Wd, 3), 0.0, 1.0) * 255.0).astype(np.uint8)
 
     def render_lidar(self, directions_lidar: np.ndarray, T_world_from_lidar: np.ndarray, max_range_m: float,
                      dynamic: MeshScene | None = None, noise_m: float = 0.0,
                      rng: np.random.Generator | None = None) -> np.ndarray:
         """(N, 4) float32 points (x, y, z, intensity) in the LiDAR frame; unit `directions_lidar` (M, 3)."""
         R, origin = T_world_from_lidar[:3, :3], T_world_from_lidar[:3, 3]
-        dirs = directions_lidar @ R.T
+        dirs = mm(directions_lidar, R.T)
         hits = self.intersect(origin, dirs, dynamic)
         r = hits.t[hits.hit].astype(np.float64)
         _, refl = self.shader.albedo(hits.obj, hits.local, hits.points)
@@ -157,14 +177,45 @@ class Renderer:
         return np.concatenate([xyz, intensity[keep, None]], axis=1).astype(np.float32)
 
 
-def camera_rays(camera: CameraModel, samples: int) -> np.ndarray:
-    """(H, S, W, S, 3) unit-z ray directions of an S x S grid of sub-pixel samples per pixel (camera frame)."""
-    H, Wd, S = camera.height, camera.width, samples
-    offsets = (np.arange(S) + 0.5) / S - 0.5
-    v = np.arange(H)[:, None, None, None] + offsets[None, :, None, None]
-    u = np.arange(Wd)[None, None, :, None] + offsets[None, None, None, :]
-    uv = np.stack(np.broadcast_arrays(u, v), axis=-1).reshape(-1, 2)
-    return camera.unproject(uv).reshape(H, S, Wd, S, 3)
+ADAPTIVE_THRESHOLD = 2.0 / 255.0
+
+
+def _needs_supersampling(rgb: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    """(H, W) bool: pixels whose centre colour differs from one of its 8 neighbours' by more than the threshold
+    (in any channel), or whose neighbours show another object (or sky)."""
+    H, Wd = obj.shape
+    c = np.pad(rgb, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    o = np.pad(obj, 1, mode="edge")
+    flag = np.zeros((H, Wd), bool)
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            if dy == 1 and dx == 1:
+                continue
+            flag |= np.abs(c[dy:dy + H, dx:dx + Wd] - rgb).max(axis=2) > ADAPTIVE_THRESHOLD
+            flag |= o[dy:dy + H, dx:dx + Wd] != obj
+    return flag
+
+
+@dataclass
+class CameraRays:
+    """Ray directions of one camera in its frame (float32, unit z): pixel centres and S x S sub-pixel samples."""
+
+    width: int
+    height: int
+    samples: int
+    centre: np.ndarray  # (H * W, 3), row-major
+    sub: np.ndarray  # (H * W, S * S, 3)
+
+    @classmethod
+    def of(cls, camera: CameraModel, samples: int) -> "CameraRays":
+        H, Wd, S = camera.height, camera.width, samples
+        centre = camera.unproject(camera.pixel_centers()).astype(np.float32)
+        offsets = (np.arange(S) + 0.5) / S - 0.5
+        centres = camera.pixel_centers()  # (H*W, 2) as (u, v)
+        du, dv = np.meshgrid(offsets, offsets)  # sub-sample (i, j): row offset dv[i, j], column offset du[i, j]
+        uv = centres[:, None, :] + np.stack([du.ravel(), dv.ravel()], -1)[None]
+        sub = camera.unproject(uv.reshape(-1, 2)).reshape(H * Wd, S * S, 3).astype(np.float32)
+        return cls(Wd, H, S, centre, sub)
 
 
 def lidar_directions(beams: int, azimuth_steps: int, min_elevation_deg: float, max_elevation_deg: float) -> np.ndarray:

@@ -14,6 +14,7 @@ from .config import CAMERA_LAYOUT, LIDAR_NAME, LIDAR_POSITION, Config
 # OpenCV camera axes (x right, y down, z forward) of a camera looking along the rig's +x.
 R_RIG_FROM_CAMERA_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 CAMERA_PITCH_DOWN_DEG = 3.0
+CAMERA_JITTER_NS = 300_000
 DISTORTION = {"k1": -0.08, "k2": 0.015, "p1": 0.0008, "p2": -0.0006, "k3": 0.0}
 
 
@@ -57,10 +58,14 @@ def camera_timestamps(lidar_ns: np.ndarray, config: Config, rng: np.random.Gener
     sweep has no images, so every camera time lies inside the reference trajectory."""
     out = {}
     for i, name in enumerate(camera_names(config)):
-        offset = int((2.5 + 4.0 * i) * 1e6)
-        jitter = rng.integers(-300_000, 300_001, len(lidar_ns) - 1)
-        out[name] = lidar_ns[:-1] + offset + jitter
+        jitter = rng.integers(-CAMERA_JITTER_NS, CAMERA_JITTER_NS + 1, len(lidar_ns) - 1)
+        out[name] = lidar_ns[:-1] + camera_offset_ns(i) + jitter
     return out
+
+
+def camera_offset_ns(index: int) -> int:
+    """Nominal delay of camera `index` after each sweep: 2.5 ms, 6.5 ms, 10.5 ms, ..."""
+    return int((2.5 + 4.0 * index) * 1e6)
 
 
 @dataclass
@@ -97,7 +102,8 @@ def _smooth_curve(rng: np.random.Generator, tau: np.ndarray, magnitude: float, z
     return curve * (magnitude / np.linalg.norm(curve, axis=1).max())
 
 
-def trajectory_perturbation(timestamps_ns: np.ndarray, config: Config, rng: np.random.Generator) -> TrajectoryPerturbation:
+def trajectory_perturbation(timestamps_ns: np.ndarray, config: Config,
+                            rng: np.random.Generator) -> TrajectoryPerturbation:
     t = timestamps_ns - timestamps_ns[0]
     tau = t / max(t[-1], 1)
     drift = _smooth_curve(rng, tau, config.trajectory_drift_m, z_scale=0.5)

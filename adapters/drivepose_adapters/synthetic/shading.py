@@ -63,9 +63,15 @@ class Noise:
         D = self._scaled.get(scale)
         if D is None:
             D = self._scaled[scale] = np.ascontiguousarray(self.dirs * (2 * np.pi * self.freq / np.float32(scale)))
-        arg = np.asarray(P, np.float32) @ D
+        arg = mm(np.asarray(P, np.float32), D)
         arg += self.phase
-        return np.sin(arg, out=arg) @ self.weights
+        return mm(np.sin(arg, out=arg), self.weights)
+
+
+def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """`a @ b` for tall `a` (N, k) and a small `b` (k, m) or (k,), without BLAS: OpenBLAS threads every large
+    product and its spinning threads then compete with open3d's (measured: 40 % of the CPU time here)."""
+    return np.einsum("ij,jk->ik" if b.ndim == 2 else "ij,j->i", a, b)
 
 
 def _rect(x, y, x0, x1, y0, y1):
@@ -147,7 +153,7 @@ class Shader:
 
     def shade(self, albedo: np.ndarray, normals: np.ndarray, lit: np.ndarray) -> np.ndarray:
         """Lambertian: albedo * (ambient + sun * max(0, n . sun) * lit); normals face the viewer's side."""
-        cos = np.clip(normals @ self._sun32, 0.0, None)
+        cos = np.clip(mm(normals, self._sun32), 0.0, None)
         return albedo * (np.float32(AMBIENT) + np.float32(SUN) * cos * lit)[:, None]
 
     def _curb(self, obj, L, P):
@@ -211,7 +217,8 @@ class Shader:
         up = np.flatnonzero((v > ground) & (v < height - 0.7) & ~cap & (u > 0.4))
         if len(up):
             q, uu, vv, sd = p[up], u[up], v[up] - ground[up], seed[up]
-            fh, ww, wh, sp, sill = q[:, W.F_FLOOR_H], q[:, W.F_WIN_W], q[:, W.F_WIN_H], q[:, W.F_SPACING], q[:, W.F_SILL]
+            fh, ww, wh = q[:, W.F_FLOOR_H], q[:, W.F_WIN_W], q[:, W.F_WIN_H]
+            sp, sill = q[:, W.F_SPACING], q[:, W.F_SILL]
             f = np.floor(vv / fh)
             fy = vv - f * fh
             col = np.floor(uu / sp)
@@ -231,7 +238,8 @@ class Shader:
                 wcol = C(0.15, 0.18, 0.24) + (0.12 * rel)[:, None]
                 wcol[hw < 0.12] = C(0.88, 0.78, 0.48)  # lit
                 curtain = (hw > 0.12) & (hw < 0.4) & (rel > 0.45 + 0.3 * hash01(cw, fw, sw + 2))
-                wcol[curtain] = C(0.72, 0.66, 0.56) * (0.8 + 0.4 * hash01(cw[curtain], fw[curtain], sw[curtain] + 1))[:, None]
+                shade = 0.8 + 0.4 * hash01(cw[curtain], fw[curtain], sw[curtain] + 1)
+                wcol[curtain] = C(0.72, 0.66, 0.56) * shade[:, None]
                 mullion = (style[w] == 1) & (np.abs(fx[w] - ww[w] / 2) < 0.035)
                 wcol[mullion] = q[w][mullion][:, W.F_FRAME]
                 sub[w] = wcol
@@ -299,7 +307,8 @@ class Shader:
         d = ax + az
         # 0: blue square, white border and a white T
         k = kind == 0
-        out[k & ((np.maximum(ax, az) > 0.85) | ((ax < 0.14) & (z < 0.45)) | ((np.abs(z - 0.45) < 0.14) & (ax < 0.6)))] = white
+        tee = ((ax < 0.14) & (z < 0.45)) | ((np.abs(z - 0.45) < 0.14) & (ax < 0.6))
+        out[k & ((np.maximum(ax, az) > 0.85) | tee)] = white
         # 1: red ring, white disc, grey corners
         k = kind == 1
         out[k & (r <= 0.7)] = white

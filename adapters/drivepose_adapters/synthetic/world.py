@@ -7,6 +7,7 @@ coordinates on planar triangles, so `shading.py` computes colours from (kind, ob
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -121,6 +122,7 @@ def cylinder(radius: float, height: float, segments: int = 12, z0: float = 0.0):
     return V, np.concatenate([side, caps]), V.copy()
 
 
+@functools.lru_cache(maxsize=4)
 def icosphere(subdivisions: int = 2):
     import trimesh
 
@@ -184,7 +186,8 @@ class StreetLayout:
     trees: list  # (s, side)
 
 
-def build_street(rng: np.random.Generator, road: Road, table: ObjectTable, length_m: float) -> tuple[Geometry, StreetLayout]:
+def build_street(rng: np.random.Generator, road: Road, table: ObjectTable,
+                 length_m: float) -> tuple[Geometry, StreetLayout]:
     """Build the static street along `road` between road.s_min and road.s_max."""
     geo = Geometry()
     s0, s1 = road.s_min, road.s_max
@@ -197,18 +200,20 @@ def build_street(rng: np.random.Generator, road: Road, table: ObjectTable, lengt
         Lc = np.stack([local_fn(s, y, dz) for y, dz in zip(ys, dzs)], axis=1)
         geo.add(object_id, *grid_quads(P, Lc))
 
-    road_id = table.new(ROAD, (0.33, 0.33, 0.34))
-    ribbon(road_id, [-ROAD_HALF_WIDTH, ROAD_HALF_WIDTH], [0.0, 0.0],
-           lambda s_, y, dz: np.stack([s_, np.full_like(s_, y), np.zeros_like(s_)], -1))
+    def along_and_across(s_, y, dz):  # road and sidewalk texture coordinates: (arc length, lateral offset)
+        return np.stack([s_, np.full_like(s_, y), np.zeros_like(s_)], -1)
+
+    def along_and_up(s_, y, dz):  # kerb: (arc length, height)
+        return np.stack([s_, np.full_like(s_, dz), np.zeros_like(s_)], -1)
+
+    # (winding does not matter: shading and LiDAR use normals turned towards the ray)
+    ribbon(table.new(ROAD, (0.33, 0.33, 0.34)), [-ROAD_HALF_WIDTH, ROAD_HALF_WIDTH], [0.0, 0.0], along_and_across)
     curb_id = table.new(CURB, (0.68, 0.67, 0.65))
     sidewalk_id = table.new(SIDEWALK, (0.62, 0.60, 0.57))
     for side in (-1.0, 1.0):
         y_k = side * ROAD_HALF_WIDTH
-        ribbon(curb_id, [y_k, y_k], [-0.05, CURB_HEIGHT] if side > 0 else [CURB_HEIGHT, -0.05],
-               lambda s_, y, dz: np.stack([s_, np.full_like(s_, dz), np.zeros_like(s_)], -1))
-        ys = [y_k, side * (FACADE_OFFSET + 2.0)]
-        ribbon(sidewalk_id, ys if side > 0 else ys[::-1], [CURB_HEIGHT, CURB_HEIGHT],
-               lambda s_, y, dz: np.stack([s_, np.full_like(s_, y), np.zeros_like(s_)], -1))
+        ribbon(curb_id, [y_k, y_k], [-0.05, CURB_HEIGHT], along_and_up)
+        ribbon(sidewalk_id, [y_k, side * (FACADE_OFFSET + 2.0)], [CURB_HEIGHT, CURB_HEIGHT], along_and_across)
 
     # facades: contiguous buildings with their own setback, height, colour and window grid
     for side in (-1.0, 1.0):
@@ -344,7 +349,8 @@ def _tree(geo: Geometry, table: ObjectTable, rng: np.random.Generator, road: Roa
     dirs = rng.normal(size=(5, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     bumps = 1.0 + 0.12 * np.tanh(3 * (V @ dirs.T - 0.5)).sum(1) / 2
-    V = V * bumps[:, None] * np.array([r, r, r * rng.uniform(1.0, 1.3)])
+    r_z = r * rng.uniform(1.0, 1.3)
+    V = V * bumps[:, None] * np.array([r, r, r_z])
     Lc = V.copy()
-    C = se3.make(np.eye(3), np.array([0.0, 0.0, trunk_h + 0.7 * r]))
+    C = se3.make(np.eye(3), np.array([0.0, 0.0, trunk_h + 0.75 * r_z]))  # lowest leaves ~2 m up
     geo.add(cid, transform(T @ C, V), F, Lc)
