@@ -219,7 +219,7 @@ def test_optimize_then_evaluate(site, scene):
     assert np.allclose(shifted.trajectory.positions[:, 0] - original.trajectory.positions[:, 0], 0.02)
     assert tree_digest(scene / "pose_sets" / "original") == original_digest
 
-    proc = cli(site, "evaluate", str(scene), "--poses", "original,shift_x", "--json")
+    proc = cli(site, "evaluate", str(scene), "--poses", "original,shift_x", "--metrics", "mean_rig_speed", "--json")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
     assert doc["metrics"]["mean_rig_speed"]["higher_is_better"] is False
@@ -230,10 +230,10 @@ def test_optimize_then_evaluate(site, scene):
         assert r["cached"] is False and Path(r["path"]).is_file()
         assert Path(r["path"]).parent == scene / "results" / "mean_rig_speed" / sub
         assert Path(r["path"]).name.startswith(f"{ps}-")
-    proc = cli(site, "evaluate", str(scene), "--poses", "original,shift_x", "--json")
+    proc = cli(site, "evaluate", str(scene), "--poses", "original,shift_x", "--metrics", "mean_rig_speed", "--json")
     assert all(r["cached"] for r in json.loads(proc.stdout)["results"])  # rerun: nothing recomputed
 
-    proc = cli(site, "evaluate", str(scene), "--poses", "original", "--set", "mean_rig_speed.min_frames=10")
+    proc = cli(site, "evaluate", str(scene), "--poses", "original", "--metrics", "mean_rig_speed", "--set", "mean_rig_speed.min_frames=10")
     assert proc.returncode == 0, proc.stderr
     assert "n/a" in proc.stdout and "only 4 poses" in proc.stdout and "↓" in proc.stdout
     proc = cli(site, "evaluate", str(scene), "--poses", "original", "--metrics", "mean_rig_sped")
