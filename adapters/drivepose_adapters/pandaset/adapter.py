@@ -1,0 +1,292 @@
+"""`PandaSetAdapter`: a PandaSet sequence -> drivepose scene, and a pose set -> PandaSet's own poses.json files.
+
+PandaSet has no vehicle frame: every sensor has its own per-frame pose (poses.json, T_world_from_sensor). The rig
+frame is therefore the LiDAR's frame (T_rig_from_lidar = I, the LiDAR is the reference sensor), the rig trajectory is
+`lidar/poses.json` at `lidar/timestamps.json`, and each camera's fixed extrinsic T_lidar_from_camera is the robust
+average over frames of inv(T_world_from_lidar(t_camera)) @ T_world_from_camera, with the LiDAR pose interpolated at
+the camera's own timestamp. How rigid the rig really is (the spread of those per-frame extrinsics) is stored in the
+scene metadata (`pandaset.rig`) and printed.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivepose.atomic import atomic_directory, write_text
+from drivepose.config import config_to_dict
+from drivepose.errors import DriveposeError
+from drivepose.format.v1 import SceneWriter
+from drivepose.geometry import se3
+from drivepose.model import PoseSet, Sensor, Trajectory
+from drivepose.progress import Progress
+
+from ..common import (DynamicObjects, check_output, make_subsequences, open_image, select_cameras,
+                      write_camera_frames, write_lidar_frames)
+from . import reader
+from ._util import format_spread, link_tree, prepare_export_dir, robust_mean_transform, spread
+from .config import Config
+
+POINT_COLUMNS = ("x", "y", "z", "intensity", "time_offset_s", "device")
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+def _check_increasing(ns: np.ndarray, where: str) -> None:
+    if len(ns) > 1 and not (np.diff(ns) > 0).all():
+        i = int(np.argmax(np.diff(ns) <= 0)) + 1
+        raise DriveposeError(f"timestamps are not strictly increasing at index {i}", where,
+                             "re-download this sequence")
+
+
+def _check_count(n: int, what: str, m: int, other: str, where: str) -> None:
+    if n != m:
+        raise DriveposeError(f"{what} has {n} entries but {other} has {m}", where, "re-download this sequence")
+
+
+def _poses_at(ps: PoseSet, sensor: str, ns: np.ndarray) -> np.ndarray:
+    return ps.T_world_from_sensor(sensor, ns) if len(ns) else np.zeros((0, 4, 4))
+
+
+def _camera_folders(seq_dir: Path) -> list[str]:
+    folders = [p.name for p in (seq_dir / "camera").iterdir() if p.is_dir()]
+    known = [c for c in reader.CAMERA_NAMES if c in folders]
+    return known + sorted(set(folders) - set(known))
+
+
+class _Camera:
+    def __init__(self, seq_dir: Path, name: str):
+        folder = seq_dir / "camera" / name
+        self.name = name
+        self.folder = folder
+        self.T_world_from_camera = reader.read_poses(folder / "poses.json")
+        self.timestamps_ns = reader.read_timestamps(folder / "timestamps.json")
+        self.K = reader.read_intrinsics(folder / "intrinsics.json")
+        self.images = reader.frame_files(folder, IMAGE_SUFFIXES, f"camera {name}")
+        _check_count(len(self.T_world_from_camera), "poses.json", len(self.timestamps_ns), "timestamps.json",
+                     str(folder))
+        _check_count(len(self.images), "the image folder", len(self.timestamps_ns), "timestamps.json", str(folder))
+        _check_increasing(self.timestamps_ns, str(folder / "timestamps.json"))
+
+
+class PandaSetAdapter:
+    """PandaSet (pandaset-devkit layout): rig frame = the LiDAR frame, per-frame camera poses averaged into a rig."""
+
+    name = "pandaset"
+    Config = Config
+    requires = {"pandas": "pandaset"}
+
+    def __init__(self, config: Config | None = None):
+        self.config = config if config is not None else Config()
+
+    def scenes(self, source: Path | None) -> list[str]:
+        if source is None:
+            return []
+        source = Path(source)
+        if reader.is_sequence_dir(source):
+            return [source.name]
+        return reader.find_sequences(source)
+
+    # --- convert -------------------------------------------------------------------------------------------
+    def convert(self, source: Path | None, scene: str | None, out: Path, progress: Progress) -> Path:
+        c = self.config
+        where = "pandaset config"
+        seq_dir, seq = reader.resolve_sequence(source, scene)
+        out = check_output(Path(out), c.overwrite)
+        started = time.perf_counter()
+
+        with progress.task(f"reading PandaSet {seq}", total=None):
+            lidar_dir = seq_dir / "lidar"
+            lidar_T = reader.read_poses(lidar_dir / "poses.json")
+            lidar_ns = reader.read_timestamps(lidar_dir / "timestamps.json")
+            scans = reader.frame_files(lidar_dir, (".pkl.gz", ".pkl"), "LiDAR")
+            _check_count(len(lidar_T), "poses.json", len(lidar_ns), "timestamps.json", str(lidar_dir))
+            _check_count(len(scans), "the scan folder", len(lidar_ns), "timestamps.json", str(lidar_dir))
+            _check_increasing(lidar_ns, str(lidar_dir / "timestamps.json"))
+            n = len(lidar_ns)
+            start, end = c.frame_range()
+            end = n if end is None else min(end, n)
+            if start >= end:
+                raise DriveposeError(f"frames {c.frames!r} selects none of the sequence's {n} frames",
+                                     f"{where}: frames", f"use frame numbers in 0..{n - 1}")
+            selected = np.arange(start, end)
+            # The trajectory keeps one LiDAR pose beyond each end of the selection, so that the selected camera
+            # frames (taken around the LiDAR's) lie inside it, except at the ends of the sequence itself.
+            traj_idx = np.arange(max(start - 1, 0), min(end, n - 1) + 1)
+            trajectory = Trajectory(lidar_ns[traj_idx], lidar_T[traj_idx], where=f"{lidar_dir / 'poses.json'}")
+            t_lo, t_hi = trajectory.start_ns, trajectory.end_ns
+
+            available = _camera_folders(seq_dir)
+            names = select_cameras(c.cameras, available, available, where=f"{where}: cameras")
+            cameras, kept, dropped, sensors, extrinsics, rig, per_frame = {}, {}, {}, {}, {}, {}, {}
+            for name in names:
+                cam = cameras[name] = _Camera(seq_dir, name)
+                idx = selected[selected < len(cam.timestamps_ns)]
+                t_all = cam.timestamps_ns[idx]
+                inside = idx[(t_all >= t_lo) & (t_all <= t_hi)]
+                dropped[name] = [int(i) for i in idx if i not in set(inside.tolist())]
+                if len(inside) == 0:
+                    raise DriveposeError(f"no selected frame of camera {name} lies inside the LiDAR's time range",
+                                         str(cam.folder / "timestamps.json"), "select more frames (--frames)")
+                kept[name] = inside
+                first = open_image(cam.images[inside[0]])
+                sensors[name] = Sensor(name, "camera", first.width, first.height, cam.K, "pinhole")
+                t = cam.timestamps_ns[inside]
+                T_wc = cam.T_world_from_camera[inside]
+                T_lc = se3.inverse(trajectory.at(t)) @ T_wc
+                extrinsics[name], inliers = robust_mean_transform(T_lc, c.rig_outlier_sigma)
+                rig[name] = {"frames": int(len(T_lc)), "outliers": int((~inliers).sum()),
+                             **spread(T_lc, extrinsics[name])}
+                per_frame[name] = Trajectory(t, T_wc, where=str(cam.folder / "poses.json"))
+
+            boxes, box_info = None, {"cuboids": 0, "note": "no annotations/cuboids folder"}
+            cuboid_dir = seq_dir / "annotations" / "cuboids"
+            if cuboid_dir.is_dir():
+                cuboid_files = reader.frame_files(cuboid_dir, (".pkl.gz", ".pkl"), "cuboid")
+                frames = [(int(lidar_ns[i]), reader.read_dataframe(cuboid_files[i], reader.CUBOID_COLUMNS))
+                          for i in traj_idx if i < len(cuboid_files)]
+                boxes, box_info = reader.build_boxes(frames)
+
+        original = PoseSet(
+            "original", reader.LIDAR, {reader.LIDAR: np.eye(4), **extrinsics}, trajectory,
+            per_frame if c.camera_poses == "per_frame" else {},
+            metadata={"source": f"PandaSet {seq}: lidar/poses.json (rig = LiDAR frame); camera extrinsics = robust "
+                                "average of the per-frame T_lidar_from_camera"
+                                + ("; per-frame camera poses from camera/*/poses.json"
+                                   if c.camera_poses == "per_frame" else "")})
+        dynamic = DynamicObjects(boxes, c.dynamic_mask_margin_m) if boxes is not None else None
+        source_info = {"adapter": "pandaset", "root": str(seq_dir.parent.resolve()), "sequence": seq,
+                       "sequence_dir": str(seq_dir.resolve()), "config": config_to_dict(c)}
+        lidar_sel_ns = lidar_ns[selected]
+        T_world_from_lidar = original.T_world_from_sensor(reader.LIDAR, lidar_sel_ns)
+        frame_of_scan = {scans[i]: j for j, i in enumerate(selected)}
+
+        def read_scan(path: Path) -> np.ndarray:
+            j = frame_of_scan[path]
+            xyz, extra = reader.read_scan(path, c.lidar_device)
+            local = se3.transform_points(se3.inverse(T_world_from_lidar[j]), xyz)
+            # per-point time relative to the frame's, in float64 (seconds since the epoch do not fit float32)
+            seconds, fraction = divmod(int(lidar_sel_ns[j]), 1_000_000_000)
+            offset = (extra[:, 1] - float(seconds)) - fraction * 1e-9
+            return np.column_stack([local, extra[:, 0], offset, extra[:, 2]])
+
+        with SceneWriter(out, name=f"pandaset-{seq}", reference_sensor=reader.LIDAR, overwrite=c.overwrite,
+                         source=source_info) as w:
+            w.add_pose_set(original)
+            if boxes is not None and len(boxes):
+                w.set_boxes(boxes)
+            lidar_stats = write_lidar_frames(
+                w, Sensor(reader.LIDAR, "lidar", point_columns=POINT_COLUMNS), lidar_sel_ns,
+                [scans[i] for i in selected], read_scan, T_world_from_lidar, c, dynamic, progress)
+            camera_stats = {}
+            for name in names:
+                times = cameras[name].timestamps_ns[kept[name]]
+                camera_stats[name] = write_camera_frames(
+                    w, sensors[name], times, [cameras[name].images[i] for i in kept[name]],
+                    original.T_world_from_sensor(name, times), c, dynamic, progress)
+            overrides = {}
+            if c.subsequence_preset == "auto" and c.subsequence_length_m is None:
+                # the paper uses each PandaSet sequence whole
+                total = float(Trajectory(lidar_sel_ns, T_world_from_lidar).travelled_distance()[-1])
+                overrides = dict(length_m=total + 1.0, max_count=1, min_length_m=0.0)
+            subs, sub_info = make_subsequences(c, "pandaset", original, lidar_sel_ns, progress, **overrides)
+            w.set_subsequences(subs)
+            w.metadata["pandaset"] = {
+                "sequence": seq,
+                "in_paper": seq in reader.PAPER_SEQUENCES,
+                "rig_frame": "lidar: PandaSet has no vehicle frame; the rig frame is the LiDAR's (T_rig_from_lidar "
+                             "= I) and the rig trajectory is lidar/poses.json",
+                "rig": rig,
+                "rig_note": "spread of the per-frame T_lidar_from_camera (LiDAR pose interpolated at each camera "
+                            "timestamp) around the fixed extrinsic: rotation deg, translation cm",
+                "camera_poses": c.camera_poses,
+                "frames": {"lidar": selected.tolist(), **{name: kept[name].tolist() for name in names}},
+                "dropped_camera_frames": {k: v for k, v in dropped.items() if v},
+                "lidar_device": c.lidar_device,
+                "lidar_point_columns": {"intensity": "i (0-255)", "time_offset_s": "t - frame timestamp (s)",
+                                        "device": "d: " + "; ".join(f"{k} = {v}" for k, v in reader.DEVICES.items())},
+                "dynamic": {**box_info, "margin_m": c.dynamic_mask_margin_m, "lidar": lidar_stats,
+                            "cameras": camera_stats},
+                "subsequences": sub_info,
+            }
+        seconds = time.perf_counter() - started
+        progress.log(f"pandaset {seq}: {len(selected)} LiDAR frames, {len(names)} cameras in {seconds:.1f} s; "
+                     "rig rigidity (per-frame T_lidar_from_camera around the fixed rig, median (max)): "
+                     + ", ".join(format_spread(name, rig[name]) for name in names))
+        for name, frames in dropped.items():
+            if frames:
+                progress.log(f"pandaset {seq}: {name} frames {frames} lie outside the LiDAR's time range and were "
+                             "left out")
+        return out
+
+    # --- export --------------------------------------------------------------------------------------------
+    def export(self, scene: Any, pose_set: Any, out: Path, progress: Progress) -> Path:
+        """Write `pose_set` back as PandaSet poses.json files: `out/<seq>/lidar/poses.json` and
+        `out/<seq>/camera/<cam>/poses.json`.
+
+        Every entry whose frame the pose set covers gets T_world_from_sensor at that frame's own timestamp (the LiDAR
+        frames inside the trajectory's time range, the scene's camera frames); the other entries keep the dataset's
+        values. With `export_link_unchanged` every other file of the sequence is symlinked next to them, so `out` is
+        a PandaSet root that `drivepose convert pandaset out --scene <seq>` reads.
+        """
+        from drivepose.format.v1 import Scene, open_scene
+
+        scene = scene if isinstance(scene, Scene) else open_scene(scene)
+        ps = scene.pose_set(pose_set) if isinstance(pose_set, str) else pose_set
+        src = scene.meta.get("source") or {}
+        if src.get("adapter") != "pandaset":
+            raise DriveposeError(f"scene was converted by {src.get('adapter')!r}, not pandaset", str(scene.path),
+                                 "export it with its own dataset's format")
+        seq = str(src.get("sequence", ""))
+        if self.config.export_source:  # the PandaSet root, or the sequence folder itself
+            given = Path(self.config.export_source)
+            seq_dir = given if reader.is_sequence_dir(given) and not reader.is_sequence_dir(given / seq) else given / seq
+        else:
+            seq_dir = Path(src.get("sequence_dir", ""))
+        if not reader.is_sequence_dir(seq_dir):
+            raise DriveposeError("the original PandaSet sequence is not there", str(seq_dir),
+                                 "pass the PandaSet root with --set export_source=/path/to/pandaset")
+        out = Path(out)
+        prepare_export_dir(out)
+        traj = ps.trajectory
+        written = []
+        with progress.task(f"exporting PandaSet {seq}", total=1 + len(scene.cameras())) as task, \
+                atomic_directory(out) as tmp:
+            lidar_dir = seq_dir / "lidar"
+            T = reader.read_poses(lidar_dir / "poses.json")
+            ns = reader.read_timestamps(lidar_dir / "timestamps.json")
+            _check_count(len(T), "poses.json", len(ns), "timestamps.json", str(lidar_dir))
+            inside = (ns >= traj.start_ns) & (ns <= traj.end_ns)
+            if reader.LIDAR in ps.sensor_trajectories:
+                st = ps.sensor_trajectories[reader.LIDAR]
+                inside &= (ns >= st.start_ns) & (ns <= st.end_ns)
+            idx = np.flatnonzero(inside)
+            rel = Path(seq) / "lidar" / "poses.json"
+            write_text(tmp / rel, reader.updated_poses_json(lidar_dir / "poses.json", idx,
+                                                            _poses_at(ps, reader.LIDAR, ns[idx])))
+            written.append(rel)
+            task.advance(1)
+            for cam in scene.cameras():
+                folder = seq_dir / "camera" / cam
+                T = reader.read_poses(folder / "poses.json")
+                ns = reader.read_timestamps(folder / "timestamps.json")
+                _check_count(len(T), "poses.json", len(ns), "timestamps.json", str(folder))
+                scene_ns = scene.frames(cam).timestamps_ns
+                idx = np.searchsorted(ns, scene_ns)
+                ok = (idx < len(ns)) & (ns[np.minimum(idx, len(ns) - 1)] == scene_ns)
+                if not ok.all():
+                    bad = int(scene_ns[~ok][0])
+                    raise DriveposeError(f"camera {cam}: scene frame at {bad} ns is not in the dataset's "
+                                         "timestamps.json", str(folder / "timestamps.json"),
+                                         "export to the PandaSet root the scene was converted from")
+                rel = Path(seq) / "camera" / cam / "poses.json"
+                write_text(tmp / rel, reader.updated_poses_json(folder / "poses.json", idx,
+                                                                _poses_at(ps, cam, scene_ns)))
+                written.append(rel)
+                task.advance(1)
+            if self.config.export_link_unchanged:
+                (tmp / seq).mkdir(parents=True, exist_ok=True)
+                link_tree(seq_dir, tmp / seq, [p.relative_to(seq) for p in written])
+        progress.log(f"pandaset export: pose set {ps.name!r} -> {len(written)} poses.json files under {out / seq}")
+        return out

@@ -1,0 +1,429 @@
+"""The Waymo v2 adapter on a format-faithful parquet fixture built from a known rig and trajectory (fixtures_waymo)."""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pa = pytest.importorskip("pyarrow")
+pq = pytest.importorskip("pyarrow.parquet")
+
+import drivepose  # noqa: E402
+from drivepose import dynamic  # noqa: E402
+from drivepose.errors import DriveposeError  # noqa: E402
+from drivepose.geometry import se3  # noqa: E402
+from drivepose.model import PoseSet, Trajectory  # noqa: E402
+from drivepose.progress import NullProgress  # noqa: E402
+from drivepose.testing import check_adapter, check_registered  # noqa: E402
+from drivepose_adapters.waymo import Config, WaymoAdapter  # noqa: E402
+
+try:
+    import fixtures_waymo as fx
+except ImportError:  # tests/adapters imported as a package
+    from . import fixtures_waymo as fx
+
+CTX = fx.CONTEXT
+
+
+class LogProgress(NullProgress):
+    def __init__(self):
+        self.messages: list[str] = []
+
+    def log(self, message: str) -> None:
+        self.messages.append(message)
+
+
+def convert(root: Path, out: Path, scene: str | None = CTX, progress=None, **options) -> drivepose.Scene:
+    WaymoAdapter(Config(**options)).convert(root, scene, out, progress or NullProgress())
+    return drivepose.open_scene(out)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> fx.WaymoTruth:
+    return fx.make_waymo(tmp_path_factory.mktemp("waymo"))
+
+
+@pytest.fixture(scope="module")
+def converted(dataset, tmp_path_factory):
+    progress = LogProgress()
+    return convert(dataset.root, tmp_path_factory.mktemp("wm_scene") / "scene", progress=progress), progress.messages
+
+
+@pytest.fixture
+def broken(dataset, tmp_path) -> Path:
+    root = tmp_path / "waymo"
+    shutil.copytree(dataset.root, root)
+    return root
+
+
+def table(root: Path, tag: str) -> Path:
+    return root / "training" / tag / f"{CTX}.parquet"
+
+
+# --- registration, layout ---------------------------------------------------------------------------------
+def test_registered_with_a_yaml_round_tripping_config():
+    check_registered("adapter", "waymo", WaymoAdapter)
+    check_adapter(WaymoAdapter)
+
+
+def test_scenes_in_split_folders_or_the_component_folder(dataset, tmp_path):
+    assert WaymoAdapter().scenes(dataset.root) == [CTX]
+    assert WaymoAdapter().scenes(dataset.component_dir) == [CTX]
+    assert convert(dataset.component_dir, tmp_path / "a", scene=None, cameras="FRONT").name == f"waymo-{CTX}"
+    assert convert(dataset.root, tmp_path / "b", split="training", cameras="FRONT").name == f"waymo-{CTX}"
+    with pytest.raises(DriveposeError, match="no split folder 'validation'"):
+        convert(dataset.root, tmp_path / "c", split="validation")
+    with pytest.raises(DriveposeError, match="no context 'nope'"):
+        convert(dataset.root, tmp_path / "c", scene="nope")
+    assert not (tmp_path / "c").exists()
+
+
+# --- poses -----------------------------------------------------------------------------------------------
+def test_trajectory_is_vehicle_pose_at_mid_frame(dataset, converted):
+    scene, _ = converted
+    ps = scene.pose_set("original")
+    assert scene.reference_sensor == ps.reference_sensor == "LIDAR_TOP"
+    np.testing.assert_array_equal(ps.trajectory.timestamps_ns, dataset.pose_ns)
+    np.testing.assert_array_equal(scene.frames("LIDAR_TOP").timestamps_ns, dataset.pose_ns)
+    for t, T in zip(dataset.pose_ns, ps.trajectory.T_world_from_x):
+        np.testing.assert_allclose(T, fx.T_world_from_vehicle(t), atol=1e-9)
+    np.testing.assert_allclose(ps.extrinsics["LIDAR_TOP"], fx.E_TOP, atol=1e-12)
+
+
+def test_camera_poses_intrinsics_and_axes(dataset, converted):
+    scene, messages = converted
+    ps = scene.pose_set("original")
+    for cam in fx.CAMERAS:
+        s = scene.sensors[cam]
+        assert (s.width, s.height, s.camera_model) == (fx.WIDTH, fx.HEIGHT, "opencv")
+        np.testing.assert_allclose(s.K, fx.K_of(cam))
+        assert s.distortion == pytest.approx(fx.DISTORTION)
+        for i, frame in enumerate(scene.frames(cam)):
+            assert frame.timestamp_ns == dataset.camera_ns[cam][i]  # pose_timestamp, exact
+            np.testing.assert_allclose(ps.T_world_from_sensor(cam, frame.timestamp_ns)[0],
+                                       dataset.T_world_from_camera(cam, i), atol=1e-9)
+    # OpenCV axes: the FRONT camera's optical axis (z) is the vehicle's forward (x); image down (y) is vehicle -z
+    R = ps.extrinsics["FRONT"][:3, :3]
+    assert R[:, 2] @ [1, 0, 0] > 0.99 and R[:, 1] @ [0, 0, -1] > 0.99 and R[:, 0] @ [0, -1, 0] > 0.99
+    # SIDE_LEFT's last image is 20 ms after the last vehicle pose: left out and said so
+    assert len(scene.frames("FRONT")) == 3 and len(scene.frames("SIDE_LEFT")) == 2
+    assert scene.metadata["waymo"]["cameras"]["SIDE_LEFT"]["dropped_frames"] == [2]
+    assert any("SIDE_LEFT images of frames [2]" in m for m in messages)
+    assert scene.metadata["waymo"]["cameras"]["FRONT"]["rolling_shutter_direction"] == "LEFT_TO_RIGHT"
+    assert scene.metadata["waymo"]["cameras"]["FRONT"]["readout_s_median"] == pytest.approx(0.022, abs=1e-6)
+
+
+def test_images_are_the_parquet_jpeg_bytes(dataset, converted):
+    scene, _ = converted
+    images = pq.read_table(table(dataset.root, "camera_image"))
+    rows = {(f, c): i for i, (f, c) in enumerate(zip(images.column("key.frame_timestamp_micros").to_pylist(),
+                                                     images.column("key.camera_name").to_pylist()))}
+    frame = scene.frames("SIDE_LEFT")[1]
+    expected = images.column("[CameraImageComponent].image")[rows[(int(dataset.frames_us[1]), 4)]].as_py()
+    assert frame.path.suffix == ".jpg" and frame.path.read_bytes() == expected
+    assert scene.load_image("SIDE_LEFT", 1).shape == (fx.HEIGHT, fx.WIDTH, 3)
+
+
+def test_per_image_poses_and_the_rig_report(dataset, tmp_path):
+    scene = convert(dataset.root, tmp_path / "s", camera_poses="per_image", vehicle_pose_time_offset_ms=40.0)
+    ps = scene.pose_set("original")
+    assert set(ps.sensor_trajectories) == set(fx.CAMERAS)
+    for cam in fx.CAMERAS:
+        for i, frame in enumerate(scene.frames(cam)):
+            np.testing.assert_allclose(ps.T_world_from_sensor(cam, frame.timestamp_ns)[0],
+                                       dataset.T_world_from_camera(cam, i), atol=1e-9)
+    # with the vehicle poses timed 10 ms early the rig model is off by 10 ms of motion, which the report measures
+    report = scene.metadata["waymo"]["image_pose_vs_rig"]["FRONT"]
+    C = fx.camera_extrinsic_waymo("FRONT") @ fx.T_WAYMO_FROM_OPENCV
+    errors = [se3.relative_error(fx.T_world_from_vehicle(t + 10_000_000) @ C, fx.T_world_from_vehicle(t) @ C)
+              for t in scene.frames("FRONT").timestamps_ns]  # (the last image is now after the last pose)
+    assert report["rotation_deg"]["median"] == pytest.approx(float(np.median([e[0] for e in errors])), rel=1e-6)
+    assert report["translation_cm"]["median"] == pytest.approx(float(np.median([e[1] for e in errors])) * 100,
+                                                               rel=1e-6)
+    assert 5 < report["translation_cm"]["median"] < 10
+
+
+# --- LiDAR ------------------------------------------------------------------------------------------------
+def test_top_range_images_give_the_known_world_points(dataset, converted):
+    scene, _ = converted
+    ps = scene.pose_set("original")
+    boxes = dataset.boxes()
+    assert scene.sensors["LIDAR_TOP"].point_columns == ("x", "y", "z", "intensity", "elongation")
+    removed = 0
+    for i, frame in enumerate(scene.frames("LIDAR_TOP")):
+        truth = dataset.top[i]
+        moving = dynamic.points_in_boxes(truth.world, dynamic.boxes_at(boxes, frame.timestamp_ns), 0.5)
+        assert moving.sum() == 1  # the pixel aimed at the moving car
+        removed += int(moving.sum())
+        pts = scene.load_points("LIDAR_TOP", i).astype(np.float64)
+        world = se3.transform_points(ps.T_world_from_sensor("LIDAR_TOP", frame.timestamp_ns)[0], pts[:, :3])
+        np.testing.assert_allclose(world, truth.world[~moving], atol=1e-4)
+        np.testing.assert_allclose(pts[:, 3], truth.intensity[~moving], atol=1e-7)
+        np.testing.assert_allclose(pts[:, 4], truth.elongation[~moving], atol=1e-7)
+    assert scene.metadata["waymo"]["lidars"]["LIDAR_TOP"]["dynamic_points_removed"] == removed == 3
+
+
+def test_range_image_pixels_invert_to_the_fixture_pixels(dataset, converted):
+    """Each output point, taken back into the LiDAR frame at its pixel's pose, sits on that pixel's beam and column
+    at the stored range (the inverse of the conversion)."""
+    scene, _ = converted
+    ps = scene.pose_set("original")
+    incl = fx.top_inclinations()
+    H, W = fx.TOP_SHAPE
+    az_corr = np.arctan2(fx.E_TOP[1, 0], fx.E_TOP[0, 0])
+    for i, frame in enumerate(scene.frames("LIDAR_TOP")):
+        truth = dataset.top[i]
+        pts = scene.load_points("LIDAR_TOP", i).astype(np.float64)
+        world = se3.transform_points(ps.T_world_from_sensor("LIDAR_TOP", frame.timestamp_ns)[0], pts[:, :3])
+        keep = ~dynamic.points_in_boxes(truth.world, dynamic.boxes_at(dataset.boxes(), frame.timestamp_ns), 0.5)
+        for p, (row, col), rng in zip(world, truth.pixels[keep], truth.range_m[keep]):
+            T_pixel = fx.T_world_from_vehicle(fx.top_pixel_time_ns(int(dataset.frames_us[i]), col)) @ fx.E_TOP
+            q = se3.transform_points(se3.inverse(T_pixel), p[None])[0]
+            az = np.arctan2(q[1], q[0])
+            c = ((np.pi - az - az_corr) * W / (2 * np.pi) - 0.5) % W
+            assert round(c) % W == col and abs(c - round(c)) < 1e-3
+            assert int(np.argmin(np.abs(incl - np.arcsin(q[2] / np.linalg.norm(q))))) == row
+            assert np.linalg.norm(q) == pytest.approx(rng, abs=1e-4)
+        # rolling-scan compensation matters here: the frame pose alone would be centimetres off
+        naive = se3.transform_points(ps.T_world_from_sensor("LIDAR_TOP", frame.timestamp_ns)[0],
+                                     truth.range_m[:, None] * fx.pixel_directions(H, W, incl, fx.E_TOP)[
+                                         truth.pixels[:, 0], truth.pixels[:, 1]])
+        assert np.abs(naive - truth.world).max() > 0.05
+
+
+def test_front_lidar_explicit_inclinations_and_second_returns(dataset, tmp_path):
+    scene = convert(dataset.root, tmp_path / "s", lidars="TOP,LIDAR_FRONT", second_return=True,
+                    remove_dynamic_points=False, cameras="FRONT")
+    ps = scene.pose_set("original")
+    assert scene.lidars() == ["LIDAR_TOP", "LIDAR_FRONT"]
+    np.testing.assert_allclose(ps.extrinsics["LIDAR_FRONT"], fx.E_FRONT, atol=1e-12)
+    for i, frame in enumerate(scene.frames("LIDAR_FRONT")):
+        pts = scene.load_points("LIDAR_FRONT", i).astype(np.float64)
+        world = se3.transform_points(ps.T_world_from_sensor("LIDAR_FRONT", frame.timestamp_ns)[0], pts[:, :3])
+        np.testing.assert_allclose(world, dataset.front[i].world, atol=1e-4)
+        top = scene.load_points("LIDAR_TOP", i).astype(np.float64)
+        world = se3.transform_points(ps.T_world_from_sensor("LIDAR_TOP", frame.timestamp_ns)[0], top[:, :3])
+        np.testing.assert_allclose(world, np.concatenate([dataset.top[i].world, dataset.top_return2[i].world]),
+                                   atol=1e-4)
+
+
+# --- boxes and masks -------------------------------------------------------------------------------------
+def test_boxes_in_world_with_speed_based_motion(dataset, converted, tmp_path):
+    scene, _ = converted
+    boxes, truth = scene.boxes(), dataset.boxes()
+    order = np.lexsort((boxes.timestamps_ns, boxes.instance_ids))
+    np.testing.assert_array_equal(boxes.instance_ids[order], truth.instance_ids)
+    np.testing.assert_array_equal(boxes.timestamps_ns[order], truth.timestamps_ns)
+    np.testing.assert_allclose(boxes.T_world_from_box[order], truth.T_world_from_box, atol=1e-9)
+    np.testing.assert_allclose(boxes.size_lwh[order], truth.size_lwh)
+    np.testing.assert_array_equal(boxes.moving[order], truth.moving)  # 6.1 m/s moves, 0.1 m/s does not
+    assert set(boxes.category) == {"vehicle"}
+    slow = convert(dataset.root, tmp_path / "slow", moving_speed_mps=0.05, cameras="FRONT")
+    assert slow.boxes().moving.all()
+
+
+def test_dynamic_masks_match_the_known_moving_car(dataset, converted):
+    scene, _ = converted
+    truth = dataset.boxes()
+    for cam in fx.CAMERAS:
+        camera = scene.sensors[cam].camera
+        for i, frame in enumerate(scene.frames(cam)):
+            expected = dynamic.camera_mask(camera, dataset.T_world_from_camera(cam, i),
+                                           dynamic.boxes_at(truth, frame.timestamp_ns), 0.5)
+            np.testing.assert_array_equal(scene.load_mask(cam, i), expected)
+    assert scene.load_mask("FRONT", 0).any() and not scene.load_mask("SIDE_LEFT", 0).any()
+
+
+def test_frames_downscale_and_subsequences(dataset, tmp_path):
+    scene = convert(dataset.root, tmp_path / "s", frames="1:3", cameras="FRONT", downscale=2,
+                    subsequence_length_m=0.5)
+    np.testing.assert_array_equal(scene.frames("LIDAR_TOP").timestamps_ns, dataset.pose_ns[1:3])
+    np.testing.assert_array_equal(scene.frames("FRONT").timestamps_ns, dataset.camera_ns["FRONT"][1:3])
+    np.testing.assert_array_equal(scene.pose_set("original").trajectory.timestamps_ns, dataset.pose_ns[0:3])
+    s = scene.sensors["FRONT"]
+    assert (s.width, s.height) == (fx.WIDTH // 2, fx.HEIGHT // 2) and s.distortion == pytest.approx(fx.DISTORTION)
+    assert scene.load_image("FRONT", 0).shape == (fx.HEIGHT // 2, fx.WIDTH // 2, 3)
+    (sub,) = scene.subsequences()  # the paper's "first 50 m", here shortened to 0.5 m
+    assert sub.start_ns == dataset.pose_ns[1] and sub.length_m >= 0.5
+
+
+# --- export -----------------------------------------------------------------------------------------------
+def assert_same_pose_set(a: PoseSet, b: PoseSet, atol: float = 1e-9) -> None:
+    np.testing.assert_array_equal(a.trajectory.timestamps_ns, b.trajectory.timestamps_ns)
+    np.testing.assert_allclose(a.trajectory.T_world_from_x, b.trajectory.T_world_from_x, atol=atol)
+    assert set(a.extrinsics) == set(b.extrinsics)
+    for s in a.extrinsics:
+        np.testing.assert_allclose(a.extrinsics[s], b.extrinsics[s], atol=atol)
+
+
+def refined(ps: PoseSet, seed: int = 2, move_reference: bool = False) -> PoseSet:
+    rng = np.random.default_rng(seed)
+    ext = {s: (T if s == ps.reference_sensor and not move_reference else T @ se3.random_perturbation(rng, 0.6, 0.05))
+           for s, T in ps.extrinsics.items()}
+    T = np.stack([X @ se3.random_perturbation(rng, 0.1, 0.08) for X in ps.trajectory.T_world_from_x])
+    return PoseSet("refined" + ("_ref" if move_reference else ""), ps.reference_sensor, ext,
+                   Trajectory(ps.trajectory.timestamps_ns, T))
+
+
+def test_export_round_trips_through_vehicle_pose_and_camera_calibration(dataset, tmp_path):
+    scene = convert(dataset.root, tmp_path / "scene")
+    original = scene.pose_set("original")
+    better = refined(original)
+    scene.write_pose_set(better)
+    for ps in (original, better):
+        out = WaymoAdapter().export(scene, ps.name, tmp_path / f"export-{ps.name}", NullProgress())
+        for tag in ("vehicle_pose", "camera_calibration"):
+            path = out / tag / f"{CTX}.parquet"
+            assert not path.is_symlink()
+            assert pq.read_schema(path).equals(pq.read_schema(table(dataset.root, tag)), check_metadata=True)
+            assert pq.read_schema(path).field({"vehicle_pose": "[VehiclePoseComponent].world_from_vehicle.transform",
+                                               "camera_calibration": "[CameraCalibrationComponent].extrinsic.transform"}
+                                              [tag]).type == pa.list_(pa.float64(), 16)
+        for tag in ("lidar", "camera_image", "lidar_pose", "lidar_box", "lidar_calibration"):
+            assert (out / tag / f"{CTX}.parquet").is_symlink()
+        assert_same_pose_set(convert(out, tmp_path / f"again-{ps.name}").pose_set("original"), ps)
+    # the calibration rows hold Waymo camera axes again
+    cc = pq.read_table(tmp_path / "export-original" / "camera_calibration" / f"{CTX}.parquet")
+    X = np.asarray(cc.column("[CameraCalibrationComponent].extrinsic.transform").to_pylist()[0]).reshape(4, 4)
+    np.testing.assert_allclose(X, fx.camera_extrinsic_waymo("FRONT"), atol=1e-12)
+
+
+def test_export_of_a_moved_reference_lidar_keeps_every_world_pose(dataset, tmp_path):
+    scene = convert(dataset.root, tmp_path / "scene")
+    moved = refined(scene.pose_set("original"), seed=5, move_reference=True)
+    scene.write_pose_set(moved)
+    progress = LogProgress()
+    out = WaymoAdapter().export(scene, moved.name, tmp_path / "export", progress)
+    again = convert(out, tmp_path / "again").pose_set("original")
+    np.testing.assert_allclose(again.extrinsics["LIDAR_TOP"], fx.E_TOP, atol=1e-12)  # lidar_calibration kept
+    # exact at the trajectory's samples; between them interpolation in another gauge differs by micrometres
+    t = moved.trajectory.timestamps_ns
+    for sensor in scene.sensors:
+        np.testing.assert_allclose(again.T_world_from_sensor(sensor, t), moved.T_world_from_sensor(sensor, t),
+                                   atol=1e-9)
+        t_frames = scene.frames(sensor).timestamps_ns
+        np.testing.assert_allclose(again.T_world_from_sensor(sensor, t_frames),
+                                   moved.T_world_from_sensor(sensor, t_frames), atol=1e-5)
+
+
+def test_export_errors(dataset, converted, tmp_path):
+    scene, _ = converted
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("x")
+    with pytest.raises(DriveposeError, match="not empty"):
+        WaymoAdapter().export(scene, "original", tmp_path / "full", NullProgress())
+    with pytest.raises(DriveposeError, match="Waymo source folder does not exist"):
+        WaymoAdapter(Config(export_source=str(tmp_path / "nowhere"))).export(scene, "original", tmp_path / "e",
+                                                                            NullProgress())
+    assert not (tmp_path / "e").exists()
+
+
+# --- bad inputs -------------------------------------------------------------------------------------------
+def _rewrite(path: Path, column: str, row: int, value) -> None:
+    t = pq.read_table(path)
+    i = t.schema.get_field_index(column)
+    values = t.column(column).to_pylist()
+    values[row] = value
+    t = t.set_column(i, t.schema.field(i), pa.array(values, t.schema.field(i).type))
+    pq.write_table(t, path)
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _short_range_image(root: Path) -> None:
+    path = table(root, "lidar")
+    _rewrite(path, "[LiDARComponent].range_image_return1.values", 2,
+             pq.read_table(path).column("[LiDARComponent].range_image_return1.values")[2].as_py()[:100])
+
+
+def _cut_image(root: Path) -> None:
+    path = table(root, "camera_image")
+    data = pq.read_table(path).column("[CameraImageComponent].image")[3].as_py()
+    _rewrite(path, "[CameraImageComponent].image", 3, data[: len(data) // 2])
+
+
+def _drop_column(root: Path) -> None:
+    path = table(root, "vehicle_pose")
+    pq.write_table(pq.read_table(path).drop_columns(["[VehiclePoseComponent].world_from_vehicle.transform"]), path)
+
+
+DAMAGE = {
+    "missing table": (lambda r: shutil.rmtree(r / "training" / "vehicle_pose"), "vehicle_pose", "missing table"),
+    "missing lidar_pose": (lambda r: shutil.rmtree(r / "training" / "lidar_pose"), "lidar_pose",
+                           "missing table 'lidar_pose'"),
+    "truncated parquet": (lambda r: _truncate(table(r, "lidar")), "lidar", "corrupt or truncated parquet"),
+    "truncated range image": (_short_range_image, "lidar", "truncated range image"),
+    "truncated image": (_cut_image, "camera_image", "corrupt or truncated image"),
+    "missing column": (_drop_column, "vehicle_pose", "lacks column"),
+}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGE))
+def test_bad_inputs_name_the_file_and_leave_nothing(broken, tmp_path, damage):
+    action, tag, message = DAMAGE[damage]
+    action(broken)
+    out = tmp_path / "out" / "scene"
+    with pytest.raises(DriveposeError) as e:
+        convert(broken, out)
+    assert message in str(e.value)
+    assert str(table(broken, tag)) in str(e.value)
+    assert not out.exists()
+    assert not (out.parent.exists() and any(out.parent.iterdir()))
+
+
+def test_wrong_roots_and_v1_tfrecords(tmp_path):
+    with pytest.raises(DriveposeError, match="does not exist"):
+        convert(tmp_path / "missing", tmp_path / "out")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DriveposeError, match="not a Waymo v2 folder"):
+        convert(tmp_path / "empty", tmp_path / "out")
+    v1 = tmp_path / "v1"
+    v1.mkdir()
+    (v1 / f"segment-{CTX}_with_camera_labels.tfrecord").write_bytes(b"\0" * 16)
+    for source in (v1, v1 / f"segment-{CTX}_with_camera_labels.tfrecord"):
+        with pytest.raises(DriveposeError, match="v1 TFRecord") as e:
+            convert(source, tmp_path / "out")
+        assert "v2 parquet" in str(e.value)
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_convert_and_one_line_error(dataset, tmp_path):
+    env = {**os.environ, "DRIVEPOSE_PROGRESS": "never"}
+    cmd = [sys.executable, "-m", "drivepose.cli.main", "convert", "waymo"]
+    r = subprocess.run(cmd + [str(dataset.root), "--scene", CTX, "--out", str(tmp_path / "s"), "--cameras", "FRONT",
+                              "--lidars", "TOP,FRONT", "--frames", "0:2", "--json"],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    summary = json.loads(r.stdout)
+    assert summary["sensors"] == {"LIDAR_TOP": 2, "LIDAR_FRONT": 2, "FRONT": 2}
+    (tmp_path / "x.tfrecord").write_bytes(b"")
+    r = subprocess.run(cmd + [str(tmp_path / "x.tfrecord"), "--out", str(tmp_path / "t")], capture_output=True,
+                       text=True, env=env, timeout=120)
+    assert r.returncode == 1 and "v1 TFRecord" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_drivepose_export_dispatches_to_the_adapter(converted, tmp_path):
+    from drivepose.export import export_scene
+
+    scene, _ = converted
+    export_scene(scene, "original", "waymo", tmp_path / "x")
+    assert (tmp_path / "x" / "vehicle_pose" / f"{CTX}.parquet").is_file()
+    assert_same_pose_set(convert(tmp_path / "x", tmp_path / "again").pose_set("original"), scene.pose_set("original"))
+
+
+def test_unknown_lidar_is_a_clear_error(dataset, tmp_path):
+    with pytest.raises(DriveposeError, match="no LiDAR 'REAR'.*choose among TOP, FRONT"):
+        convert(dataset.root, tmp_path / "s", lidars="TOP,REAR")
+    scene = convert(dataset.root, tmp_path / "all", lidars="all", cameras="FRONT")
+    assert scene.lidars() == ["LIDAR_TOP", "LIDAR_FRONT"]
+    cameras_only = convert(dataset.root, tmp_path / "none", lidars="none", cameras="FRONT")
+    assert cameras_only.lidars() == [] and cameras_only.reference_sensor == "FRONT"
