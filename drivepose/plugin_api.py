@@ -34,6 +34,9 @@ class Adapter(Protocol):
         """Write one scene in format v1 to `out` (atomically, via `SceneWriter`) and return its path."""
         ...
 
+    # Optional: `export(self, scene, pose_set: PoseSet, out: Path, progress) -> Path` writes a pose set back into
+    # the dataset's own files; `drivepose export --format <adapter name>` calls it (see docs/adapters.md).
+
 
 @dataclass
 class OptimizerResult:

@@ -1,0 +1,242 @@
+"""`Kitti360Adapter`: one KITTI-360 sequence -> one drivepose scene (format v1).
+
+- Rig frame = the IMU/GPS "pose" frame of `poses.txt`; the trajectory has one sample per converted frame.
+- Sensors: `image_00`, `image_01` (rectified perspective cameras, pinhole K = P_rect[:3, :3], size S_rect) and
+  `velodyne` (the reference sensor; points x, y, z, reflectance in the Velodyne frame).
+  `T_rig_from_image_0k = camToPose[k] @ inv(R_rect_0k)`, `T_rig_from_velodyne = camToPose[0] @ inv(cam0_to_velo)`,
+  so `T_world_from_image_00` reproduces `cam0_to_world.txt`.
+- Frames: the *posed* frames (ids in poses.txt; the unposed ones in between are skipped) inside `--frames`.
+  Every sensor of frame f gets one time, the Velodyne timestamp of f (the dataset poses all sensors of a frame
+  with the same pose); each sensor's own recorded timestamps are kept in `kitti360/frames.npz`.
+- Boxes: `data_3d_bboxes/*/{seq}.xml`; dynamic = `timestamp != -1` (one box per frame, timed with the Velodyne
+  timestamp of that frame), static boxes are valid over their annotation window.
+- Fisheye cameras `image_02` / `image_03` use the MEI model, which drivepose's camera model does not have yet:
+  asking for them is an error; their calibration is kept in the scene metadata.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from drivepose.config import config_to_dict
+from drivepose.errors import DriveposeError
+from drivepose.format.v1 import SceneWriter
+from drivepose.geometry import se3
+from drivepose.model import Boxes, PoseSet, Sensor, Trajectory
+from drivepose.progress import Progress
+
+from ..common import (DynamicObjects, check_files_exist, check_output, make_subsequences, read_scan, select_cameras,
+                      write_camera_frames, write_lidar_frames)
+from . import files
+from .config import Config
+
+LIDAR = "velodyne"
+SIDECAR = "kitti360/frames.npz"
+MEI_REASON = ("the fisheye cameras use the MEI (unified omnidirectional) model, which drivepose's camera model does "
+              "not support yet")
+
+
+def _boxes(records: list[files.BoxRecord], frame_ids: np.ndarray, frame_ns: np.ndarray,
+           velodyne_ns: np.ndarray) -> tuple[Boxes, dict]:
+    """Boxes in the converted frame range: dynamic ones at their frame's Velodyne time, static ones at the first and
+    last converted frame of their annotation window."""
+    lo, hi = int(frame_ids[0]), int(frame_ids[-1])
+    t, ids, T, size, moving, category = [], [], [], [], [], []
+    static = dynamic = 0
+
+    def add(ts, rec, is_moving):
+        t.append(int(ts))
+        ids.append(rec.global_id)
+        T.append(rec.T_world_from_box)
+        size.append(rec.size)
+        moving.append(is_moving)
+        category.append(rec.name)
+
+    for rec in records:
+        if rec.timestamp == -1:
+            start = rec.start_frame if rec.start_frame >= 0 else lo
+            end = rec.end_frame if rec.end_frame >= 0 else hi
+            inside = np.flatnonzero((frame_ids >= start) & (frame_ids <= end))
+            if len(inside) == 0:
+                continue
+            for k in sorted({inside[0], inside[-1]}):
+                add(frame_ns[k], rec, False)
+            static += 1
+        else:
+            f = rec.timestamp
+            if f < lo - 1 or f > hi + 1 or f >= len(velodyne_ns) or velodyne_ns[f] < 0:
+                continue
+            add(velodyne_ns[f], rec, True)
+            dynamic += 1
+    if not t:
+        return Boxes.empty(), {"static": 0, "dynamic": 0}
+    boxes = Boxes(np.asarray(t, np.int64), np.asarray(ids, np.int64), np.stack(T), np.stack(size),
+                  np.asarray(moving, bool), np.asarray(category, dtype=str))
+    return boxes, {"static_objects": static, "dynamic_boxes": dynamic,
+                   "moving_instances": int(len(np.unique(boxes.instance_ids[boxes.moving])))}
+
+
+class Kitti360Adapter:
+    """KITTI-360: the two rectified perspective cameras and the Velodyne, poses from data_poses (IMU/GPS rig)."""
+
+    name = "kitti360"
+    Config = Config
+
+    def __init__(self, config: Config | None = None):
+        self.config = config if config is not None else Config()
+
+    def scenes(self, source: Path | None) -> list[str]:
+        if source is None:
+            raise DriveposeError("no KITTI-360 root given", "convert kitti360", files.ROOT_FIX)
+        return files.list_sequences(Path(source))
+
+    # --- convert -------------------------------------------------------------------------------------------------
+    def convert(self, source: Path | None, scene: str | None, out: Path, progress: Progress) -> Path:
+        c = self.config
+        if source is None:
+            raise DriveposeError("no KITTI-360 root given", "convert kitti360", files.ROOT_FIX)
+        root = Path(source)
+        sequence = files.resolve_sequence(scene, files.list_sequences(root), root)
+        L = files.Layout(root, sequence)
+        out = check_output(Path(out), c.overwrite)
+        cameras = select_cameras(c.cameras, files.CAMERAS, files.PERSPECTIVE,
+                                 {cam: MEI_REASON for cam in files.FISHEYE}, "kitti360 --cameras")
+
+        with progress.task("reading calibration and poses", total=None):
+            cam_to_pose = files.read_cam_to_pose(L.cam_to_pose)
+            for cam in {"image_00", *cameras}:
+                if cam not in cam_to_pose:
+                    raise DriveposeError(f"no {cam}: line", str(L.cam_to_pose), "restore the calibration file")
+            T_velo_from_cam0 = files.read_cam_to_velo(L.cam_to_velo)
+            perspective = files.read_perspective(L.perspective)
+            rect = {cam: files.rectified_camera(perspective, cam, L.perspective) for cam in cameras}
+            R_rect_all = {}  # both perspective cameras' R_rect when present, for exports
+            for cam in files.PERSPECTIVE:
+                try:
+                    R_rect_all[cam] = files.rectified_camera(perspective, cam, L.perspective).R_rect[:3, :3].tolist()
+                except DriveposeError:
+                    pass
+            fisheye = {}
+            for cam in files.FISHEYE:
+                if L.fisheye_yaml(cam).exists():
+                    try:
+                        fisheye[cam] = files.read_fisheye_yaml(L.fisheye_yaml(cam))
+                    except DriveposeError as e:  # not converted: report, don't fail
+                        fisheye[cam] = {"error": e.one_line()}
+                        progress.log(f"warning: {e.one_line()}")
+
+            all_ids, all_T = files.read_pose_file(L.poses, 12)
+            start, end = c.frame_range()
+            keep = (all_ids >= start) & ((all_ids < end) if end is not None else True)
+            if not keep.any():
+                raise DriveposeError(f"no posed frame in --frames {c.frames} (posed frames: {all_ids[0]}.."
+                                     f"{all_ids[-1]}, {len(all_ids)} of them)", str(L.poses),
+                                     "choose a range that contains posed frames")
+            frame_ids, T_world_from_rig = all_ids[keep], all_T[keep]
+            span = np.arange(frame_ids[0], frame_ids[-1] + 1)
+            unposed = int(len(np.setdiff1d(span, frame_ids)))
+            velodyne_ns = files.read_timestamps(L.velodyne_timestamps)
+            frame_ns = files.timestamps_of(velodyne_ns, frame_ids, L.velodyne_timestamps)
+            native = {"velodyne": frame_ns}
+            for cam in cameras:
+                if L.image_timestamps(cam).is_file():
+                    cam_ns = files.read_timestamps(L.image_timestamps(cam))
+                    pad = np.full(max(0, int(frame_ids[-1]) + 1 - len(cam_ns)), -1, np.int64)
+                    native[cam] = np.concatenate([cam_ns, pad])[frame_ids]
+
+        # every file of every frame exists before anything is written
+        fix = "restore the file, or restrict the frames with --frames START:END"
+        check_files_exist([L.velodyne(f) for f in frame_ids], "Velodyne scans of posed frames", fix)
+        for cam in cameras:
+            check_files_exist([L.image(cam, f) for f in frame_ids], f"{cam} images of posed frames", fix)
+
+        T_rig_from_cam0 = cam_to_pose["image_00"]
+        extrinsics = {LIDAR: T_rig_from_cam0 @ se3.inverse(T_velo_from_cam0)}
+        sensors = {}
+        for cam in cameras:
+            extrinsics[cam] = se3.orthonormalize(cam_to_pose[cam] @ se3.inverse(rect[cam].R_rect))
+            sensors[cam] = Sensor(cam, "camera", rect[cam].width, rect[cam].height, rect[cam].K, "pinhole")
+        lidar = Sensor(LIDAR, "lidar", point_columns=("x", "y", "z", "reflectance"))
+        original = PoseSet("original", LIDAR, extrinsics,
+                           Trajectory(frame_ns, T_world_from_rig, f"{L.poses}"),
+                           metadata={"source": f"KITTI-360 {sequence}: data_poses poses.txt (IMU/GPS -> world) "
+                                               "and calibration/", "rig_frame": "KITTI-360 IMU/GPS 'pose' frame"})
+
+        boxes, box_info = Boxes.empty(), {"file": None}
+        box_path = L.bboxes(c.boxes)
+        if box_path is not None:
+            boxes, counts = _boxes(files.read_bboxes(box_path), frame_ids, frame_ns, velodyne_ns)
+            box_info = {"file": str(box_path.relative_to(root)), **counts}
+        else:
+            progress.log(f"kitti360: no 3D boxes for {sequence}: no dynamic masks, no point removal")
+        dynamic = DynamicObjects(boxes, c.dynamic_mask_margin_m)
+
+        cross_check = self._cross_check(L, original, frame_ids, frame_ns) if "image_00" in cameras else None
+        source_info = {"adapter": self.name, "root": str(root.resolve()), "scene": sequence,
+                       "config": config_to_dict(c)}
+        with SceneWriter(out, name=sequence, reference_sensor=LIDAR, overwrite=c.overwrite, source=source_info) as w:
+            w.add_pose_set(original)
+            stats = {}
+            for cam in cameras:
+                stats[cam] = write_camera_frames(
+                    w, sensors[cam], frame_ns, [L.image(cam, f) for f in frame_ids],
+                    original.T_world_from_sensor(cam, frame_ns), c, dynamic, progress, f"{cam} image")
+            stats[LIDAR] = write_lidar_frames(
+                w, lidar, frame_ns, [L.velodyne(f) for f in frame_ids], lambda p: read_scan(p, 4, "Velodyne scan"),
+                original.T_world_from_sensor(LIDAR, frame_ns), c, dynamic, progress)
+            if len(boxes):
+                w.set_boxes(boxes)
+            first = int(np.searchsorted(frame_ids, c.subsequence_first_frame))
+            subs, sub_info = make_subsequences(c, "kitti360", original, frame_ns, progress, first_index=first)
+            if subs:
+                w.set_subsequences(subs)
+            sidecar = w.dir / SIDECAR
+            sidecar.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(sidecar, frame_ids=frame_ids, frame_timestamps_ns=frame_ns,
+                     **{f"{k}.native_timestamps_ns": v for k, v in native.items()})
+            w.metadata["kitti360"] = {
+                "sequence": sequence,
+                "rig_frame": "IMU/GPS 'pose' frame of data_poses/{seq}/poses.txt",
+                "frames": {"first_id": int(frame_ids[0]), "last_id": int(frame_ids[-1]), "count": len(frame_ids),
+                           "unposed_skipped": unposed, "ids_file": SIDECAR,
+                           "clock": "all sensors of frame f at the Velodyne timestamp of f"},
+                "calibration": {
+                    "calib_cam_to_pose": {k: v[:3].tolist() for k, v in cam_to_pose.items()},
+                    "calib_cam_to_velo": T_velo_from_cam0[:3].tolist(),
+                    "R_rect": R_rect_all,
+                    "P_rect": {cam: rect[cam].P.tolist() for cam in cameras},
+                    "fisheye_mei": fisheye,
+                },
+                "boxes": box_info,
+                "subsequences": {**sub_info, "first_frame_id": int(c.subsequence_first_frame)},
+                "cam0_to_world_check": cross_check,
+                "conversion": stats,
+            }
+        progress.log(f"kitti360: {sequence}, {len(frame_ids)} posed frames ({unposed} unposed skipped), "
+                     f"cameras {', '.join(cameras)}, {len(subs)} subsequences")
+        return out
+
+    @staticmethod
+    def _cross_check(L: files.Layout, original: PoseSet, frame_ids: np.ndarray, frame_ns: np.ndarray):
+        """Largest difference between our image_00 poses and the dataset's cam0_to_world.txt (same frames)."""
+        if not L.cam0_to_world.is_file():
+            return None
+        try:
+            ids, T = files.read_pose_file(L.cam0_to_world, 16)
+        except DriveposeError as e:
+            return {"error": e.one_line()}
+        common, ia, ib = np.intersect1d(frame_ids, ids, return_indices=True)
+        if not len(common):
+            return {"frames": 0}
+        ours = original.T_world_from_sensor("image_00", frame_ns[ia])
+        rot, trans = se3.relative_error(ours, T[ib])
+        return {"frames": int(len(common)), "max_rotation_deg": float(rot.max()), "max_translation_m": float(trans.max())}
+
+    # --- export --------------------------------------------------------------------------------------------------
+    def export(self, scene, pose_set: PoseSet, out: Path, progress: Progress) -> Path:
+        """Write `pose_set` as KITTI-360 files under `out`: data_poses/{seq}/poses.txt and cam0_to_world.txt,
+        calibration/calib_cam_to_pose.txt and calib_cam_to_velo.txt (see docs/adapters.md)."""
+        from .export import export_pose_set
+
+        return export_pose_set(scene, pose_set, Path(out), progress)

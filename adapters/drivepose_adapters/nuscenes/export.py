@@ -1,0 +1,101 @@
+"""A pose set -> nuScenes `ego_pose.json` and `calibrated_sensor.json` (the inverse of the adapter's conversion).
+
+Written under `out` as `<version>/ego_pose.json` and `<version>/calibrated_sensor.json`, nothing else: overlay
+them on a copy of the dataroot's `<version>/` (the other tables, samples/ and sweeps/ are unchanged).
+- Each table is the full original table (read from `export_source`, default the dataroot the scene was converted
+  from) with this scene's records replaced; when the original table cannot be read, only this scene's records
+  are written (and the log says so).
+- ego_pose: every ego_pose of the scene's converted span (all channels) gets `T_world_from_rig` at its
+  sample_data's timestamp, or, for the frames of a sensor with per-frame poses in the pose set,
+  `T_world_from_sensor(t) @ inv(T_rig_from_sensor)`: converting again reproduces every frame's sensor pose.
+- calibrated_sensor: the scene's channels get `T_rig_from_sensor`; `camera_intrinsic` and the other fields are
+  kept. A calibrated_sensor record is shared by every scene of its log.
+Quaternions are w, x, y, z (w >= 0); numbers are JSON floats (`repr`), exact for float64.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from drivepose.atomic import write_text
+from drivepose.errors import DriveposeError
+from drivepose.geometry import se3
+from drivepose.model import PoseSet
+
+SIDECAR = "nuscenes/tokens.json"
+
+
+def _pose_fields(T: np.ndarray) -> dict:
+    q = se3.to_quat_wxyz(T)
+    return {"translation": [float(x) for x in T[:3, 3]], "rotation": [float(x) for x in q]}
+
+
+def _read_table(path: Path | None, progress) -> list | None:
+    if path is None or not path.is_file():
+        progress.log(f"nuscenes export: original table {path or '(no dataroot recorded)'} not found: writing only "
+                     "this scene's records")
+        return None
+    try:
+        with open(path, "rb") as f:
+            data = json.load(f)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DriveposeError(f"cannot read the original table ({e})", str(path),
+                             "pass a readable dataroot with --set export_source=DIR") from None
+    if not isinstance(data, list):
+        raise DriveposeError("the original table is not a list of records", str(path))
+    return data
+
+
+def _merge(original: list | None, updates: dict[str, dict]) -> list:
+    if original is None:
+        return list(updates.values())
+    out, seen = [], set()
+    for rec in original:
+        tok = rec.get("token") if isinstance(rec, dict) else None
+        if tok in updates:
+            out.append({**rec, **updates[tok]})
+            seen.add(tok)
+        else:
+            out.append(rec)
+    out.extend(rec for tok, rec in updates.items() if tok not in seen)
+    return out
+
+
+def export_pose_set(scene, pose_set: PoseSet, out: Path, progress, export_source: Path | None = None) -> Path:
+    sidecar = scene.path / SIDECAR
+    if not sidecar.is_file():
+        raise DriveposeError("the nuScenes tokens of the scene are missing", str(sidecar),
+                             "export scenes converted by `drivepose convert nuscenes`")
+    tokens = json.loads(sidecar.read_text())
+    version = tokens["version"]
+    source = scene.meta.get("source", {})
+    dataroot = Path(export_source) if export_source else (Path(source["root"]) if source.get("root") else None)
+    frames = {ch: set(toks) for ch, toks in tokens.get("frames", {}).items()}
+
+    with progress.task("writing nuScenes ego_pose and calibrated_sensor", total=2) as task:
+        ego_updates: dict[str, dict] = {}
+        for rec in tokens["ego_poses"]:
+            t_ns = int(rec["sample_data_timestamp"]) * 1000
+            ch = rec["channel"]
+            if ch in pose_set.sensor_trajectories and rec["sample_data_token"] in frames.get(ch, ()):
+                T = pose_set.T_world_from_sensor(ch, t_ns)[0] @ se3.inverse(pose_set.T_rig_from_sensor(ch))
+            else:
+                T = pose_set.T_world_from_rig(t_ns)[0]
+            ego_updates[rec["token"]] = {"token": rec["token"], **_pose_fields(T), "timestamp": int(rec["timestamp"])}
+        table = _merge(_read_table(dataroot / version / "ego_pose.json" if dataroot else None, progress), ego_updates)
+        write_text(out / version / "ego_pose.json", json.dumps(table, indent=0) + "\n")
+        task.advance(1)
+
+        cs_updates = {}
+        for ch, rec in tokens["calibrated_sensor"].items():
+            update = dict(rec)
+            if ch in pose_set.extrinsics:
+                update.update(_pose_fields(pose_set.T_rig_from_sensor(ch)))
+            cs_updates[rec["token"]] = update
+        table = _merge(_read_table(dataroot / version / "calibrated_sensor.json" if dataroot else None, progress),
+                       cs_updates)
+        write_text(out / version / "calibrated_sensor.json", json.dumps(table, indent=0) + "\n")
+        task.advance(1)
+    return out

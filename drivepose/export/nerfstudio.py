@@ -1,0 +1,61 @@
+"""nerfstudio `transforms.json` (the nerfstudio dataparser's format).
+
+```
+out/transforms.json
+out/images/<camera>/<index>.<ext>        symlinks to the scene's images (copies with copy_images)
+out/masks/<camera>/<index>.png           when the scene has dynamic masks: white = use, black = ignore
+```
+- `transform_matrix` is camera-to-world in OpenGL axes: `T_world_from_camera (OpenCV) @ diag(1, -1, -1, 1)`, in the
+  dataset's world frame minus `origin` when recentred (then `applied_transform` = [I | -origin], the transform from
+  the original to the saved coordinates, as nerfstudio defines it).
+- Intrinsics are per frame (`fl_x, fl_y, cx, cy, w, h`, plus `k1, k2, k3, p1, p2` for OPENCV); nerfstudio puts pixel
+  centres at +0.5, so cx, cy are drivepose's (OpenCV convention) + 0.5. One `camera_model` for the file: PINHOLE,
+  or OPENCV when any camera has distortion.
+- Extra per-frame keys `camera` and `timestamp_ns` are ignored by nerfstudio.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import write_text
+from ..model import PoseSet
+from ._common import OPENCV_TO_OPENGL, CameraFrame, distortion, pinhole, place_file, write_keep_mask
+
+
+def write_transforms(scene, pose_set: PoseSet, frames: list[CameraFrame], out: Path, origin: np.ndarray | None,
+                     copy_images: bool, progress) -> Path:
+    cameras = sorted({f.sensor for f in frames}, key=[f.sensor for f in frames].index)
+    distorted = any(any(v != 0.0 for v in distortion(scene.sensors[c]).values()) for c in cameras)
+    use_masks = any(scene.frames(c)[0].mask_path is not None for c in cameras)
+    shift = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    entries = []
+    with progress.task("nerfstudio: frames", total=len(frames)) as task:
+        for f in frames:
+            sensor = scene.sensors[f.sensor]
+            fx, fy, cx, cy = pinhole(sensor, "nerfstudio export")
+            c2w = f.T_world_from_camera.copy()
+            c2w[:3, 3] -= shift
+            entry = {"file_path": f"images/{f.image_name}", "transform_matrix": (c2w @ OPENCV_TO_OPENGL).tolist(),
+                     "fl_x": fx, "fl_y": fy, "cx": cx + 0.5, "cy": cy + 0.5, "w": int(sensor.width),
+                     "h": int(sensor.height)}
+            if distorted:
+                d = distortion(sensor)
+                entry.update(k1=d["k1"], k2=d["k2"], k3=d["k3"], k4=0.0, p1=d["p1"], p2=d["p2"])
+            place_file(f.image, out / "images" / f.image_name, copy_images)
+            if use_masks:
+                mask_name = f"masks/{f.sensor}/{f.index:06d}.png"
+                write_keep_mask(scene, f, out / mask_name)
+                entry["mask_path"] = mask_name
+            entry.update(camera=f.sensor, timestamp_ns=int(f.timestamp_ns))
+            entries.append(entry)
+            task.advance(1)
+    doc = {"camera_model": "OPENCV" if distorted else "PINHOLE"}
+    if origin is not None:
+        doc["applied_transform"] = np.c_[np.eye(3), -shift].tolist()
+    doc["frames"] = entries
+    path = out / "transforms.json"
+    write_text(path, json.dumps(doc, indent=2) + "\n")
+    return path
