@@ -67,7 +67,7 @@ class RichProgress:
         from rich.console import Console
 
         self.console = Console(stderr=True)
-        self.enabled = enabled and self.console.is_terminal or enabled == "always"
+        self.enabled = enabled
 
     @contextlib.contextmanager
     def task(self, description: str, total: float | None = None) -> Iterator[Task]:
@@ -75,7 +75,6 @@ class RichProgress:
             TimeRemainingColumn
 
         if not self.enabled:
-            self.console.print(f"[dim]{description} ...[/dim]") if self.console.is_terminal else None
             yield _NullTask()
             return
         bar = RichBar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

@@ -26,19 +26,12 @@ def _default(o: Any):
 
 
 def progress(quiet: bool = False):
-    """Rich progress on stderr when it is a terminal (or DRIVEPOSE_PROGRESS=always); silent otherwise."""
+    """Rich progress bars on stderr when it is a terminal; `DRIVEPOSE_PROGRESS=always|never` forces either."""
     import os
 
     from drivepose.progress import NullProgress, RichProgress
 
-    if quiet:
-        return NullProgress()
     mode = os.environ.get("DRIVEPOSE_PROGRESS", "auto")
-    if mode == "never":
+    if quiet or mode == "never":
         return NullProgress()
-    p = RichProgress(enabled=True)
-    if mode == "always":
-        p.enabled = True
-    elif not sys.stderr.isatty():
-        p.enabled = False
-    return p
+    return RichProgress(enabled=mode == "always" or sys.stderr.isatty())
