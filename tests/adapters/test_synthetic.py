@@ -33,9 +33,10 @@ def tiny(tiny_scene_master):
 
 @pytest.fixture(scope="module")
 def moving_scene(tmp_path_factory):
-    """Short tiny drive with two moving cars and a distorted (OpenCV) camera model."""
+    """Short tiny drive with two moving cars (their LiDAR points kept) and a distorted (OpenCV) camera model."""
     out = tmp_path_factory.mktemp("synthetic_moving") / "scene"
-    return drivepose.open_scene(generate(out, frames=6, length_m=4.0, moving_objects=2, distortion=True))
+    return drivepose.open_scene(generate(out, frames=6, length_m=4.0, moving_objects=2, distortion=True,
+                                      remove_dynamic_points=False))
 
 
 def mesh_scene(scene):
@@ -245,9 +246,8 @@ def test_moving_objects_boxes_masks_and_distortion(moving_scene):
     assert n > 20 and err < 8.0
 
 
-def test_remove_dynamic_points(tmp_path):
-    s = drivepose.open_scene(generate(tmp_path / "s", frames=4, length_m=3.0, moving_objects=2, width=32, height=24,
-                                      remove_dynamic_points=True))
+def test_dynamic_points_are_removed_by_default(tmp_path):
+    s = drivepose.open_scene(generate(tmp_path / "s", frames=4, length_m=3.0, moving_objects=2, width=32, height=24))
     rs = mesh_scene(s)
     gt = s.pose_set("ground_truth")
     for i in range(len(s.frames("lidar_top"))):

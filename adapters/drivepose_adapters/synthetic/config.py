@@ -74,7 +74,7 @@ class Config:
     # --- output
     export_mesh: bool = True  # synthetic/mesh.ply, the static scene in world coordinates
     dynamic_mask_margin_m: float = 0.3  # boxes grown by this on every side for masks and point removal
-    remove_dynamic_points: bool = False  # drop LiDAR points inside moving boxes (default: keep them, as datasets do)
+    remove_dynamic_points: bool = True  # drop LiDAR points inside enlarged moving boxes, as every adapter does
     threads: int = 0  # rendering threads; 0 = one per CPU core (at most 4). The output does not depend on it.
 
 

@@ -1,0 +1,43 @@
+"""Where the triangulation/mesh metrics keep their shared caches, how entries are keyed, and cache counters.
+
+The evaluation runner gives each metric its own `workdir` (`SCENE/cache/metrics/<metric>/`). `reprojection`,
+`track-length`, `p2m` and `prec` share one computation, so when `workdir` has that layout the cache lives next to
+the metrics' folders, in `SCENE/cache/metrics/_geometry/`; any other `workdir` (a test's temporary folder, the
+conformance kit) keeps its own cache inside itself.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any, Iterable
+
+SHARED_DIR = "_geometry"
+CACHE_VERSION = 1
+
+# How often each cached step was computed or reused in this process, e.g. STATS["features.computed"].
+# Tests assert cache hits with it; the metrics also report `*_cached` in their details.
+STATS: Counter = Counter()
+
+
+def cache_root(workdir: Path) -> Path:
+    workdir = Path(workdir)
+    if workdir.parent.name == "metrics" and workdir.parent.parent.name == "cache":
+        root = workdir.parent / SHARED_DIR
+    else:
+        root = workdir / SHARED_DIR
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
+def subset(config: Any, fields: Iterable[str]) -> dict[str, Any]:
+    values = dataclasses.asdict(config)
+    return {f: values[f] for f in fields}
+
+
+def digest(*parts: Any, length: int = 16) -> str:
+    """A stable hash of JSON-able parts."""
+    text = json.dumps(parts, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
