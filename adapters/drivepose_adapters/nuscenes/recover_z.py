@@ -1,11 +1,12 @@
 """`--recover-z kiss-icp`: height, roll and pitch of the nuScenes ego poses from KISS-ICP LiDAR odometry.
 
-nuScenes localisation is 2-D: every `ego_pose` has z = 0 and only a yaw. Here KISS-ICP (the `kiss-icp` package)
-registers the scene's LIDAR_TOP sweeps (keyframes and sweeps, in time order; the scans are already motion
-compensated, so KISS-ICP's deskewing is off). Its poses `T_lidar0_from_lidar` give the ego motion relative to the
-first sweep, `T_ego0_from_ego = T_ego_from_lidar @ T_lidar0_from_lidar @ inv(T_ego_from_lidar)`; the first ego pose
-is assumed level. Each rig pose then keeps x, y and yaw of its ego_pose and takes z (added to the first ego pose's
-z), roll and pitch (ZYX Euler angles) from the odometry interpolated at its time.
+nuScenes localisation is 2-D: every `ego_pose` has z = 0 and only a yaw. Here KISS-ICP (the `kiss-icp` package,
+through `drivepose.odometry.kiss_icp_odometry`) registers the scene's LIDAR_TOP sweeps (keyframes and sweeps, in
+time order; the scans are already motion compensated, so KISS-ICP's deskewing is off). Its poses
+`T_lidar0_from_lidar` give the ego motion relative to the first sweep,
+`T_ego0_from_ego = T_ego_from_lidar @ T_lidar0_from_lidar @ inv(T_ego_from_lidar)`; the first ego pose is assumed
+level. Each rig pose then keeps x, y and yaw of its ego_pose and takes z (added to the first ego pose's z), roll and
+pitch (ZYX Euler angles) from the odometry interpolated at its time.
 """
 from __future__ import annotations
 
@@ -16,57 +17,33 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivepose.errors import DriveposeError, MissingDependencyError
+from drivepose import odometry
+from drivepose.errors import DriveposeError, OptimizerDivergedError
 from drivepose.geometry import se3
 from drivepose.geometry.interpolation import interpolate_poses
 
 from ..common import read_scan
 
 
-def _import_kiss_icp():
-    try:
-        import kiss_icp  # noqa: F401  (the package itself first: a missing one fails here)
-        from kiss_icp.config import KISSConfig
-        from kiss_icp.kiss_icp import KissICP
-    except ImportError:
-        raise MissingDependencyError("--recover-z kiss-icp needs the kiss-icp package, which is not installed",
-                                     "nuscenes adapter: recover_z",
-                                     "pip install 'drivepose[kiss-icp]' (or convert without --recover-z)") from None
-    return KISSConfig, KissICP
-
-
 def kiss_icp_version() -> str | None:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("kiss-icp")
-    except PackageNotFoundError:
-        return None
+    return odometry.kiss_icp_version()
 
 
 def lidar_odometry(paths: Sequence[Path], max_range_m: float, min_range_m: float, voxel_size_m: float | None,
-                   progress) -> np.ndarray:
-    """(N, 4, 4) `T_lidar0_from_lidar` of each scan (nuScenes `.pcd.bin`, N x 5 float32) by KISS-ICP."""
-    KISSConfig, KissICP = _import_kiss_icp()
-    cfg = KISSConfig()
-    cfg.data.max_range = float(max_range_m)
-    cfg.data.min_range = float(min_range_m)
-    cfg.data.deskew = False
-    cfg.mapping.voxel_size = float(voxel_size_m) if voxel_size_m else float(max_range_m) / 100.0
-    cfg.registration.max_num_threads = min(2, os.cpu_count() or 1)
-    odometry = KissICP(cfg)
-    poses = []
-    with progress.task("KISS-ICP odometry (LIDAR_TOP)", total=len(paths)) as task:
-        for path in paths:
-            pts = read_scan(Path(path), 5, "LIDAR_TOP scan")[:, :3].astype(np.float64)
-            odometry.register_frame(pts, np.zeros(len(pts)))
-            poses.append(np.array(odometry.last_pose, dtype=np.float64))
-            task.advance(1)
-    T = np.stack(poses)
-    if not np.isfinite(T).all():
-        raise DriveposeError("KISS-ICP odometry diverged (non-finite poses)", "nuscenes --recover-z kiss-icp",
-                             "convert without --recover-z")
-    return se3.orthonormalize(T)
+                   progress, timestamps_ns: np.ndarray | None = None) -> np.ndarray:
+    """(N, 4, 4) `T_lidar0_from_lidar` of each scan (nuScenes `.pcd.bin`, N x 5 float32) by KISS-ICP
+    (`drivepose.odometry.kiss_icp_odometry`, deskewing off: the sweeps are motion compensated)."""
+    odometry.require_kiss_icp("--recover-z kiss-icp", "nuscenes adapter: recover_z",
+                              "or convert without --recover-z")
+    scans = (read_scan(Path(path), 5, "LIDAR_TOP scan")[:, :3] for path in paths)  # read one at a time
+    t = np.arange(len(paths), dtype=np.int64) if timestamps_ns is None else timestamps_ns
+    try:
+        return odometry.kiss_icp_odometry(
+            scans, t, None, max_range_m=max_range_m, min_range_m=min_range_m,
+            voxel_size_m=voxel_size_m or float(max_range_m) / 100.0, max_threads=min(2, os.cpu_count() or 1),
+            progress=progress, description="KISS-ICP odometry (LIDAR_TOP)", where="nuscenes --recover-z kiss-icp")
+    except OptimizerDivergedError as e:
+        raise DriveposeError(e.what, e.where, "convert without --recover-z") from None
 
 
 def recover_z(T_world_from_rig: np.ndarray, rig_ns: np.ndarray, lidar_paths: Sequence[Path], lidar_ns: np.ndarray,
@@ -76,7 +53,7 @@ def recover_z(T_world_from_rig: np.ndarray, rig_ns: np.ndarray, lidar_paths: Seq
         raise DriveposeError(f"--recover-z needs at least 2 LIDAR_TOP scans, the scene has {len(lidar_paths)}",
                              "nuscenes --recover-z kiss-icp")
     T_lidar0 = lidar_odometry(lidar_paths, config.kiss_icp_max_range_m, config.kiss_icp_min_range_m,
-                              config.kiss_icp_voxel_size_m, progress)
+                              config.kiss_icp_voxel_size_m, progress, np.asarray(lidar_ns, dtype=np.int64))
     E = np.asarray(T_ego_from_lidar, dtype=np.float64)
     T_ego0_from_ego = se3.orthonormalize(E @ T_lidar0 @ se3.inverse(E))
     odo = interpolate_poses(lidar_ns, T_ego0_from_ego, rig_ns, outside="clamp", where="KISS-ICP odometry")

@@ -1,10 +1,8 @@
-"""Helpers of the PandaSet adapter not in `drivepose_adapters.common`: exact decimal timestamps, the rig average
-and its spread, export-tree helpers. (`seconds_to_ns`, `prepare_export_dir` and `link_tree` have a twin in
-`drivepose_adapters.waymo._util`: candidates for `common`.)"""
+"""Helpers of the PandaSet adapter not in `drivepose_adapters.common`: the rig average and its spread, and the
+export-tree helper."""
 from __future__ import annotations
 
 import os
-from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -12,20 +10,6 @@ import numpy as np
 
 from drivepose.errors import DriveposeError
 from drivepose.geometry import se3
-
-
-def seconds_to_ns(value: Any, where: str) -> int:
-    """int64 ns of a time in seconds, exact for the decimal text of the value (a `Decimal`, int, str or float:
-    a float is read through its shortest repr, e.g. 1557540000.123456 -> 1557540000123456000 ns)."""
-    try:
-        if isinstance(value, bool):
-            raise TypeError
-        d = value if isinstance(value, Decimal) else Decimal(repr(value) if isinstance(value, float) else str(value))
-        if not d.is_finite():
-            raise ValueError
-        return int((d * 1_000_000_000).to_integral_value())
-    except (TypeError, ValueError, InvalidOperation):
-        raise DriveposeError(f"not a time in seconds: {value!r}", where) from None
 
 
 # --- rig -----------------------------------------------------------------------------------------------------
@@ -72,16 +56,6 @@ def format_spread(name: str, s: dict[str, dict[str, float]]) -> str:
 
 
 # --- export --------------------------------------------------------------------------------------------------
-def prepare_export_dir(out: Path) -> None:
-    """`out` must not exist or be an empty directory (removed here, so that it can be created atomically)."""
-    if out.is_symlink() or (out.exists() and not out.is_dir()):
-        raise DriveposeError("export target exists and is not a directory", str(out), "choose another --out")
-    if out.is_dir():
-        if any(out.iterdir()):
-            raise DriveposeError("export target exists and is not empty", str(out), "choose another --out")
-        out.rmdir()
-
-
 def link_tree(source: Path, target: Path, written: Iterable[Path]) -> int:
     """Fill `target` with symlinks to everything under `source` except the `written` paths (relative, already
     written): folders that hold written files are real folders, everything else is one symlink. Returns the

@@ -26,7 +26,8 @@ from drivepose.progress import Progress
 from ..common import (DynamicObjects, check_output, make_subsequences, open_image, select_cameras,
                       write_camera_frames, write_lidar_frames)
 from . import reader
-from ._util import format_spread, link_tree, prepare_export_dir, robust_mean_transform, spread
+from ..common import prepare_export_dir
+from ._util import format_spread, link_tree, robust_mean_transform, spread
 from .config import Config
 
 POINT_COLUMNS = ("x", "y", "z", "intensity", "time_offset_s", "device")

@@ -21,7 +21,7 @@ from drivepose.errors import DriveposeError
 from drivepose.geometry import se3
 from drivepose.model import Boxes
 
-from ._util import seconds_to_ns
+from ..common import seconds_to_ns
 
 CAMERA_NAMES = ("front_camera", "front_left_camera", "front_right_camera", "left_camera", "right_camera",
                 "back_camera")

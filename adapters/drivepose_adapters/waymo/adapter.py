@@ -34,8 +34,7 @@ from drivepose.model import Boxes, PoseSet, Sensor, Trajectory
 from drivepose.progress import Progress
 
 from ..common import DynamicObjects, check_output, downscale_image, downscaled_sensor, make_subsequences, \
-    select_cameras
-from ._util import prepare_export_dir, seconds_to_ns
+    prepare_export_dir, seconds_to_ns, select_cameras
 from .config import Config
 
 # Columns are the OpenCV camera axes (x right, y down, z forward) written in Waymo camera axes (x fwd, y left, z up).
