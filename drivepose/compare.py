@@ -69,6 +69,14 @@ def _pose_points(T: np.ndarray) -> np.ndarray:
     return np.concatenate([positions, tips.reshape(-1, 3)], axis=0)
 
 
+def align_poses(T_estimate: np.ndarray, T_reference: np.ndarray) -> np.ndarray:
+    """`T_reference_from_estimate` (4, 4): the rigid transform best mapping poses (N, 4, 4) onto corresponding
+    reference poses, by least squares on the positions and the tips of each pose's unit axes (`align_rigid` on
+    4N points), so rotations count as well as positions and a straight drive has a well-defined alignment."""
+    return align_rigid(_pose_points(np.asarray(T_estimate, dtype=np.float64)),
+                       _pose_points(np.asarray(T_reference, dtype=np.float64)))
+
+
 def _overlap(t: np.ndarray, trajectory: Trajectory, tolerance_ns: int) -> np.ndarray:
     return (t >= trajectory.start_ns - tolerance_ns) & (t <= trajectory.end_ns + tolerance_ns)
 
@@ -102,7 +110,7 @@ def trajectory_errors(estimate: Trajectory, reference: Trajectory, rpe_delta_m: 
     # Align poses, not only positions: on a nearly straight drive the rotation about the path is otherwise free
     # and a position-only Kabsch picks it from noise. Each pose contributes its position and the tips of its three
     # axes at 1 m (the same trick evo's SE(3) alignment amounts to for small errors).
-    T_align = align_rigid(_pose_points(T_est), _pose_points(T_ref))
+    T_align = align_poses(T_est, T_ref)
     T_est_aligned = T_align @ T_est
     ate_aligned = np.linalg.norm(T_est_aligned[:, :3, 3] - T_ref[:, :3, 3], axis=1)
     rot_aligned_deg, _ = se3.relative_error(T_est_aligned, T_ref)

@@ -118,9 +118,19 @@ def _describe(v: Any) -> str:
     return f"{v!r} ({type(v).__name__})"
 
 
+def _untyped(v: Any) -> Any:
+    """A value for an `Any` field: parsed YAML, also inside mappings and lists built from dotted overrides."""
+    x = _plain(_value(v))
+    if isinstance(x, dict):
+        return {k: _untyped(item) for k, item in x.items()}
+    if isinstance(x, list):
+        return [_untyped(item) for item in x]
+    return x
+
+
 def _coerce(v: Any, tp: Any, path: str, ctx: "_Context") -> Any:
     if tp is Any or tp is object:
-        return _plain(_value(v))
+        return _untyped(v)
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin is typing.Annotated:

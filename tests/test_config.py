@@ -4,7 +4,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Any, Literal, Optional
 
 import pytest
 import yaml
@@ -198,3 +198,12 @@ def test_config_defined_inside_a_function_with_string_annotations():
         s: "list[float]" = field(default_factory=list)
 
     assert build_config(Local, {}, ["n=4", "s=[1, 2.5]"]) == Local(4, [1.0, 2.5])
+
+
+def test_untyped_mappings_from_dotted_overrides_hold_parsed_values():
+    @dataclass
+    class Free:
+        options: dict[str, Any] = field(default_factory=dict)
+
+    c = build_config(Free, {}, ["options.mapping.max_points=5", "options.name=abc", "options.flags=[1, x]"])
+    assert c.options == {"mapping": {"max_points": 5}, "name": "abc", "flags": [1, "x"]}

@@ -1,0 +1,289 @@
+"""`kiss-icp`: LiDAR odometry (the kiss-icp package) as a trajectory baseline; extrinsics are left as they were.
+
+Registered as the `kiss-icp` entry point of `drivepose.optimizers`; needs `pip install 'drivepose[kiss-icp]'`.
+Importing this module is cheap: kiss-icp is imported when `run` is called (through `drivepose.odometry`).
+
+For each subsequence (the whole scene when there is none), in time order:
+1. KISS-ICP registers the reference LiDAR's scans of the subsequence (kiss-icp's defaults unless `max_range`,
+   `min_range`, `voxel_size` or `kiss_icp` say otherwise; deskewing when `deskew` is on and the scans carry per-point
+   times in the column `time_column`), giving `T_first_from_lidar` at each scan's timestamp. PandaSet scenes carry
+   `time_offset_s` but their points are already motion compensated (fused in world coordinates by the dataset):
+   use `--set deskew=false` there.
+2. Anchoring to the init trajectory (`anchor`), i.e. choosing `T_world_from_first`:
+   - `se3` (default): the rigid transform minimising, over all the subsequence's scans, the squared distances between
+     the odometry poses and the init LiDAR poses `T_world_from_rig_init(t) @ T_rig_from_lidar` — their positions
+     and the tips of their unit axes (`drivepose.compare.align_poses`, the same alignment `drivepose compare` uses
+     for the aligned ATE). The init's placement and heading are kept on average; the odometry's shape (free of the
+     init's jitter and non-rigid drift, but with its own drift) is kept exactly.
+   - `first`: the odometry starts at the init's first LiDAR pose of the subsequence (its drift grows from there).
+   - `smooth`: `se3`, then the remaining disagreement with the init, as a body-frame twist per scan
+     `log(inv(T_odometry) @ T_init)`, is low-passed (Gaussian-weighted local-linear fit over `anchor_window_s`) and
+     applied: the result follows the odometry's short-term motion (no frame jitter) and the init's long-term course
+     (no odometry drift beyond the window; the init's own slow drift is kept).
+3. `T_world_from_rig = T_world_from_lidar @ inv(T_rig_from_lidar)` with the init extrinsic of the LiDAR.
+
+Output: a pose at every init rig timestamp, as `T_world_from_rig_init(t) @ C(t)` with a body-frame correction C:
+- a rig time inside a subsequence's scan span takes the anchored odometry interpolated there (linear + SLERP);
+- a rig time inside several (overlapping subsequences) takes the average of their correction twists, each weighted
+  by its distance to that subsequence's nearest edge, so the trajectory is continuous across overlaps;
+- a rig time outside every subsequence's scan span keeps its init pose. At such an edge the trajectory steps by the
+  odometry's disagreement with the init there (the alignment residual, recorded; centimetres when it works).
+The extrinsics are returned unchanged (LiDAR odometry does not observe the cameras); per-frame sensor poses of the
+init, if any, keep their pose relative to the rig and follow the new trajectory.
+
+Record: scans, wall time, kiss-icp version and settings, and per subsequence the alignment residual (RMS position
+and rotation difference between the odometry after the best rigid alignment and the init LiDAR poses; for `first`
+and `smooth` also the residual of the anchored result). An alignment residual above `max_alignment_rms_m` means the
+odometry failed (degenerate scene, wrong scans) and raises `OptimizerDivergedError`. No checkpoints: a run takes
+seconds (`workdir` is unused).
+"""
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Dict, Literal, Optional, Sequence
+
+import numpy as np
+
+ANCHORS = ("se3", "first", "smooth")
+
+
+@dataclass
+class Config:
+    """KISS-ICP LiDAR odometry of the reference LiDAR, anchored to the init trajectory."""
+
+    lidar: Optional[str] = None  # LiDAR to register (None: the reference sensor, else the scene's only LiDAR)
+    max_range: Optional[float] = None  # m; points farther away are dropped (None: kiss-icp's default, 100 m)
+    min_range: Optional[float] = None  # m; points closer are dropped (None: kiss-icp's default, 0 m)
+    voxel_size: Optional[float] = None  # m; kiss-icp map voxel (None: kiss-icp's default, max_range / 100)
+    deskew: bool = True  # deskew scans that have per-point times (column `time_column`, s relative to the scan)
+    time_column: str = "time_offset_s"  # the point column holding per-point times in seconds from the scan timestamp
+    anchor: Literal["se3", "first", "smooth"] = "se3"  # how the odometry is tied to the init trajectory (see module)
+    anchor_window_s: float = 1.0  # `smooth` anchor: Gaussian sigma (s) of the low-pass of odometry vs init
+    threads: int = 0  # kiss-icp threads (0: all cores; fixed by the first kiss-icp run of a process)
+    max_alignment_rms_m: float = 2.0  # an anchoring residual above this is a failed odometry (raises)
+    kiss_icp: Dict[str, Any] = field(default_factory=dict)  # other kiss-icp KISSConfig fields, by dotted name
+
+    def __post_init__(self):
+        if self.anchor not in ANCHORS:
+            raise ValueError(f"anchor must be one of {', '.join(ANCHORS)}, got {self.anchor!r}")
+        for name in ("max_range", "voxel_size"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be positive (or null for kiss-icp's default), got {value}")
+        if self.min_range is not None and not self.min_range >= 0:
+            raise ValueError(f"min_range must be >= 0, got {self.min_range}")
+        if not self.anchor_window_s > 0:
+            raise ValueError(f"anchor_window_s must be positive, got {self.anchor_window_s}")
+        if not self.max_alignment_rms_m > 0:
+            raise ValueError(f"max_alignment_rms_m must be positive, got {self.max_alignment_rms_m}")
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0, got {self.threads}")
+
+
+class KissIcpOptimizer:
+    name: ClassVar[str] = "kiss-icp"
+    requires: ClassVar[Dict[str, str]] = {"kiss_icp": "kiss-icp"}
+    Config: ClassVar[type] = Config
+
+    def __init__(self, config: Optional[Config] = None):
+        self.config = config or Config()
+
+    def run(self, scene: Any, init: Any, subsequences: Sequence[Any], workdir: Optional[Path], progress: Any):
+        """A new pose set: the init trajectory replaced by anchored KISS-ICP odometry on each subsequence."""
+        return _run(self.config, scene, init, list(subsequences), progress)
+
+
+# --- implementation ------------------------------------------------------------------------------------------
+def _choose_lidar(c: Config, scene: Any, init: Any) -> str:
+    from drivepose.errors import DriveposeError
+
+    lidars = scene.lidars()
+    if c.lidar is not None:
+        if c.lidar not in lidars:
+            raise DriveposeError(f"{c.lidar!r} is not a LiDAR of the scene", "kiss-icp config: lidar",
+                                 f"use one of {lidars}" if lidars else "the scene has no LiDAR")
+        return c.lidar
+    if init.reference_sensor in lidars:
+        return init.reference_sensor
+    if len(lidars) == 1:
+        return lidars[0]
+    raise DriveposeError(f"the reference sensor {init.reference_sensor!r} is not a LiDAR and the scene has "
+                         f"{len(lidars)} LiDARs", str(scene.path),
+                         f"choose one with --set lidar=NAME ({', '.join(lidars)})" if lidars
+                         else "kiss-icp needs a LiDAR")
+
+
+def _anchor_rigid(T_odo: np.ndarray, T_init: np.ndarray, anchor: str) -> np.ndarray:
+    """`T_world_from_first` for odometry `T_first_from_lidar` (N, 4, 4) against init `T_world_from_lidar`."""
+    from drivepose.compare import align_poses
+    from drivepose.geometry import se3
+
+    if anchor == "first":
+        return T_init[0] @ se3.inverse(T_odo[0])
+    return align_poses(T_odo, T_init)
+
+
+def _local_linear(t_s: np.ndarray, values: np.ndarray, sigma_s: float) -> np.ndarray:
+    """Gaussian-weighted local-linear regression of `values` (N, D) at every `t_s` (N,): a low-pass that keeps
+    linear trends, also at the ends (where a plain moving average is biased)."""
+    out = np.empty_like(values)
+    for i, t0 in enumerate(t_s):
+        dt = t_s - t0
+        w = np.exp(-0.5 * (dt / sigma_s) ** 2)
+        X = np.stack([np.ones_like(dt), dt], axis=1)
+        XtW = X.T * w
+        A = XtW @ X
+        if np.linalg.cond(A) > 1e12:  # a single effective sample: its (weighted) mean
+            out[i] = (w[:, None] * values).sum(0) / w.sum()
+        else:
+            out[i] = np.linalg.solve(A, XtW @ values)[0]
+    return out
+
+
+def _residual(T_a: np.ndarray, T_b: np.ndarray) -> Dict[str, float]:
+    from drivepose.geometry import se3
+
+    rot, trans = se3.relative_error(T_a, T_b)
+    return {"translation_rms_m": float(np.sqrt(np.mean(trans ** 2))), "translation_max_m": float(np.max(trans)),
+            "rotation_rms_deg": float(np.sqrt(np.mean(rot ** 2))), "rotation_max_deg": float(np.max(rot))}
+
+
+def _run(c: Config, scene: Any, init: Any, subsequences: list, progress: Any):
+    from drivepose import odometry
+    from drivepose.errors import DriveposeError, OptimizerDivergedError
+    from drivepose.geometry import se3
+    from drivepose.geometry.interpolation import interpolate_poses
+    from drivepose.model import PoseSet, Trajectory
+    from drivepose.plugin_api import OptimizerResult
+    from drivepose.progress import NullProgress
+
+    progress = progress or NullProgress()
+    started = time.perf_counter()
+    odometry.require_kiss_icp("optimizer 'kiss-icp'", "drivepose_optimizers.kiss_icp")
+    lidar = _choose_lidar(c, scene, init)
+    columns = tuple(scene.sensors[lidar].point_columns)
+    time_index = columns.index(c.time_column) if c.deskew and c.time_column in columns else None
+    # the effective kiss-icp settings (validates `kiss_icp` options before any scan is read)
+    kiss_config = odometry.kiss_icp_config(c.max_range, c.min_range, c.voxel_size, time_index is not None,
+                                           c.threads, c.kiss_icp)
+    T_rig_from_lidar = init.T_rig_from_sensor(lidar)
+    lidar_t = scene.frames(lidar).timestamps_ns
+    rig_t = init.trajectory.timestamps_ns
+    T_init_rig = init.trajectory.T_world_from_x
+    # (start, end, id) of each piece; none given: the whole scene
+    pieces = [(int(s.start_ns), int(s.end_ns), str(s.id)) for s in subsequences] or \
+             [(int(min(lidar_t[0], rig_t[0])), int(max(lidar_t[-1], rig_t[-1])), "all")]
+
+    twist_sum = np.zeros((len(rig_t), 6))
+    weight_sum = np.zeros(len(rig_t))
+    per_piece: Dict[str, Any] = {}
+    scans_total = 0
+    for start, end, sub_id in pieces:
+        sel = np.flatnonzero((lidar_t >= start) & (lidar_t <= end) & (lidar_t >= rig_t[0]) & (lidar_t <= rig_t[-1]))
+        if len(sel) < 2:
+            per_piece[sub_id] = {"scans": int(len(sel)), "skipped": "fewer than 2 LiDAR scans inside the init "
+                                                                    "trajectory; init poses kept"}
+            continue
+        t_sel = lidar_t[sel]
+        # One scan in memory at a time, read once: the odometry takes scan k, then its per-point times.
+        pending: list = []
+
+        def scans(sel=sel, pending=pending):
+            for i in sel:
+                points = scene.load_points(lidar, int(i))
+                if time_index is not None:
+                    pending.append(points[:, time_index])
+                yield points
+
+        times = (pending.pop() for _ in sel) if time_index is not None else None
+        T_odo = odometry.kiss_icp_odometry(
+            scans(), t_sel, times, max_range_m=c.max_range, min_range_m=c.min_range, voxel_size_m=c.voxel_size,
+            max_threads=c.threads, options=c.kiss_icp, progress=progress,
+            description=f"KISS-ICP {lidar} [{sub_id}]", where=f"kiss-icp, subsequence {sub_id}")
+        scans_total += len(sel)
+        T_init_lidar = interpolate_poses(rig_t, T_init_rig, t_sel, "clamp", "init trajectory") @ T_rig_from_lidar
+        # The alignment residual (odometry vs init after the best rigid alignment) is recorded for every anchor
+        # and tells a failed odometry from a working one.
+        T_world_from_lidar = _anchor_rigid(T_odo, T_init_lidar, "se3") @ T_odo
+        rigid = _residual(T_world_from_lidar, T_init_lidar)
+        entry: Dict[str, Any] = {"scans": int(len(sel)), "start_ns": int(t_sel[0]), "end_ns": int(t_sel[-1]),
+                                 "alignment": rigid}
+        if rigid["translation_rms_m"] > c.max_alignment_rms_m:
+            raise OptimizerDivergedError(
+                f"KISS-ICP odometry disagrees with the init trajectory by {rigid['translation_rms_m']:.2f} m RMS "
+                f"after the best rigid alignment (limit {c.max_alignment_rms_m} m): the odometry failed",
+                f"kiss-icp, subsequence {sub_id}",
+                "check the LiDAR scans and extrinsic, adjust max_range/voxel_size, or raise max_alignment_rms_m")
+        if c.anchor == "first":
+            T_world_from_lidar = _anchor_rigid(T_odo, T_init_lidar, "first") @ T_odo
+        elif c.anchor == "smooth":
+            t_s = (t_sel - t_sel[0]).astype(np.float64) * 1e-9
+            d = se3.log(se3.inverse(T_world_from_lidar) @ T_init_lidar)
+            T_world_from_lidar = T_world_from_lidar @ se3.exp(_local_linear(t_s, d, c.anchor_window_s))
+        if c.anchor != "se3":
+            entry["anchored"] = _residual(T_world_from_lidar, T_init_lidar)
+        T_world_from_rig = se3.orthonormalize(T_world_from_lidar @ se3.inverse(T_rig_from_lidar))
+        inside = (rig_t >= t_sel[0]) & (rig_t <= t_sel[-1])
+        if inside.any():
+            T_new = interpolate_poses(t_sel, T_world_from_rig, rig_t[inside], "raise", "kiss-icp odometry")
+            twist = se3.log(se3.inverse(T_init_rig[inside]) @ T_new)  # body-frame correction of the init
+            # weight: distance to this piece's nearest edge (+1 ms), so overlapping pieces blend continuously
+            w = np.minimum(rig_t[inside] - t_sel[0], t_sel[-1] - rig_t[inside]).astype(np.float64) * 1e-9 + 1e-3
+            twist_sum[inside] += w[:, None] * twist
+            weight_sum[inside] += w
+        entry["rig_poses"] = int(inside.sum())
+        per_piece[sub_id] = entry
+
+    if scans_total == 0:
+        raise DriveposeError(f"no subsequence has 2 or more {lidar} scans inside the init trajectory",
+                             str(scene.path), "choose other --subsequences or check the LiDAR frames")
+    corrected = weight_sum > 0
+    T_out = T_init_rig.copy()  # rig times outside every subsequence keep their init pose bit-for-bit
+    twist = twist_sum[corrected] / weight_sum[corrected, None]
+    T_out[corrected] = se3.orthonormalize(T_init_rig[corrected] @ se3.exp(twist))
+    if not np.isfinite(T_out).all():
+        raise OptimizerDivergedError("the KISS-ICP trajectory is not finite", "kiss-icp output",
+                                     "check the LiDAR scans")
+
+    seconds = time.perf_counter() - started
+    aligned = [e["alignment"] for e in per_piece.values() if "alignment" in e]
+    weights = [e["scans"] for e in per_piece.values() if "alignment" in e]
+    record = {
+        "lidar": lidar,
+        "anchor": c.anchor,
+        "scans": int(scans_total),
+        "wall_time_s": round(seconds, 3),
+        "kiss_icp_version": odometry.kiss_icp_version(),
+        "kiss_icp": {"max_range_m": float(kiss_config.data.max_range),
+                     "min_range_m": float(kiss_config.data.min_range),
+                     "voxel_size_m": float(kiss_config.mapping.voxel_size),
+                     "deskew": time_index is not None, "options": dict(c.kiss_icp)},
+        "deskew_note": (f"deskewed with per-point times from column {c.time_column!r}" if time_index is not None
+                        else "not deskewed: " + ("deskew is off" if not c.deskew else
+                                                 f"{lidar} scans have no {c.time_column!r} column")),
+        # scan-weighted RMS over subsequences of the alignment residual (rigidly aligned odometry vs init LiDAR poses)
+        "alignment_residual": {
+            "translation_rms_m": float(np.sqrt(np.average([a["translation_rms_m"] ** 2 for a in aligned],
+                                                          weights=weights))),
+            "rotation_rms_deg": float(np.sqrt(np.average([a["rotation_rms_deg"] ** 2 for a in aligned],
+                                                         weights=weights)))},
+        "rig_poses_replaced": int(corrected.sum()),
+        "rig_poses_kept_from_init": int((~corrected).sum()),
+        "subsequences": per_piece,
+    }
+    metadata = {"method": "kiss-icp", "anchor": c.anchor, "lidar": lidar,
+                "kiss_icp_version": record["kiss_icp_version"], "extrinsics": "unchanged from the init pose set"}
+    trajectory = Trajectory(rig_t.copy(), T_out, where="pose set kiss-icp")
+    # Per-frame sensor poses of the init (if any) keep their pose relative to the rig and follow the new trajectory.
+    sensor_trajectories = {}
+    for sensor, tr in init.sensor_trajectories.items():
+        T_rig_from_sensor = se3.inverse(init.T_world_from_rig(tr.timestamps_ns, "clamp")) @ tr.T_world_from_x
+        sensor_trajectories[sensor] = Trajectory(
+            tr.timestamps_ns.copy(), se3.orthonormalize(trajectory.at(tr.timestamps_ns, "clamp") @ T_rig_from_sensor),
+            where=f"pose set kiss-icp: {sensor}")
+    pose_set = PoseSet("kiss-icp", init.reference_sensor, {k: v.copy() for k, v in init.extrinsics.items()},
+                       trajectory, sensor_trajectories, metadata)
+    return OptimizerResult(pose_set, record)
+
+
+__all__ = ["KissIcpOptimizer", "Config", "ANCHORS"]
