@@ -26,6 +26,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "compare": ("drivepose.cli.compare", "compare", "Compare a pose set with a reference: extrinsic error, ATE, RPE."),
     "optimize": ("drivepose.cli.optimize", "optimize", "Refine a scene's poses with an optimizer plugin."),
     "evaluate": ("drivepose.cli.evaluate", "evaluate", "Score pose sets with metric plugins (no ground truth needed)."),
+    "bench": ("drivepose.cli.bench", "bench",
+              "Optimize, score and rank pose sets; select the best per subsequence by majority vote."),
     "export": ("drivepose.cli.export", "export",
                "Write a pose set to the dataset's own files, nerfstudio, COLMAP, TUM or KITTI."),
     "plugins": ("drivepose.cli.plugins", "plugins", "List and inspect adapter, optimizer and metric plugins."),

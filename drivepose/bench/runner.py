@@ -1,0 +1,612 @@
+"""`run_bench`: convert (if asked), optimize what has no result yet, score every (subsequence, pose set, metric),
+then build the leaderboard, the vote, the `selected` pose sets, the ground-truth columns and the plots.
+
+```python
+from drivepose.bench.runner import run_bench
+from drivepose.bench.spec import load_bench_file
+
+doc = run_bench(load_bench_file("bench.yaml"), progress)     # the leaderboard document (also written to out/)
+doc["stats"]["computed"], doc["datasets"][0]["vote"]
+```
+Stages, each with a progress bar and an ETA: `convert` (adapter datasets whose scene folder holds no scene yet),
+`optimize` (an optimizer entry whose pose set is not in the scene yet; `drivepose.optimization.run_optimizer`, which
+resumes from the run folder's checkpoints), `metrics` (one job per (scene, subsequence, pose set, metric),
+`drivepose.evaluation.runner`, results stored under SCENE/results/ keyed by the pose set's content, the metric config
+and the subsequence bounds), then the cheap in-process steps (true errors, tables, vote, selection, plots).
+So an interrupted bench resumes and a rerun computes only what changed.
+
+Jobs are independent items handed to an `Executor` (`SequentialExecutor` by default): `map(fn, jobs)` yields
+`(job, result)` as jobs finish, in any order. `fn` is a module-level function bound to a picklable `JobContext`
+(it re-opens scenes and re-prepares metrics lazily in the process that runs it), so a process-pool or Ray executor
+can ship jobs to workers without changing the runner.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Protocol, Sequence, TypeVar
+
+from ..errors import ConfigError, DriveposeError
+from ..evaluation import runner as evaluation_runner
+from ..progress import NullProgress, Progress
+from .leaderboard import MetricInfo, ScoreTable, family_of, summary_document, table_document
+from .spec import BASELINE, SELECTED, BenchSpec, DatasetEntry, OptimizerEntry, safe_name
+
+FORMAT = "drivepose-bench"
+FORMAT_VERSION = 1
+J = TypeVar("J")
+R = TypeVar("R")
+
+
+# --- jobs and executors --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class OptimizerJob:
+    dataset: str
+    scene_path: str
+    entry: OptimizerEntry
+    subsequences: Any  # the spec given to the optimizer
+
+    @property
+    def label(self) -> str:
+        return f"{self.entry.name} ({self.entry.method}) on {Path(self.scene_path).name}"
+
+
+@dataclass(frozen=True)
+class MetricJob:
+    dataset: str
+    scene_path: str
+    subsequence: str  # id, or 'all' for a scene without subsequences
+    pose_set: str
+    metric: str
+
+    @property
+    def label(self) -> str:
+        return f"{self.metric} on {Path(self.scene_path).name}/{self.subsequence}/{self.pose_set}"
+
+
+class Executor(Protocol):
+    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
+        """Run `fn` on every job; yield (job, result) as each finishes. An exception stops the run (finished
+        results are already stored, so a rerun resumes)."""
+        ...
+
+
+class SequentialExecutor:
+    """Runs jobs one after the other in this process (the default)."""
+
+    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
+        for job in jobs:
+            yield job, fn(job)
+
+
+class JobContext:
+    """What jobs need: metric selection and configs, force flag, progress. Picklable: opened scenes and prepared
+    metrics are caches rebuilt on first use in the process that runs a job."""
+
+    def __init__(self, metrics: Any, metric_config: Path | None, metric_overrides: Sequence[str], force: bool,
+                 progress: Progress | None = None):
+        self.metric_spec = metrics
+        self.metric_config = metric_config
+        self.metric_overrides = list(metric_overrides)
+        self.force = force
+        self.progress = progress or NullProgress()
+        self._scenes: dict[str, Any] = {}
+        self._metrics: dict[str, Any] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.update(_scenes={}, _metrics=None, progress=None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.progress = NullProgress()
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        if self._metrics is None:
+            prepared = evaluation_runner.prepare_metrics(self.metric_spec, self.metric_config, self.metric_overrides)
+            self._metrics = {pm.name: pm for pm in prepared}
+        return self._metrics
+
+    def scene(self, path: str | Path) -> Any:
+        from .. import open_scene
+
+        key = str(Path(path).resolve())
+        if key not in self._scenes:
+            self._scenes[key] = open_scene(key)
+        return self._scenes[key]
+
+    def forget_scenes(self) -> None:
+        self._scenes.clear()
+
+
+class _JobProgress:
+    """The context's progress for one job: the evaluation runner's "[1/1] metric on ..." line names the scene."""
+
+    def __init__(self, progress: Progress, job: "MetricJob"):
+        self._progress = progress
+        self._job = job
+
+    def task(self, description: str, total: float | None = None):
+        return self._progress.task(description, total)
+
+    def log(self, message: str) -> None:
+        if message.startswith("[1/1] "):
+            message = f"computing {self._job.label}"
+        self._progress.log(message)
+
+
+def run_metric_job(job: MetricJob, context: JobContext) -> Any:
+    """One metric on one (scene, subsequence, pose set): an `EvaluationResult` (stored or reused)."""
+    scene = context.scene(job.scene_path)
+    pm = context.metrics[job.metric]
+    subs = [job.subsequence] if job.subsequence != evaluation_runner.WHOLE_SCENE else "all"
+    evaluation = evaluation_runner.run_evaluation(scene, [job.pose_set], [pm], subs,
+                                                  _JobProgress(context.progress, job), force=context.force)
+    return evaluation.results[0]
+
+
+def run_optimizer_job(job: OptimizerJob, context: JobContext) -> dict[str, Any]:
+    from ..optimization import run_optimizer
+
+    e = job.entry
+    context.progress.log(f"optimizing: {job.label}")
+    return run_optimizer(job.scene_path, e.method, e.init, job.subsequences, e.config_file, e.overrides, e.name,
+                         progress=context.progress, warn=context.progress.log)
+
+
+# --- stages --------------------------------------------------------------------------------------------------
+def _eta(remaining: dict[str, int], seconds: dict[str, list[float]]) -> float | None:
+    """Remaining jobs x mean computed time of their metric (all computed jobs when a metric has none yet)."""
+    every = [s for v in seconds.values() for s in v]
+    if not every:
+        return None
+    overall = sum(every) / len(every)
+    return sum(n * (sum(seconds[m]) / len(seconds[m]) if seconds.get(m) else overall) for m, n in remaining.items())
+
+
+def _convert(datasets: Sequence[DatasetEntry], progress: Progress) -> dict[str, list[Path]]:
+    from ..plugins import create_plugin
+
+    out: dict[str, list[Path]] = {}
+    todo = []
+    for d in datasets:
+        if d.adapter is None:
+            out[d.name] = [Path(p) for p in d.scenes]
+            continue
+        adapter = create_plugin("adapter", d.adapter, overrides=d.adapter_overrides)
+        names = list(d.scene_names) or adapter.scenes(d.source)
+        out[d.name] = []
+        for name in names:
+            path = Path(d.root) / safe_name(name)
+            out[d.name].append(path)
+            if not (path / "scene.json").is_file():
+                todo.append((adapter, d, name, path))
+    if todo:
+        with progress.task("convert", total=len(todo)) as task:
+            for adapter, d, name, path in todo:
+                progress.log(f"converting {d.adapter} scene {name} into {path}")
+                adapter.convert(d.source, name, path, progress)
+                task.advance(1)
+    return out
+
+
+@dataclass
+class _ScenePlan:
+    dataset: str
+    path: Path
+    scene: Any
+    label: str
+    to_run: list[OptimizerEntry] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
+    has_reference: bool = False
+    subsequences: list[Any] = field(default_factory=list)  # Subsequence objects, or [None] for the whole scene
+
+    @property
+    def sub_ids(self) -> list[str]:
+        return [s.id if s is not None else evaluation_runner.WHOLE_SCENE for s in self.subsequences]
+
+
+def _columns(spec: BenchSpec, scenes: Sequence[Any]) -> tuple[list[str], list[OptimizerEntry], bool]:
+    """Pose set columns (baseline first), optimizer entries (explicit + implicit by plugin name), reference shown?"""
+    from ..plugins import plugin_names
+
+    include_reference = spec.include_reference
+    names: list[str] = []
+    for n in spec.poses:
+        if n == "all":  # the pose sets every scene has
+            pool = sorted(set.intersection(*(set(s.pose_sets()) for s in scenes)))
+            names += [p for p in pool if p not in (SELECTED, spec.reference)]
+        elif n == spec.reference:
+            include_reference = True
+        else:
+            names.append(n)
+    if SELECTED in names:
+        raise ConfigError(f"pose set {SELECTED!r} is written by the bench and cannot be one of its pose sets",
+                          "--poses", "score it with `drivepose evaluate --poses selected`")
+    entries = {e.name: e for e in spec.optimizers}
+    for e in spec.optimizers:
+        if e.name not in names:
+            names.append(e.name)
+    names = list(dict.fromkeys([BASELINE] + names))
+    optimizer_plugins: list[str] | None = None
+    for n in names:
+        if n in entries:
+            continue
+        missing = [s for s in scenes if n not in s.pose_sets()]
+        if not missing:
+            continue
+        if optimizer_plugins is None:
+            optimizer_plugins = plugin_names("optimizer")
+        if n in optimizer_plugins:
+            entries[n] = OptimizerEntry(n, n)
+            continue
+        import difflib
+
+        available = sorted(set(missing[0].pose_sets()) | set(optimizer_plugins))
+        close = difflib.get_close_matches(n, available, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise DriveposeError(f"scene has no pose set {n!r} and no optimizer is called so", str(missing[0].path),
+                             f"{hint}pose sets: {', '.join(missing[0].pose_sets())}; optimizers: "
+                             f"{', '.join(optimizer_plugins)}")
+    return names, [entries[n] for n in names if n in entries], include_reference
+
+
+def _scene_label(scene: Any, used: set[str]) -> str:
+    label = scene.name
+    i = 2
+    while label in used:
+        label = f"{scene.name}#{i}"
+        i += 1
+    used.add(label)
+    return label
+
+
+def _check_existing(entry: OptimizerEntry, scene: Any, log: Callable[[str], None]) -> None:
+    """Warn when the pose set of an optimizer entry exists but was made with another method or config."""
+    from ..config import config_hash
+    from ..optimization import optimizer_config
+
+    meta = scene.pose_set(entry.name).metadata or {}
+    if meta.get("method") and meta.get("method") != entry.method:
+        log(f"warning: pose set {entry.name!r} of {scene.path} was made by {meta.get('method')!r}, not "
+            f"{entry.method!r}; it is scored as it is (delete it to rerun)")
+        return
+    try:
+        _, config = optimizer_config(entry.method, entry.config_file, entry.overrides)
+    except DriveposeError:
+        return
+    if meta.get("config_hash") and meta.get("config_hash") != config_hash(config):
+        log(f"warning: pose set {entry.name!r} of {scene.path} was made with another {entry.method} config; it is "
+            f"scored as it is (delete SCENE/pose_sets/{entry.name} and SCENE/runs/{entry.name} to rerun)")
+
+
+# --- the bench -----------------------------------------------------------------------------------------------
+def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Executor | None = None) -> dict[str, Any]:
+    """Run the benchmark `spec`; write leaderboard/vote/selection files and plots into `spec.out`; return the
+    leaderboard document (the JSON written to `out/leaderboard.json`)."""
+    from .. import __version__
+    from ..config import git_commit
+
+    progress = progress or NullProgress()
+    executor = executor or SequentialExecutor()
+    started = time.perf_counter()
+    context = JobContext(spec.metrics, spec.metric_config, spec.metric_overrides, spec.force, progress)
+    prepared = list(context.metrics.values())  # unknown metric names fail here, before any work
+    if not prepared:
+        raise ConfigError("no metric to run", "metrics", "name metrics or use all")
+
+    # 1. scenes (convert adapter datasets), columns and what to optimize
+    paths = _convert(spec.datasets, progress)
+    plans: list[_ScenePlan] = []
+    labels: set[str] = set()
+    for d in spec.datasets:
+        for p in paths[d.name]:
+            scene = context.scene(p)
+            plans.append(_ScenePlan(d.name, Path(scene.path).resolve(), scene, _scene_label(scene, labels)))
+    if not plans:
+        raise ConfigError("the benchmark has no scenes", "datasets", "add scene folders")
+    columns, entries, include_reference = _columns(spec, [p.scene for p in plans])
+    warnings: list[str] = []
+
+    def warn(message: str) -> None:
+        warnings.append(message)
+        progress.log(message)
+
+    for plan in plans:
+        plan.subsequences = list(evaluation_runner.select_subsequences(plan.scene, spec.subsequences)) or [None]
+        for e in entries:
+            if e.name in plan.scene.pose_sets():
+                plan.reused.append(e.name)
+                _check_existing(e, plan.scene, warn)
+            else:
+                plan.to_run.append(e)
+    # 2. optimizers without a result yet
+    jobs = [OptimizerJob(p.dataset, str(p.path), e, e.subsequences if e.subsequences is not None else
+                         spec.subsequences) for p in plans for e in p.to_run]
+    optimizer_runs = []
+    if jobs:
+        with progress.task("optimize", total=len(jobs)) as task:
+            for job, summary in executor.map(functools.partial(run_optimizer_job, context=context), jobs):
+                optimizer_runs.append({"scene": job.scene_path, "pose_set": job.entry.name,
+                                       "method": job.entry.method, "wall_time_s": summary["wall_time_s"]})
+                task.advance(1)
+        context.forget_scenes()
+        for plan in plans:
+            plan.scene = context.scene(plan.path)
+    for plan in plans:
+        plan.has_reference = spec.reference in plan.scene.pose_sets()
+
+    # 3. metric jobs: (scene, subsequence, pose set, metric), the reference too where present (for correlations)
+    metric_jobs: list[MetricJob] = []
+    for plan in plans:
+        scored = list(columns) + ([spec.reference] if plan.has_reference and spec.reference not in columns else [])
+        for pm in prepared:
+            for sub_id in plan.sub_ids:
+                for pose in scored:
+                    metric_jobs.append(MetricJob(plan.dataset, str(plan.path), sub_id, pose, pm.name))
+    results: dict[tuple[str, str, str, str], Any] = {}
+    computed = cached = 0
+    seconds: dict[str, list[float]] = {}
+    remaining: dict[str, int] = {}
+    for j in metric_jobs:
+        remaining[j.metric] = remaining.get(j.metric, 0) + 1
+    with progress.task("metrics", total=len(metric_jobs)) as task:
+        for job, result in executor.map(functools.partial(run_metric_job, context=context), metric_jobs):
+            results[(job.scene_path, job.subsequence, job.pose_set, job.metric)] = result
+            remaining[job.metric] -= 1
+            if result.cached:
+                cached += 1
+            else:
+                computed += 1
+                seconds.setdefault(job.metric, []).append(result.wall_time_s)
+            eta = _eta(remaining, seconds)
+            task.advance(1, computed=computed, reused=cached,
+                         **({"eta_s": round(eta, 1)} if eta is not None and computed else {}))
+
+    # 4. tables, ground truth, vote, selection
+    from .truth import true_errors, true_metrics
+
+    proxy = {pm.name: MetricInfo(pm.name, pm.unit, pm.higher_is_better, family_of(pm.name, pm.cls), "proxy")
+             for pm in prepared}
+    truth_infos = true_metrics(spec.rotation_weight_m_per_deg, spec.true_error)
+    shown = list(columns) + ([spec.reference] if include_reference else [])
+    dataset_docs = []
+    with progress.task("leaderboard", total=len(spec.datasets)) as task:
+        for d in spec.datasets:
+            dplans = [p for p in plans if p.dataset == d.name]
+            any_ref = any(p.has_reference for p in dplans)
+            metrics = dict(proxy)
+            if any_ref:
+                metrics.update(truth_infos)
+            values: dict[tuple[str, str, str, str], float | None] = {}
+            reasons: dict[tuple[str, str, str, str], str] = {}
+            truth: dict[tuple[str, str, str], dict[str, float | None]] = {}
+            rows = []
+            for plan in dplans:
+                scored = list(columns) + ([spec.reference] if plan.has_reference and spec.reference not in columns
+                                          else [])
+                for sub, sub_id in zip(plan.subsequences, plan.sub_ids):
+                    rows.append((plan.label, sub_id))
+                    for pose in scored:
+                        for m in proxy:
+                            r = results[(str(plan.path), sub_id, pose, m)]
+                            values[(plan.label, sub_id, pose, m)] = r.value
+                            if r.value is None and r.reason:
+                                reasons[(plan.label, sub_id, pose, m)] = r.reason
+                        if plan.has_reference:
+                            errs = true_errors(plan.scene, plan.scene.pose_set(pose),
+                                               plan.scene.pose_set(spec.reference), sub,
+                                               spec.rotation_weight_m_per_deg, spec.true_error)
+                            truth[(plan.label, sub_id, pose)] = errs
+                            for k, v in errs.items():
+                                values[(plan.label, sub_id, pose, k)] = v
+            table = ScoreTable(d.name, metrics, shown, rows, values, reasons, spec.reference)
+            doc = table_document(table, BASELINE)
+            doc["scenes"] = [{"label": p.label, "name": p.scene.name, "path": str(p.path), "subsequences": p.sub_ids,
+                              "has_reference": p.has_reference, "optimized": [e.name for e in p.to_run],
+                              "reused": p.reused} for p in dplans]
+            _vote_and_select(doc, table, dplans, proxy, spec, progress)
+            if any_ref:
+                doc["ground_truth"] = _ground_truth(doc, table, proxy, truth, spec, truth_infos)
+            else:
+                doc["ground_truth"] = None
+            dataset_docs.append(doc)
+            task.advance(1)
+
+    all_metrics = dict(proxy)
+    if any(d["ground_truth"] for d in dataset_docs):
+        all_metrics.update(truth_infos)
+    doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": spec.name, "out": str(spec.out),
+           "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "drivepose_version": __version__,
+           "git_commit": git_commit(), "spec": spec.to_dict(),
+           "metrics": {m: {**i.to_dict(), **({"config_hash": context.metrics[m].config_hash,
+                                              "unavailable": context.metrics[m].unavailable} if m in proxy else {})}
+                       for m, i in all_metrics.items()},
+           "pose_sets": shown, "ranked": [c for c in shown if c != spec.reference], "baseline": BASELINE,
+           "reference": spec.reference if any(p.has_reference for p in plans) else None,
+           "include_reference": include_reference,
+           "datasets": dataset_docs,
+           "summary": summary_document(dataset_docs, shown, spec.reference, all_metrics),
+           "warnings": warnings,
+           "stats": {"scenes": len(plans), "optimizers_run": len(optimizer_runs),
+                     "optimizers_reused": sum(len(p.reused) for p in plans), "optimizer_runs": optimizer_runs,
+                     "metric_jobs": len(metric_jobs), "computed": computed, "cached": cached}}
+
+    # 5. files and plots
+    _write_outputs(doc, spec, plans, progress)
+    doc["stats"]["wall_time_s"] = round(time.perf_counter() - started, 3)
+    from ..atomic import write_json
+
+    write_json(Path(spec.out) / "leaderboard.json", evaluation_runner.jsonable(doc))
+    return evaluation_runner.jsonable(doc)
+
+
+def _vote_and_select(doc: dict[str, Any], table: ScoreTable, plans: Sequence[_ScenePlan],
+                     proxy: dict[str, MetricInfo], spec: BenchSpec, progress: Progress) -> None:
+    from .vote import BENCH_METHOD, build_selected, extrinsics_winner, majority_vote
+
+    candidates = table.ranked
+    votes = []
+    selection = {}
+    for plan in plans:
+        winners: dict[str, str] = {}
+        tallies = []
+        for sub_id in plan.sub_ids:
+            row = (plan.label, sub_id)
+            values = {c: {m: table.value(row, c, m) for m in proxy} for c in candidates}
+            v = majority_vote(values, proxy, candidates, BASELINE)
+            votes.append({"scene": plan.label, "subsequence": sub_id, **v.to_dict()})
+            winners[sub_id] = v.winner
+            tallies.append(v.votes)
+        ext = extrinsics_winner(list(winners.values()), tallies, candidates, BASELINE)
+        entry: dict[str, Any] = {"pose_set": SELECTED, "extrinsics_from": ext, "subsequences": winners,
+                                 "written": False, "path": None}
+        if spec.select:
+            scene = plan.scene
+            ps = build_selected(scene, winners, ext, SELECTED, BASELINE, {"bench": spec.name})
+            if SELECTED in scene.pose_sets():
+                old = scene.pose_set(SELECTED)
+                if (old.metadata or {}).get("method") != BENCH_METHOD:
+                    raise DriveposeError(f"pose set {SELECTED!r} exists and was not written by drivepose bench",
+                                         str(scene.path / "pose_sets" / SELECTED),
+                                         "rename or delete it, or pass --no-select")
+                same = (evaluation_runner.pose_set_hash(old) == evaluation_runner.pose_set_hash(ps)
+                        and old.metadata == ps.metadata)
+            else:
+                same = False
+            if not same:
+                scene.write_pose_set(ps, overwrite=True)
+                entry["written"] = True
+                progress.log(f"wrote pose set {SELECTED!r} of {scene.path}: extrinsics of {ext}, "
+                             + ", ".join(f"{k}: {w}" for k, w in winners.items()))
+            entry["path"] = str(scene.path / "pose_sets" / SELECTED)
+        selection[plan.label] = entry
+    doc["vote"] = votes
+    doc["selection"] = selection
+
+
+def _ground_truth(doc: dict[str, Any], table: ScoreTable, proxy: dict[str, MetricInfo],
+                  truth: dict[tuple[str, str, str], dict[str, float | None]], spec: BenchSpec,
+                  truth_infos: dict[str, MetricInfo]) -> dict[str, Any]:
+    from .truth import TRUE_ERROR, spearman
+
+    candidates = table.ranked
+    pool = list(dict.fromkeys(candidates + [spec.reference]))
+    rows = [r for r in table.rows if (r[0], r[1], spec.reference) in truth]
+
+    def err(row: tuple[str, str], pose: str) -> float | None:
+        return (truth.get((row[0], row[1], pose)) or {}).get(TRUE_ERROR)
+
+    correlation = {}
+    for m, info in proxy.items():
+        xs, ys = [], []
+        within = []
+        for row in rows:
+            rx, ry = [], []
+            for pose in pool:
+                v, e = table.value(row, pose, m), err(row, pose)
+                if v is not None and e is not None:
+                    rx.append(v)
+                    ry.append(e)
+            xs += rx
+            ys += ry
+            w = spearman(rx, ry)
+            if w["rho"] is not None:
+                within.append(w["rho"])
+        c = spearman(xs, ys)
+        sign = "-" if info.higher_is_better else "+"
+        c.update(expected_sign=sign,
+                 agrees=None if c["rho"] is None else bool(c["rho"] * (1 if sign == "+" else -1) > 0),
+                 within_subsequence_mean=(sum(within) / len(within)) if within else None,
+                 within_subsequences=len(within))
+        correlation[m] = c
+    votes = {(v["scene"], v["subsequence"]): v for v in doc["vote"]}
+    hits = total = 0
+    metric_hits = {m: {"hits": 0, "total": 0} for m in proxy}
+    for row in rows:
+        errs = {c: err(row, c) for c in candidates}
+        known = {c: e for c, e in errs.items() if e is not None}
+        if not known:
+            continue
+        low = min(known.values())
+        best = [c for c, e in known.items() if abs(e - low) <= 1e-12 + 1e-9 * abs(low)]
+        v = votes[row]
+        v["truly_best"] = "/".join(best)
+        v["true_error_of_winner"] = errs.get(v["winner"])
+        total += 1
+        hits += v["winner"] in best
+        for m in proxy:
+            if m in v["metric_winners"]:
+                metric_hits[m]["total"] += 1
+                metric_hits[m]["hits"] += any(w in best for w in v["metric_winners"][m])
+    return {"reference": spec.reference, "definition": truth_infos[TRUE_ERROR].description,
+            "mode": spec.true_error, "rotation_weight_m_per_deg": spec.rotation_weight_m_per_deg,
+            "pose_sets": pool, "correlation": correlation,
+            "vote_accuracy": {"hits": hits, "total": total, "rate": hits / total if total else None},
+            "metric_accuracy": metric_hits}
+
+
+def _write_outputs(doc: dict[str, Any], spec: BenchSpec, plans: Sequence[_ScenePlan], progress: Progress) -> None:
+    import csv
+    import io
+
+    import yaml
+
+    from ..atomic import write_text
+    from ..config import git_commit
+    from .. import __version__
+    from .leaderboard import to_csv, to_markdown, vote_markdown
+
+    out = Path(spec.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"leaderboard_json": str(out / "leaderboard.json"), "leaderboard_md": str(out / "leaderboard.md"),
+             "leaderboard_csv": str(out / "leaderboard.csv"), "vote_md": str(out / "vote.md"),
+             "vote_csv": str(out / "vote.csv"), "selection": str(out / "selection.json"),
+             "spec": str(out / "bench.yaml"), "plots": []}
+    doc["files"] = files
+    # The resolved benchmark, reusable as a benchmark file (`drivepose bench out/bench.yaml`).
+    write_text(out / "bench.yaml", yaml.safe_dump({"drivepose_version": __version__, "git_commit": git_commit(),
+                                                   "config": spec.to_file_dict()}, sort_keys=False,
+                                                  allow_unicode=True))
+    write_text(out / "leaderboard.md", to_markdown(doc))
+    write_text(out / "leaderboard.csv", to_csv(doc))
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["dataset", "scene", "subsequence", "winner", "decided_by", "voting_metrics", "pose_set", "votes",
+                "rank_sum", "metrics_won", "truly_best"])
+    md = []
+    for d in doc["datasets"]:
+        md += [f"## {d['name']}", "", vote_markdown(d["vote"])]
+        for v in d["vote"]:
+            for c in v["candidates"]:
+                won = [m for m, ws in v["metric_winners"].items() if c in ws]
+                w.writerow([d["name"], v["scene"], v["subsequence"], v["winner"], v["decided_by"],
+                            " ".join(v["voting_metrics"]), c, v["votes"][c], v["rank_sum"][c], " ".join(won),
+                            v.get("truly_best", "")])
+    write_text(out / "vote.csv", buf.getvalue())
+    write_text(out / "vote.md", f"# Majority vote: {doc['name']}\n\n" + "\n".join(md))
+    write_text(out / "selection.json", json.dumps(evaluation_runner.jsonable(
+        {d["name"]: d["selection"] for d in doc["datasets"]}), indent=2) + "\n")
+    doc["plots"] = {"written": [], "skipped": None}
+    if spec.plots:
+        from .plots import write_plots
+
+        with progress.task("plots", total=None):
+            try:
+                written, reused = write_plots(doc, [(p.dataset, p.label, p.scene) for p in plans], out / "plots",
+                                              spec.reference)
+            except ModuleNotFoundError as e:
+                doc["plots"]["skipped"] = f"matplotlib is not installed ({e.name}): pip install 'drivepose[plots]'"
+                progress.log(f"plots skipped: {doc['plots']['skipped']}")
+            else:
+                doc["plots"].update(written=[str(p) for p in written], reused=reused)
+                files["plots"] = [str(p) for p in written]
+
+
+__all__ = ["run_bench", "Executor", "SequentialExecutor", "JobContext", "MetricJob", "OptimizerJob",
+           "run_metric_job", "run_optimizer_job"]

@@ -1,0 +1,139 @@
+"""`drivepose bench SCENE... [--poses original,kiss-icp,...] [--metrics all|a,b] [--subsequences all|ID,...]
+[--config FILE] [--set metric.key=v] [--optimizer-set NAME.key=v] [--reference ground_truth] [--include-reference]
+[--true-error absolute|aligned] [--out DIR] [--no-plots] [--no-select] [--force] [--json]`
+or `drivepose bench BENCH.yaml [same options, which override the file]`.
+
+Runs the optimizers named in `--poses` whose pose set the scene lacks (`NAME=METHOD` writes pose set NAME with
+optimizer METHOD), scores every pose set on every subsequence with the metrics (cached: a rerun computes only what
+changed), prints the leaderboard, selects the best pose set per subsequence by majority vote and writes pose set
+`selected`, the tables (Markdown, CSV, JSON) and plots into `--out` (default SCENE/bench/). See docs/bench.md.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from .common import emit_json
+
+
+def _progress(as_json: bool):
+    from drivepose.bench.progress import BenchProgress
+
+    mode = os.environ.get("DRIVEPOSE_PROGRESS", "auto")
+    return BenchProgress(enabled=not as_json and mode != "never" and (mode == "always" or sys.stderr.isatty()))
+
+
+def _optimizer_entries(poses: str | None, optimizer_sets: tuple[str, ...]):
+    """`--poses` items `NAME=METHOD` and `--optimizer-set NAME.KEY=VALUE` -> (pose names, optimizer entries)."""
+    from drivepose.bench.spec import OptimizerEntry, split_names
+
+    names, methods = [], {}
+    for item in split_names(poses) if poses else []:
+        name, sep, method = item.partition("=")
+        names.append(name.strip())
+        if sep:
+            if not method.strip():
+                raise click.BadParameter(f"{item!r}: write NAME=METHOD", param_hint="--poses")
+            methods[name.strip()] = method.strip()
+    overrides: dict[str, list[str]] = {}
+    for text in optimizer_sets:
+        key, sep, value = text.partition("=")
+        name, dot, rest = key.partition(".")
+        if not sep or not dot or not rest:
+            raise click.BadParameter(f"{text!r} is not NAME.KEY=VALUE", param_hint="--optimizer-set")
+        if name not in names:
+            raise click.BadParameter(f"{text!r} names {name!r}, which is not in --poses", param_hint="--optimizer-set")
+        overrides.setdefault(name, []).append(f"{rest}={value}")
+    entries = [OptimizerEntry(n, methods.get(n, n), overrides=overrides.get(n, [])) for n in names
+               if n in methods or n in overrides]
+    return names, entries
+
+
+@click.command()
+@click.argument("inputs", metavar="SCENE... | BENCH.yaml", nargs=-1, required=True,
+                type=click.Path(path_type=Path))
+@click.option("--poses", default=None, help="Pose sets to compare, comma-separated: existing pose sets, optimizer "
+                                            "names (run when the pose set is missing), NAME=METHOD, or 'all' "
+                                            "[default: all].")
+@click.option("--metrics", "metric_spec", default=None, help="'all' or comma-separated metric names [default: all].")
+@click.option("--subsequences", default=None, help="'all' or comma-separated subsequence ids [default: all].")
+@click.option("--config", "metric_config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="YAML file: metric name -> options.")
+@click.option("--set", "metric_overrides", multiple=True, metavar="METRIC.KEY=VALUE", help="Override a metric option.")
+@click.option("--optimizer-set", "optimizer_sets", multiple=True, metavar="NAME.KEY=VALUE",
+              help="Option of the optimizer that writes pose set NAME (from --poses).")
+@click.option("--reference", default=None, help="Pose set of true poses, used where present [default: ground_truth].")
+@click.option("--include-reference", is_flag=True, default=None,
+              help="Show the reference as a column (never ranked or voted for).")
+@click.option("--true-error", type=click.Choice(["absolute", "aligned"]), default=None,
+              help="True error on the poses as stored or after rigid alignment per subsequence [default: absolute].")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder [default: SCENE/bench/, or the benchmark file's `out`].")
+@click.option("--plots/--no-plots", default=None, help="Write PNG plots [default: on].")
+@click.option("--select/--no-select", default=None, help="Write pose set `selected` from the vote [default: on].")
+@click.option("--force", is_flag=True, help="Recompute stored metric results.")
+@click.option("--json", "as_json", is_flag=True, help="Print the leaderboard document as JSON on stdout.")
+def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overrides, optimizer_sets, reference,
+          include_reference, true_error, out, plots, select, force, as_json):
+    """Optimize, score and rank pose sets of SCENE(s) or of a benchmark file; select the best by majority vote."""
+    from drivepose.bench.runner import run_bench
+    from drivepose.bench.spec import from_cli, load_bench_file, split_names
+
+    files = [p for p in inputs if p.is_file()]
+    if files:
+        if len(inputs) > 1:
+            raise click.BadParameter("give one benchmark file, or scene folders, not both",
+                                     param_hint="SCENE... | BENCH.yaml")
+        spec = load_bench_file(files[0], out)
+        if poses is not None:
+            names, entries = _optimizer_entries(poses, optimizer_sets)
+            spec.poses = names
+            known = {e.name for e in spec.optimizers}
+            spec.optimizers += [e for e in entries if e.name not in known]
+        elif optimizer_sets:
+            raise click.BadParameter("needs --poses", param_hint="--optimizer-set")
+        if metric_spec is not None:
+            spec.metrics = "all" if metric_spec.strip() == "all" else split_names(metric_spec)
+        if subsequences is not None:
+            spec.subsequences = "all" if subsequences.strip() == "all" else split_names(subsequences)
+        if metric_config is not None:
+            spec.metric_config = metric_config.resolve()
+        spec.metric_overrides += list(metric_overrides)
+    else:
+        names, entries = _optimizer_entries(poses or "all", optimizer_sets)
+        spec = from_cli(list(inputs), ",".join(names), metric_spec or "all", subsequences or "all", out,
+                        optimizers=entries, metric_config=metric_config.resolve() if metric_config else None,
+                        metric_overrides=list(metric_overrides))
+    for attr, value in (("reference", reference), ("include_reference", include_reference),
+                        ("true_error", true_error), ("plots", plots), ("select", select)):
+        if value is not None:
+            setattr(spec, attr, value)
+    spec.force = force
+    doc = run_bench(spec, _progress(as_json))
+    if as_json:
+        emit_json(doc)
+        return
+    from rich.console import Console
+
+    from drivepose.bench.leaderboard import print_rich
+
+    console = Console()
+    print_rich(doc, console)
+    for message in doc["warnings"]:
+        click.echo(message, err=True)
+    s = doc["stats"]
+    click.echo(f"{s['metric_jobs']} metric results ({s['computed']} computed, {s['cached']} reused), "
+               f"{s['optimizers_run']} optimizer runs, {s['wall_time_s']:.1f} s")
+    for d in doc["datasets"]:
+        for label, sel in d["selection"].items():
+            if sel["path"]:
+                click.echo(f"pose set 'selected' of {label}: {sel['path']}"
+                           f"{' (updated)' if sel['written'] else ' (unchanged)'}")
+    click.echo(f"leaderboard: {doc['files']['leaderboard_md']} (also .csv, .json); vote: {doc['files']['vote_md']}")
+    if doc["plots"]["written"]:
+        click.echo(f"plots: {Path(doc['plots']['written'][0]).parent.parent}")
+    elif doc["plots"].get("skipped"):
+        click.echo(f"plots skipped: {doc['plots']['skipped']}")
