@@ -1,0 +1,114 @@
+"""One subsequence's learnable state (field, sky, `T_cor`) and how it renders camera and LiDAR rays."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from ..nerf.data import SubsequenceData
+from ..nerf.field import SkyModel, TriplaneField
+from ..nerf.losses import depth_l1_loss, expected_depth, line_of_sight_loss, photometric_loss
+from ..nerf.occupancy import OccupancyGrid
+from ..nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, compose_sensor_poses
+from ..nerf.render import composite_weights, stratified_samples
+
+
+@dataclass
+class SamplingSettings:
+    camera_samples: int = 24
+    surface_before_m: float = 0.3
+    surface_after_m: float = 0.3
+    lidar_surface_samples: int = 12
+    lidar_free_samples: int = 4
+    lidar_window_m: float = 0.8
+    near_m: float = 0.3
+    far_m: float = 60.0
+
+
+class SubsequenceModel(nn.Module):
+    """Field + sky + trajectory correction of one subsequence; `data` and `occupancy` are rebuilt, not saved."""
+
+    def __init__(self, data: SubsequenceData, config, seed: int):
+        super().__init__()
+        self.data = data
+        lo, hi = data.bounding_box(margin_m=1.0, max_distance_m=config.far_m)
+        self.occupancy = OccupancyGrid(data.points_local, lo, hi, config.occupancy_voxel_m,
+                                       config.occupancy_dilation, device=data.device)
+        n_app = max(1, len(data.cameras))
+        self.field = TriplaneField(lo, hi, config.cell_sizes_m, config.plane_channels, config.max_plane_resolution,
+                                   config.hidden, config.geo_features, n_app, config.appearance_dim,
+                                   config.plane_combine, config.density_bias, seed=seed)
+        self.sky = SkyModel(n_app, config.appearance_dim)
+        self.trajectory = TrajectoryCorrection(data.knot_tau, config.trajectory_frequencies, config.trajectory_hidden,
+                                               config.trajectory_layers, config.translation_unit_m,
+                                               config.trajectory_rotation_unit_rad, config.trajectory_residuals)
+        self.sampling = SamplingSettings(config.camera_samples, config.surface_before_m, config.surface_after_m,
+                                         config.lidar_surface_samples, config.lidar_free_samples,
+                                         config.lidar_window_m, config.near_m, config.far_m)
+
+    # --- poses ----------------------------------------------------------------------------------------------
+    def camera_poses(self, extrinsic: ExtrinsicCorrection, group: int = 0,
+                     trajectory_gradient: bool = True) -> torch.Tensor:
+        """(n_images, 4, 4) T_local_from_camera of every image of the subsequence.
+
+        Without `trajectory_gradient`, camera rays do not move T_cor (it follows the LiDAR alone), so a camera's
+        misalignment must be explained by its own E_cor rather than by bending the trajectory.
+        """
+        d = self.data
+        T_cor = self.trajectory.T_rig_from_corrected(d.image_tau)
+        if not trajectory_gradient:
+            T_cor = T_cor.detach()
+        E_cor = extrinsic.T_sensor_from_corrected(d.cameras, group)[d.image_sensor]
+        return compose_sensor_poses(d.image_T_local_from_rig, T_cor, d.T_rig_from_camera[d.image_sensor], E_cor)
+
+    def lidar_poses(self, extrinsic: ExtrinsicCorrection, group: int = 0) -> torch.Tensor:
+        """(n_scans, 4, 4) T_local_from_lidar of every scan (the reference LiDAR has no E_cor)."""
+        d = self.data
+        T_cor = self.trajectory.T_rig_from_corrected(d.scan_tau)
+        E_cor = extrinsic.T_sensor_from_corrected(d.lidars, group)[d.scan_sensor]
+        return compose_sensor_poses(d.scan_T_local_from_rig, T_cor, d.T_rig_from_lidar[d.scan_sensor], E_cor)
+
+    # --- rendering ------------------------------------------------------------------------------------------
+    def camera_loss(self, batch: dict, T_local_from_camera: torch.Tensor, generator: torch.Generator
+                    ) -> tuple[torch.Tensor, dict]:
+        s = self.sampling
+        T = T_local_from_camera[batch["image"]]
+        origins = T[:, :3, 3]
+        dirs = (T[:, :3, :3] @ batch["dirs"][:, :, None])[:, :, 0]
+        t_hit, t_end, hit = self.occupancy.first_hit(origins.detach(), dirs.detach(), s.near_m, s.far_m)
+        sky = self.sky(dirs.detach(), batch["sensor"])  # the sky does not move with the pose: no pose gradient
+        rgb = sky
+        n_hit = int(hit.sum())
+        if n_hit:
+            o, d, th, te = origins[hit], dirs[hit], t_hit[hit], t_end[hit]
+            t, delta = stratified_samples((th - s.surface_before_m).clamp(min=s.near_m), te + s.surface_after_m,
+                                          s.camera_samples, generator)
+            x = o[:, None, :] + t[:, :, None] * d[:, None, :]
+            app = batch["sensor"][hit][:, None].expand(-1, s.camera_samples).reshape(-1)
+            sigma, colour = self.field(x.reshape(-1, 3), app)
+            w, left = composite_weights(sigma.view(n_hit, -1), delta)
+            rgb_hit = (w[:, :, None] * colour.view(n_hit, -1, 3)).sum(1) + left[:, None] * sky[hit]
+            rgb = rgb.index_put((hit.nonzero(as_tuple=True)[0],), rgb_hit)
+        loss = photometric_loss(rgb, batch["rgb"])
+        return loss, {"rgb_mse": loss.detach(), "hit_fraction": hit.float().mean()}
+
+    def lidar_loss(self, batch: dict, T_local_from_lidar: torch.Tensor, generator: torch.Generator,
+                   los_eps: float) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        s = self.sampling
+        T = T_local_from_lidar[batch["scan"]]
+        origins = T[:, :3, 3]
+        dirs = (T[:, :3, :3] @ batch["dirs"][:, :, None])[:, :, 0]
+        r = batch["ranges"]
+        a = (r - s.lidar_window_m).clamp(min=s.near_m + 1e-2)
+        t_free, d_free = stratified_samples(torch.full_like(r, s.near_m), a, s.lidar_free_samples, generator)
+        t_surf, d_surf = stratified_samples(a, r + s.lidar_window_m, s.lidar_surface_samples, generator)
+        t = torch.cat([t_free, t_surf], dim=1)
+        delta = torch.cat([d_free, d_surf], dim=1)
+        x = origins[:, None, :] + t[:, :, None] * dirs[:, None, :]
+        sigma, _ = self.field(x.reshape(-1, 3))
+        w, left = composite_weights(sigma.view(len(r), -1), delta)
+        depth = expected_depth(w, t, r + s.lidar_window_m, left)
+        l_depth = depth_l1_loss(depth, r)
+        l_los = line_of_sight_loss(w, t, r, los_eps)
+        return l_depth, l_los, {"depth_l1": l_depth.detach(), "los": l_los.detach()}

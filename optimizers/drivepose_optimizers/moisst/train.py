@@ -1,0 +1,236 @@
+"""One optimisation stage: the training loop, its schedules, the divergence guard and its checkpoints.
+
+A stage optimises one or more `SubsequenceModel`s together. Every iteration draws camera and LiDAR rays from each
+of them (the budget is split evenly), sums their losses and steps Adam on the fields, on each subsequence's
+`T_cor`, and (in the calibration stage) on the shared `E_cor`, which therefore receives gradients from every
+subsequence. Everything an iteration does is a function of (state, iteration): random numbers come from a
+generator re-seeded from (seed, stage, iteration), schedules from the progress fraction, so resuming from a
+checkpoint reproduces an uninterrupted run exactly.
+"""
+from __future__ import annotations
+
+import math
+import time
+import zlib
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from drivepose.errors import OptimizerDivergedError
+
+from ..nerf.encoding import coarse_to_fine_weights
+from ..nerf.pose import ExtrinsicCorrection
+from . import schedule
+from .model import SubsequenceModel
+
+
+@dataclass
+class StageSpec:
+    name: str  # "calibration" or "trajectory:<subsequence id>"
+    models: list[SubsequenceModel]
+    groups: list[int]  # E_cor group of each model
+    iterations: int
+    calibrate: bool  # E_cor receives updates
+    seed: int
+    pose_warmup: float = 0.2
+    trajectory_start: float = 0.1
+    coarse_to_fine: tuple[float, float] = (0.2, 0.6)
+    frequencies: tuple[float, float] = (0.1, 0.6)
+    trajectory_from_cameras: bool = True  # camera rays give T_cor gradients (else the LiDAR alone moves it)
+    camera_rays: int = 2048  # per iteration, split over the models
+    geometry_warmup: float = 0.0  # until here: LiDAR rays only (x geometry_lidar_factor), no camera rays
+    geometry_lidar_factor: int = 4
+    field_lr_scale: float = 1.0  # a warm-started stage continues at the previous stage's final field rate
+    lidar_rays: int = 1024
+    log: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _iteration_seed(seed: int, stage: str, iteration: int) -> int:
+    return (seed * 1_000_003 + zlib.crc32(stage.encode()) * 7919 + iteration) % (2**63 - 1)
+
+
+def _all_finite(params) -> bool:
+    return all(bool(torch.isfinite(p).all()) for p in params)
+
+
+class StageRunner:
+    def __init__(self, spec: StageSpec, extrinsic: ExtrinsicCorrection, config, device: torch.device):
+        self.spec, self.extrinsic, self.cfg, self.device = spec, extrinsic, config, device
+        c = config
+        grid, mlp, traj_mlp, traj_res = [], [], [], []
+        for m in spec.models:
+            grid += m.field.grid_parameters()
+            mlp += m.field.mlp_parameters() + list(m.sky.parameters())
+            traj_mlp += list(m.trajectory.mlp.parameters())
+            if m.trajectory.residuals is not None:
+                traj_res.append(m.trajectory.residuals)
+        self.field_params = grid + mlp
+        self.trajectory_params = traj_mlp + traj_res
+        self.field_opt = torch.optim.Adam([{"params": grid, "lr": c.grid_lr}, {"params": mlp, "lr": c.mlp_lr}],
+                                          betas=(0.9, 0.99), eps=1e-15, fused=True)
+        groups = [{"params": traj_mlp, "lr": 0.0}]
+        if traj_res:
+            groups.append({"params": traj_res, "lr": 0.0})
+        self.trajectory_opt = torch.optim.Adam(groups, betas=(0.9, 0.99))
+        self.extrinsic_opt = torch.optim.Adam([extrinsic.params], lr=0.0, betas=(0.9, 0.99))
+        self.iteration = 0
+        self.last_stats: dict[str, float] = {}
+        self.best_loss = math.inf
+        self.ema_loss: float | None = None
+        self.elapsed_s = 0.0
+
+    # --- resumable state -------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"iteration": self.iteration, "field_opt": self.field_opt.state_dict(),
+                "trajectory_opt": self.trajectory_opt.state_dict(), "extrinsic_opt": self.extrinsic_opt.state_dict(),
+                "best_loss": self.best_loss, "ema_loss": self.ema_loss, "log": self.spec.log,
+                "elapsed_s": self.elapsed_s}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+        self.field_opt.load_state_dict(state["field_opt"])
+        self.trajectory_opt.load_state_dict(state["trajectory_opt"])
+        self.extrinsic_opt.load_state_dict(state["extrinsic_opt"])
+        self.best_loss, self.ema_loss = state["best_loss"], state["ema_loss"]
+        self.spec.log[:] = state["log"]
+        self.elapsed_s = float(state.get("elapsed_s", 0.0))
+
+    # --- schedules -------------------------------------------------------------------------------------------
+    def _apply_schedules(self, p: float) -> dict[str, float]:
+        c, s = self.cfg, self.spec
+        f = s.field_lr_scale * schedule.exponential(p, 1.0, c.field_lr_final_ratio)
+        self.field_opt.param_groups[0]["lr"] = c.grid_lr * f
+        self.field_opt.param_groups[1]["lr"] = c.mlp_lr * f
+        t = schedule.delayed_cosine(p, s.trajectory_start, c.pose_ramp, 1.0, c.trajectory_lr_final_ratio)
+        self.trajectory_opt.param_groups[0]["lr"] = c.trajectory_lr * t
+        if len(self.trajectory_opt.param_groups) > 1:
+            self.trajectory_opt.param_groups[1]["lr"] = c.trajectory_residual_lr * t
+        e = schedule.delayed_cosine(p, s.pose_warmup, c.pose_ramp, c.extrinsic_lr, min(c.extrinsic_lr_final, c.extrinsic_lr)) \
+            if s.calibrate else 0.0
+        self.extrinsic_opt.param_groups[0]["lr"] = e
+        for m in s.models:
+            m.field.set_level_weights(coarse_to_fine_weights(p, m.field.n_levels, *s.coarse_to_fine,
+                                                             always_on=c.coarse_levels_always_on))
+            m.trajectory.set_frequency_weights(coarse_to_fine_weights(p, max(m.trajectory.n_frequencies, 1),
+                                                                      *s.frequencies, always_on=0))
+        return {"trajectory_lr": t, "extrinsic_lr": e}
+
+    # --- the loop --------------------------------------------------------------------------------------------
+    def run(self, progress, save: Callable[["StageRunner"], None] | None = None) -> None:
+        c, s = self.cfg, self.spec
+        K = len(s.models)
+        n_cam, n_lidar = max(1, s.camera_rays // K), max(1, s.lidar_rays // K)
+        gen = torch.Generator(device=self.device)
+        with progress.task(s.name, total=s.iterations) as task:
+            if self.iteration:
+                task.advance(self.iteration)
+            t_start = time.perf_counter() - self.elapsed_s
+            acc: dict[str, float] = {}
+            while self.iteration < s.iterations:
+                it = self.iteration
+                p = it / s.iterations
+                lrs = self._apply_schedules(p)
+                gen.manual_seed(_iteration_seed(s.seed, s.name, it))
+                poses_train = lrs["trajectory_lr"] > 0 or lrs["extrinsic_lr"] > 0
+                eps = schedule.log_decay(p, c.line_of_sight_eps_start_m, c.line_of_sight_eps_end_m)
+                geometry_only = p < s.geometry_warmup  # pin the density on the LiDAR before colour and poses
+                total = torch.zeros((), device=self.device)
+                stats = {"rgb_mse": 0.0, "depth_l1": 0.0, "los": 0.0, "hit_fraction": 0.0}
+                for m, group in zip(s.models, s.groups):
+                    with torch.set_grad_enabled(poses_train):
+                        T_cam = m.camera_poses(self.extrinsic, group, s.trajectory_from_cameras) \
+                            if m.data.n_images else None
+                        T_lidar = m.lidar_poses(self.extrinsic, group)
+                    loss = torch.zeros((), device=self.device)
+                    if T_cam is not None and not geometry_only:
+                        l_rgb, info = m.camera_loss(m.data.sample_pixels(n_cam, gen), T_cam, gen)
+                        loss = loss + c.rgb_weight * l_rgb
+                        stats["rgb_mse"] += float(info["rgb_mse"]) / K
+                        stats["hit_fraction"] += float(info["hit_fraction"]) / K
+                    n_l = n_lidar * (s.geometry_lidar_factor if geometry_only else 1)
+                    l_depth, l_los, info = m.lidar_loss(m.data.sample_lidar(n_l, gen), T_lidar, gen, eps)
+                    loss = loss + c.depth_weight * l_depth + c.line_of_sight_weight * l_los
+                    stats["depth_l1"] += float(info["depth_l1"]) / K
+                    stats["los"] += float(info["los"]) / K
+                    if c.trajectory_prior_weight > 0 and poses_train:
+                        tw = m.trajectory.twists(m.trajectory.knots) / m.trajectory.units
+                        loss = loss + c.trajectory_prior_weight * (tw ** 2).mean()
+                    total = total + loss / K
+                self.last_stats = stats
+                self._guard(total, it)
+                self.field_opt.zero_grad(set_to_none=True)
+                self.trajectory_opt.zero_grad(set_to_none=True)
+                self.extrinsic_opt.zero_grad(set_to_none=True)
+                total.backward()
+                self.field_opt.step()
+                if lrs["trajectory_lr"] > 0:
+                    self.trajectory_opt.step()
+                if lrs["extrinsic_lr"] > 0:
+                    self.extrinsic_opt.step()
+                if not _all_finite([self.extrinsic.params, *self.trajectory_params]):
+                    raise OptimizerDivergedError(f"a pose correction became non-finite at iteration {it} of {s.name}",
+                                                 "moisst", "lower extrinsic_lr / trajectory_lr, or check the inputs")
+                for k, v in stats.items():
+                    acc[k] = acc.get(k, 0.0) + v
+                acc["loss"] = acc.get("loss", 0.0) + float(total.detach())
+                self.iteration = it + 1
+                if self.iteration % c.log_every == 0 or self.iteration == s.iterations:
+                    n = (self.iteration - 1) % c.log_every + 1
+                    entry = self._log_entry({k: v / n for k, v in acc.items()}, time.perf_counter() - t_start)
+                    acc = {}
+                    task.advance(n, loss=entry["loss"], psnr=entry["psnr"], rot_deg=entry["max_rot_deg"],
+                                 trans_cm=entry["max_trans_cm"])
+                if save is not None and c.checkpoint_every and self.iteration % c.checkpoint_every == 0 \
+                        and self.iteration < s.iterations:
+                    self.elapsed_s = time.perf_counter() - t_start
+                    save(self)
+            self.elapsed_s = time.perf_counter() - t_start
+        if not _all_finite(self.field_params):
+            raise OptimizerDivergedError(f"the scene field became non-finite in {s.name}", "moisst",
+                                         "lower grid_lr / mlp_lr")
+
+    def _guard(self, total: torch.Tensor, it: int) -> None:
+        value = float(total.detach())
+        s, c = self.spec, self.cfg
+        if not math.isfinite(value):
+            raise OptimizerDivergedError(f"the loss became {value} at iteration {it} of {s.name}", "moisst",
+                                         "lower the learning rates (grid_lr, extrinsic_lr, trajectory_lr)")
+        self.ema_loss = value if self.ema_loss is None else 0.9 * self.ema_loss + 0.1 * value
+        if it >= max(20, int(0.05 * s.iterations)):
+            if value > c.divergence_factor * self.best_loss:
+                parts = ", ".join(f"{k} {v:.4g}" for k, v in self.last_stats.items())
+                raise OptimizerDivergedError(
+                    f"the loss blew up at iteration {it} of {s.name}: {value:.4g} vs a best running average of "
+                    f"{self.best_loss:.4g} ({parts})", "moisst", "lower the learning rates or raise divergence_factor")
+            self.best_loss = min(self.best_loss, self.ema_loss)
+
+    def _twists(self) -> dict[str, list[float]]:
+        """Per sensor, the E_cor twist (metres, radians; median over groups) for the record's curves."""
+        with torch.no_grad():
+            tw = (self.extrinsic.params * self.extrinsic.units).detach().cpu().double().median(dim=0).values
+        return {s: [float(x) for x in tw[i]] for s, i in self.extrinsic.index.items()}
+
+    def _log_entry(self, avg: dict[str, float], elapsed: float) -> dict[str, Any]:
+        mags = self.extrinsic.magnitudes()
+        traj_cm = []
+        with torch.no_grad():
+            for m in self.spec.models:
+                tw = m.trajectory.twists(m.trajectory.knots)
+                traj_cm.append(float(torch.linalg.vector_norm(tw[:, :3], dim=-1).mean()) * 100.0)
+        for sensor, mg in mags.items():
+            if mg["rot_deg"] > self.cfg.max_correction_deg or mg["trans_cm"] > 100.0 * self.cfg.max_correction_m:
+                raise OptimizerDivergedError(
+                    f"the extrinsic correction of {sensor} reached {mg['rot_deg']:.2f} deg / {mg['trans_cm']:.1f} cm "
+                    f"in {self.spec.name}", "moisst", "lower extrinsic_lr, or raise max_correction_deg/_m if the "
+                    "initial calibration is really that far off")
+        entry = {"iteration": self.iteration, "time_s": round(elapsed, 3), **{k: float(v) for k, v in avg.items()},
+                 "psnr": float(-10.0 * math.log10(max(avg.get("rgb_mse", 1.0), 1e-10))),
+                 "corrections": {k: [round(v["rot_deg"], 5), round(v["trans_cm"], 4)] for k, v in mags.items()},
+                 "twists": self._twists(),
+                 "trajectory_mean_cm": [round(v, 4) for v in traj_cm],
+                 "max_rot_deg": max([v["rot_deg"] for v in mags.values()], default=0.0),
+                 "max_trans_cm": max([v["trans_cm"] for v in mags.values()], default=0.0)}
+        self.spec.log.append(entry)
+        return entry

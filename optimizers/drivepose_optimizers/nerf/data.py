@@ -1,0 +1,227 @@
+"""One subsequence's training data, recentred into a local frame for float32 work.
+
+World coordinates stay float64 in numpy; everything handed to torch is expressed in the subsequence's *local*
+frame (origin at the mean rig position, x along the direction of travel, z = world z) so the field's box is tight
+and float32 keeps sub-millimetre precision. Base poses `T_local_from_rig` are precomputed in float64 at every
+image / scan timestamp with drivepose's trajectory model (linear translation + SLERP), then cast to float32.
+
+Dynamic content is excluded: pixels where `scene.load_mask` is True are never sampled, and LiDAR points inside
+moving boxes (with a margin covering the initial pose errors) are dropped.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from drivepose.errors import DriveposeError
+from drivepose.geometry import se3
+from drivepose.model import PoseSet, Subsequence
+
+
+@dataclass
+class LidarFilter:
+    min_range_m: float = 1.5  # drops returns from the ego vehicle
+    max_range_m: float = 80.0
+    dynamic_margin_m: float = 0.5  # moving-box margin; covers initial pose errors of ~20-30 cm
+    max_points_per_scan: int | None = None  # random subset per scan (memory); None = all
+
+
+def local_frame(positions_world: np.ndarray) -> np.ndarray:
+    """T_local_from_world: origin at the mean position, x along the principal horizontal direction, z up."""
+    centre = positions_world.mean(axis=0)
+    xy = positions_world[:, :2] - centre[:2]
+    if len(xy) >= 2 and np.linalg.norm(xy[-1] - xy[0]) > 1e-6:
+        d = xy[-1] - xy[0]
+    else:
+        d = np.array([1.0, 0.0])
+    yaw = np.arctan2(d[1], d[0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    R_world_from_local = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return se3.inverse(se3.make(R_world_from_local, centre))
+
+
+def _points_in_boxes(points_world: np.ndarray, boxes, margin: float) -> np.ndarray:
+    inside = np.zeros(len(points_world), dtype=bool)
+    for T, size in zip(boxes.T_world_from_box, boxes.size_lwh):
+        p = se3.transform_points(se3.inverse(T), points_world)
+        inside |= (np.abs(p) <= np.asarray(size) / 2 + margin).all(axis=1)
+    return inside
+
+
+class SubsequenceData:
+    """Images, masks, LiDAR rays and base poses of one subsequence, as tensors on `device`."""
+
+    def __init__(self, scene, init: PoseSet, subsequence: Subsequence, cameras: list[str], lidars: list[str],
+                 device: torch.device, lidar_filter: LidarFilter | None = None, seed: int = 0):
+        self.subsequence = subsequence
+        self.device = device
+        self.cameras = list(cameras)
+        self.lidars = list(lidars)
+        lf = lidar_filter or LidarFilter()
+        traj = init.trajectory
+        # Knots of the trajectory correction: the rig samples inside the subsequence (at least the two around it).
+        inside = subsequence.contains(traj.timestamps_ns)
+        idx = np.nonzero(inside)[0]
+        if len(idx) < 2:
+            lo = max(0, int(np.searchsorted(traj.timestamps_ns, subsequence.start_ns)) - 1)
+            idx = np.arange(lo, min(len(traj), lo + 2))
+        self.knot_ns = traj.timestamps_ns[idx]
+        self.t0_ns, self.t1_ns = int(min(subsequence.start_ns, self.knot_ns[0])), int(max(subsequence.end_ns,
+                                                                                            self.knot_ns[-1]))
+        self.T_local_from_world = local_frame(traj.T_world_from_x[idx, :3, 3])
+        self.T_world_from_local = se3.inverse(self.T_local_from_world)
+        rng = np.random.default_rng(seed)
+
+        # --- cameras -----------------------------------------------------------------------------------------
+        images, masks_valid, base, sensor_of, tau, ts_img, frame_of = [], [], [], [], [], [], []
+        self.camera_dirs: list[torch.Tensor] = []  # per camera sensor: (H*W, 3) unit directions, camera frame
+        self.camera_size: list[tuple[int, int]] = []
+        for ci, cam in enumerate(self.cameras):
+            sensor = scene.sensors[cam]
+            model = sensor.camera
+            dirs = model.unproject(model.pixel_centers())
+            dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+            self.camera_dirs.append(torch.as_tensor(dirs, dtype=torch.float32, device=device))
+            self.camera_size.append((model.height, model.width))
+            frames = scene.frames(cam)
+            sel = np.nonzero(subsequence.contains(frames.timestamps_ns))[0]
+            for i in sel:
+                rgb = scene.load_image(cam, int(i))
+                mask = scene.load_mask(cam, int(i))
+                images.append(torch.from_numpy(np.array(rgb)))
+                masks_valid.append(np.ones(rgb.shape[:2], bool) if mask is None else ~mask)
+                sensor_of.append(ci)
+                ts_img.append(int(frames.timestamps_ns[i]))
+                frame_of.append(int(i))
+        if self.cameras and len(set(self.camera_size)) > 1:
+            # Keep one (H, W) per subsequence tensor; cameras of different sizes are stored padded.
+            H = max(h for h, _ in self.camera_size)
+            W = max(w for _, w in self.camera_size)
+        else:
+            H, W = self.camera_size[0] if self.camera_size else (1, 1)
+        self.H, self.W = H, W
+        n_img = len(images)
+        self.n_images = n_img
+        img = torch.zeros(n_img, H, W, 3, dtype=torch.uint8)
+        valid = np.zeros((n_img, H, W), bool)
+        for k, (im, mv) in enumerate(zip(images, masks_valid)):
+            img[k, : im.shape[0], : im.shape[1]] = im
+            valid[k, : mv.shape[0], : mv.shape[1]] = mv
+        self.images = img.reshape(n_img * H * W, 3).to(device)
+        self.valid_pixels = torch.as_tensor(np.nonzero(valid.reshape(-1))[0], dtype=torch.int64, device=device)
+        self.image_sensor = torch.as_tensor(np.asarray(sensor_of, dtype=np.int64), device=device)
+        self.image_timestamps_ns = np.asarray(ts_img, dtype=np.int64)
+        self.image_frame_index = np.asarray(frame_of, dtype=np.int64)
+        self.image_tau = torch.as_tensor(self.tau(self.image_timestamps_ns), dtype=torch.float32, device=device)
+        self.image_T_local_from_rig = self._base_poses(init, self.image_timestamps_ns)
+        self.T_rig_from_camera = torch.as_tensor(
+            np.stack([init.T_rig_from_sensor(c) for c in self.cameras]) if self.cameras else np.zeros((0, 4, 4)),
+            dtype=torch.float32, device=device)
+
+        # --- LiDAR -------------------------------------------------------------------------------------------
+        boxes = scene.boxes()
+        moving = boxes.select(boxes.moving) if len(boxes) else boxes
+        dirs_all, ranges_all, scan_all, occ_points = [], [], [], []
+        scan_ts, scan_sensor = [], []
+        for li, lidar in enumerate(self.lidars):
+            frames = scene.frames(lidar)
+            T_rig_from_lidar = init.T_rig_from_sensor(lidar)
+            sel = np.nonzero(subsequence.contains(frames.timestamps_ns))[0]
+            for i in sel:
+                t = int(frames.timestamps_ns[i])
+                pts = scene.load_points(lidar, int(i))[:, :3].astype(np.float64)
+                r = np.linalg.norm(pts, axis=1)
+                keep = (r >= lf.min_range_m) & (r <= lf.max_range_m)
+                T_world_from_lidar = init.T_world_from_rig(t, outside="clamp")[0] @ T_rig_from_lidar
+                if len(moving):
+                    near = moving.at_time(t, tolerance_ns=0)
+                    if len(near) == 0:  # boxes sampled at other times: use the closest sample per object
+                        near = _closest_boxes(moving, t)
+                    if len(near):
+                        keep &= ~_points_in_boxes(se3.transform_points(T_world_from_lidar, pts), near,
+                                                  lf.dynamic_margin_m)
+                pts, r = pts[keep], r[keep]
+                if lf.max_points_per_scan and len(pts) > lf.max_points_per_scan:
+                    pick = rng.choice(len(pts), lf.max_points_per_scan, replace=False)
+                    pts, r = pts[pick], r[pick]
+                k = len(scan_ts)
+                dirs_all.append(pts / r[:, None])
+                ranges_all.append(r)
+                scan_all.append(np.full(len(r), k, np.int64))
+                occ_points.append(se3.transform_points(self.T_local_from_world @ T_world_from_lidar, pts))
+                scan_ts.append(t)
+                scan_sensor.append(li)
+        if not scan_ts:
+            raise DriveposeError("no LiDAR scan inside the subsequence", f"subsequence {subsequence.id}",
+                                 "moisst needs the reference LiDAR: check the subsequence bounds")
+        self.lidar_dirs = torch.as_tensor(np.concatenate(dirs_all), dtype=torch.float32, device=device)
+        self.lidar_ranges = torch.as_tensor(np.concatenate(ranges_all), dtype=torch.float32, device=device)
+        self.lidar_scan = torch.as_tensor(np.concatenate(scan_all), device=device)
+        self.scan_timestamps_ns = np.asarray(scan_ts, dtype=np.int64)
+        self.scan_sensor = torch.as_tensor(np.asarray(scan_sensor, dtype=np.int64), device=device)
+        self.scan_tau = torch.as_tensor(self.tau(self.scan_timestamps_ns), dtype=torch.float32, device=device)
+        self.scan_T_local_from_rig = self._base_poses(init, self.scan_timestamps_ns)
+        self.T_rig_from_lidar = torch.as_tensor(np.stack([init.T_rig_from_sensor(s) for s in self.lidars]),
+                                                dtype=torch.float32, device=device)
+        self.points_local = np.concatenate(occ_points)  # for the occupancy grid and the field's box
+
+    # --- time and poses -------------------------------------------------------------------------------------
+    def tau(self, timestamps_ns: np.ndarray) -> np.ndarray:
+        """Times normalised to [-1, 1] over the subsequence (float64 arithmetic on int64 ns differences)."""
+        span = max(self.t1_ns - self.t0_ns, 1)
+        return 2.0 * (np.asarray(timestamps_ns, dtype=np.int64) - self.t0_ns).astype(np.float64) / span - 1.0
+
+    @property
+    def knot_tau(self) -> np.ndarray:
+        return self.tau(self.knot_ns)
+
+    def _base_poses(self, init: PoseSet, timestamps_ns: np.ndarray) -> torch.Tensor:
+        T = self.T_local_from_world @ init.T_world_from_rig(timestamps_ns, outside="clamp") if len(timestamps_ns) \
+            else np.zeros((0, 4, 4))
+        return torch.as_tensor(T, dtype=torch.float32, device=self.device)
+
+    def bounding_box(self, margin_m: float = 1.0, max_distance_m: float = 60.0) -> tuple[np.ndarray, np.ndarray]:
+        """Local box around the LiDAR points within `max_distance_m` (horizontally) of the trajectory."""
+        rig = self.scan_T_local_from_rig[:, :3, 3].cpu().numpy().astype(np.float64)
+        p = self.points_local
+        d = np.min(np.linalg.norm(p[:, None, :2] - rig[None, ::max(1, len(rig) // 16), :2], axis=-1), axis=1) \
+            if len(p) < 2_000_000 else np.zeros(len(p))
+        p = p[d <= max_distance_m]
+        lo = np.minimum(p.min(axis=0), rig.min(axis=0)) - margin_m
+        hi = np.maximum(p.max(axis=0), rig.max(axis=0)) + margin_m
+        return lo, hi
+
+    # --- batches --------------------------------------------------------------------------------------------
+    def sample_pixels(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """n random non-dynamic pixels: image index, camera sensor index, unit direction (camera frame), RGB."""
+        pick = torch.randint(len(self.valid_pixels), (n,), generator=generator, device=self.device)
+        flat = self.valid_pixels[pick]
+        image = flat // (self.H * self.W)
+        pixel = flat % (self.H * self.W)
+        sensor = self.image_sensor[image]
+        dirs = torch.empty(n, 3, device=self.device)
+        for ci, cd in enumerate(self.camera_dirs):
+            m = sensor == ci
+            if bool(m.any()):
+                h, w = self.camera_size[ci]
+                row, col = pixel[m] // self.W, pixel[m] % self.W
+                dirs[m] = cd[(row * w + col).clamp(max=h * w - 1)]
+        rgb = self.images[flat].float() / 255.0
+        return {"image": image, "sensor": sensor, "dirs": dirs, "rgb": rgb}
+
+    def sample_lidar(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        pick = torch.randint(len(self.lidar_ranges), (n,), generator=generator, device=self.device)
+        return {"scan": self.lidar_scan[pick], "dirs": self.lidar_dirs[pick], "ranges": self.lidar_ranges[pick]}
+
+
+def _closest_boxes(boxes, t: int):
+    """Per object, the box sampled closest in time to t (within 0.2 s)."""
+    keep = np.zeros(len(boxes), bool)
+    for obj in np.unique(boxes.instance_ids):
+        m = np.nonzero(boxes.instance_ids == obj)[0]
+        j = m[np.argmin(np.abs(boxes.timestamps_ns[m] - t))]
+        if abs(int(boxes.timestamps_ns[j]) - t) <= 200_000_000:
+            keep[j] = True
+    return boxes.select(keep)

@@ -1,0 +1,124 @@
+"""Zero-initialised pose corrections, the paper's pose model:
+
+    T_world_from_sensor(t) = T_world_from_rig(t) . T_cor(t) . T_rig_from_sensor . E_cor(sensor)
+
+- `ExtrinsicCorrection` holds `E_cor` = T_sensor_from_corrected_sensor for every non-reference sensor: 6 numbers
+  (translation, rotation vector). The reference sensor (the LiDAR) has none: it fixes the gauge of the rig.
+- `TrajectoryCorrection` holds `T_cor(t)` = T_rig_from_corrected_rig for one subsequence: a small MLP of
+  normalised time (continuous trajectory correction, Ma et al. 2024) whose last layer is zero-initialised, plus
+  optional per-sample residuals at the rig trajectory's timestamps (linearly interpolated between them) for the
+  frame-to-frame jitter a smooth MLP cannot follow.
+
+Parameters are stored in "units" (`translation_unit_m`, `rotation_unit_rad`) so that an Adam step moves
+translation and rotation by comparable amounts of image motion; zero parameters are the identity.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from drivepose.geometry.se3_torch import from_rotvec_translation
+
+from .encoding import fourier_features
+
+
+def twist_to_transform(twist: torch.Tensor) -> torch.Tensor:
+    """(..., 6) = (translation m, rotation vector rad) -> (..., 4, 4), the R3 x SO3 parametrisation."""
+    return from_rotvec_translation(twist[..., 3:], twist[..., :3])
+
+
+class ExtrinsicCorrection(nn.Module):
+    """`E_cor` for each corrected sensor; `groups` > 1 keeps one independent set per group (per-subsequence
+    calibration), otherwise one set is shared by every subsequence."""
+
+    def __init__(self, sensors: Sequence[str], groups: int = 1, translation_unit_m: float = 0.05,
+                 rotation_unit_rad: float = 0.01):
+        super().__init__()
+        self.sensors = list(sensors)
+        self.index = {s: i for i, s in enumerate(self.sensors)}
+        self.groups = groups
+        self.register_buffer("units", torch.tensor([translation_unit_m] * 3 + [rotation_unit_rad] * 3))
+        self.params = nn.Parameter(torch.zeros(groups, len(self.sensors), 6))
+
+    def twists(self, group: int = 0) -> torch.Tensor:
+        """(S, 6) corrections in metres / radians."""
+        return self.params[group] * self.units
+
+    def T_sensor_from_corrected(self, names: Sequence[str], group: int = 0) -> torch.Tensor:
+        """(len(names), 4, 4) `E_cor` of the named sensors; identity for sensors without a correction."""
+        zero = torch.zeros(6, dtype=self.params.dtype, device=self.params.device)
+        tw = self.twists(group)
+        rows = [tw[self.index[n]] if n in self.index else zero for n in names]
+        return twist_to_transform(torch.stack(rows)) if rows else zero.new_zeros(0, 4, 4)
+
+    def magnitudes(self) -> dict[str, dict[str, float]]:
+        """Per sensor: rotation (deg) and translation (cm) of the correction (median over groups)."""
+        with torch.no_grad():
+            tw = (self.params * self.units).detach().cpu().double()
+        out = {}
+        for s, i in self.index.items():
+            rot = torch.linalg.vector_norm(tw[:, i, 3:], dim=-1).median().item()
+            trans = torch.linalg.vector_norm(tw[:, i, :3], dim=-1).median().item()
+            out[s] = {"rot_deg": float(np.degrees(rot)), "trans_cm": 100.0 * trans}
+        return out
+
+
+class TrajectoryCorrection(nn.Module):
+    """`T_cor(tau)` of one subsequence, tau = time normalised to [-1, 1] over the subsequence.
+
+    `knots_tau` are the rig trajectory's sample times (normalised) inside the subsequence: per-sample residuals
+    live there. The MLP input is a Fourier encoding of tau whose bands are annealed coarse-to-fine
+    (`set_frequency_weights`), so early on only a smooth correction can be expressed.
+    """
+
+    def __init__(self, knots_tau: np.ndarray, n_frequencies: int = 6, hidden: int = 64, layers: int = 2,
+                 translation_unit_m: float = 0.05, rotation_unit_rad: float = 0.005, residuals: bool = True):
+        super().__init__()
+        self.n_frequencies = n_frequencies
+        self.register_buffer("knots", torch.as_tensor(np.asarray(knots_tau, dtype=np.float32)))
+        self.register_buffer("units", torch.tensor([translation_unit_m] * 3 + [rotation_unit_rad] * 3))
+        self.register_buffer("frequency_weights", torch.ones(max(n_frequencies, 1)))
+        dims = [1 + 2 * n_frequencies] + [hidden] * layers
+        mods: list[nn.Module] = []
+        for a, b in zip(dims[:-1], dims[1:]):
+            mods += [nn.Linear(a, b), nn.ReLU()]
+        last = nn.Linear(dims[-1], 6)
+        nn.init.zeros_(last.weight)  # T_cor starts at exactly the identity
+        nn.init.zeros_(last.bias)
+        self.mlp = nn.Sequential(*mods, last)
+        self.residuals = nn.Parameter(torch.zeros(len(self.knots), 6)) if residuals else None
+
+    def set_frequency_weights(self, weights: Sequence[float]) -> None:
+        if self.n_frequencies:
+            self.frequency_weights.copy_(torch.as_tensor(weights, dtype=torch.float32))
+
+    def twists(self, tau: torch.Tensor) -> torch.Tensor:
+        """(N,) normalised times -> (N, 6) corrections (metres, radians)."""
+        enc = fourier_features(tau[:, None], self.n_frequencies,
+                               self.frequency_weights if self.n_frequencies else None)
+        out = self.mlp(enc)
+        if self.residuals is not None and len(self.knots) > 1:
+            out = out + self._interpolate_residuals(tau)
+        elif self.residuals is not None:
+            out = out + self.residuals[:1]
+        return out * self.units
+
+    def _interpolate_residuals(self, tau: torch.Tensor) -> torch.Tensor:
+        # Linear interpolation between knots, the same model as the trajectory itself (linear + SLERP).
+        k = self.knots
+        i0 = torch.clamp(torch.searchsorted(k, tau.contiguous(), right=True) - 1, 0, len(k) - 2)
+        a = ((tau - k[i0]) / (k[i0 + 1] - k[i0])).clamp(0.0, 1.0)[:, None]
+        return (1.0 - a) * self.residuals[i0] + a * self.residuals[i0 + 1]
+
+    def T_rig_from_corrected(self, tau: torch.Tensor) -> torch.Tensor:
+        """(N, 4, 4) `T_cor` at normalised times tau."""
+        return twist_to_transform(self.twists(tau))
+
+
+def compose_sensor_poses(T_local_from_rig: torch.Tensor, T_cor: torch.Tensor, T_rig_from_sensor: torch.Tensor,
+                         E_cor: torch.Tensor) -> torch.Tensor:
+    """T_local_from_sensor = T_local_from_rig . T_cor . T_rig_from_sensor . E_cor (all (N, 4, 4))."""
+    return T_local_from_rig @ T_cor @ T_rig_from_sensor @ E_cor
