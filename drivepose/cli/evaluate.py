@@ -10,15 +10,9 @@ from pathlib import Path
 
 import click
 
+from drivepose.bench.leaderboard import format_value
+
 from .common import emit_json, progress
-
-
-def _format(value: float | None) -> str:
-    if value is None:
-        return "n/a"
-    if value == 0 or 1e-3 <= abs(value) < 1e5:
-        return f"{value:.4g}"
-    return f"{value:.3e}"
 
 
 @click.command()
@@ -65,7 +59,7 @@ def evaluate(scene_path: Path, poses: str, metric_spec: str, subsequences: str, 
             cells = []
             for name in names:
                 r = evaluation.result(sub, pose_set, name)
-                text = _format(r.value)
+                text = format_value(r.value)
                 if r.value is None and r.reason:
                     mark = notes.setdefault(f"{name}: {r.reason}", len(notes) + 1)
                     text += f" ({mark})"
