@@ -61,27 +61,49 @@ class _RichTask:
 
 
 class RichProgress:
-    """rich progress bars on stderr, one line per task, with elapsed time and ETA."""
+    """rich progress bars on stderr with elapsed time and ETA, all in one live display.
+
+    rich allows one live display at a time, so a task opened inside another (a metric's bar inside a bench stage)
+    becomes an extra, indented row of the same display and disappears when it ends; top-level rows stay.
+    Messages (`log`) print above the bars.
+    """
 
     def __init__(self, enabled: bool = True):
         from rich.console import Console
 
         self.console = Console(stderr=True)
         self.enabled = enabled
+        self._bar = None
+        self._depth = 0
 
     @contextlib.contextmanager
     def task(self, description: str, total: float | None = None) -> Iterator[Task]:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichBar, TextColumn, TimeElapsedColumn, \
-            TimeRemainingColumn
-
         if not self.enabled:
             yield _NullTask()
             return
-        bar = RichBar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                      TimeRemainingColumn(), TextColumn("{task.fields[info]}"), console=self.console, transient=False)
-        with bar:
-            task_id = bar.add_task(description, total=total, info="")
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichBar, TextColumn, TimeElapsedColumn, \
+            TimeRemainingColumn
+
+        if self._bar is None:
+            self._bar = RichBar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+                                console=self.console, transient=False)
+            self._bar.start()
+        bar = self._bar
+        nested = self._depth > 0
+        self._depth += 1
+        task_id = bar.add_task(("  " if nested else "") + description, total=total, info="")
+        try:
             yield _RichTask(bar, task_id)
+        finally:
+            self._depth -= 1
+            if nested:
+                bar.remove_task(task_id)
+            if self._depth == 0:
+                bar.stop()
+                self._bar = None
 
     def log(self, message: str) -> None:
-        self.console.print(message)
+        """Messages print even when bars are off (stderr is not a terminal); `--json` runs get a NullProgress."""
+        console = self._bar.console if self._bar is not None else self.console
+        console.print(message, highlight=False, markup=False)

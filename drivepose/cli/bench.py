@@ -10,20 +10,11 @@ changed), prints the leaderboard, selects the best pose set per subsequence by m
 """
 from __future__ import annotations
 
-import os
-import sys
 from pathlib import Path
 
 import click
 
-from .common import emit_json
-
-
-def _progress(as_json: bool):
-    from drivepose.bench.progress import BenchProgress
-
-    mode = os.environ.get("DRIVEPOSE_PROGRESS", "auto")
-    return BenchProgress(enabled=not as_json and mode != "never" and (mode == "always" or sys.stderr.isatty()))
+from .common import emit_json, progress
 
 
 def _optimizer_entries(poses: str | None, optimizer_sets: tuple[str, ...]):
@@ -112,7 +103,7 @@ def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overri
         if value is not None:
             setattr(spec, attr, value)
     spec.force = force
-    doc = run_bench(spec, _progress(as_json))
+    doc = run_bench(spec, progress(as_json))
     if as_json:
         emit_json(doc)
         return
