@@ -19,7 +19,7 @@ from drivepose.geometry import se3  # noqa: E402
 from drivepose.model import Subsequence  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
-from drivepose_optimizers.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist_to_transform  # noqa: E402
+from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist_to_transform  # noqa: E402
 
 # Small everything: these tests check wiring, not accuracy.
 FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8, lidar_surface_samples=6, lidar_free_samples=2,
@@ -136,8 +136,8 @@ def test_residuals_interpolate_linearly_between_knots():
 
 # --- gradient flow between subsequences and stages ----------------------------------------------------------
 def test_shared_extrinsic_gets_gradient_from_every_subsequence(scene):
-    from drivepose_optimizers.moisst.model import SubsequenceModel
-    from drivepose_optimizers.nerf.data import SubsequenceData
+    from drivepose.nerf.model import SubsequenceModel
+    from drivepose.nerf.data import SubsequenceData
 
     cfg = fast_config()
     init = scene.pose_set("original")
@@ -155,7 +155,7 @@ def test_shared_extrinsic_gets_gradient_from_every_subsequence(scene):
 
 
 def test_shared_extrinsic_collects_both_subsequences_in_one_stage(scene):
-    from drivepose_optimizers.moisst.train import StageRunner
+    from drivepose.nerf.train import StageRunner
 
     captured = {}
     original_step = torch.optim.Adam.step
@@ -272,7 +272,7 @@ def test_divergence_stops_the_run_with_a_clear_error(scene):
 
 
 def test_non_finite_loss_is_divergence(scene, monkeypatch):
-    from drivepose_optimizers.moisst import model as model_module
+    from drivepose.nerf import model as model_module
 
     real = model_module.photometric_loss
     monkeypatch.setattr(model_module, "photometric_loss", lambda a, b: real(a, b) * float("nan"))
@@ -285,7 +285,7 @@ def test_config_is_validated():
     with pytest.raises(ConfigError):
         MoisstOptimizer(MoisstOptimizer.Config(stage="everything"))
     if not torch.cuda.is_available():
-        from drivepose_optimizers.nerf.device import resolve_device
+        from drivepose.nerf.device import resolve_device
 
         with pytest.raises(ConfigError, match="CUDA"):
             resolve_device("cuda")

@@ -25,13 +25,13 @@ from drivepose.errors import DriveposeError
 from drivepose.model import PoseSet, Subsequence
 from drivepose.plugin_api import OptimizerResult
 
-from ..nerf.data import LidarFilter, SubsequenceData
-from ..nerf.device import resolve_device
-from ..nerf.pose import ExtrinsicCorrection
-from .checkpoint import Checkpointer, run_key
-from .model import SubsequenceModel
+from drivepose.nerf.data import LidarFilter, SubsequenceData
+from drivepose.nerf.device import resolve_device
+from drivepose.nerf.pose import ExtrinsicCorrection
+from drivepose.nerf.checkpoint import Checkpointer, run_key
+from drivepose.nerf.model import SubsequenceModel
 from .output import SubsequenceCorrection, build_pose_set
-from .train import StageRunner, StageSpec
+from drivepose.nerf.train import StageRunner, StageSpec
 
 
 @contextlib.contextmanager
@@ -244,7 +244,7 @@ def _time_span(init: PoseSet, sub: Subsequence) -> tuple[int, int]:
 
 
 def _trajectory_module(state: dict, c):
-    from ..nerf.pose import TrajectoryCorrection
+    from drivepose.nerf.pose import TrajectoryCorrection
 
     module = TrajectoryCorrection(state["knots"].numpy(), c.trajectory_frequencies, c.trajectory_hidden,
                                   c.trajectory_layers, c.translation_unit_m, c.trajectory_rotation_unit_rad,

@@ -6,12 +6,12 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from ..nerf.data import SubsequenceData
-from ..nerf.field import SkyModel, TriplaneField
-from ..nerf.losses import depth_l1_loss, expected_depth, line_of_sight_loss, photometric_loss
-from ..nerf.occupancy import OccupancyGrid
-from ..nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, compose_sensor_poses
-from ..nerf.render import composite_weights, stratified_samples
+from .data import SubsequenceData
+from .field import SkyModel, TriplaneField
+from .losses import depth_l1_loss, expected_depth, line_of_sight_loss, photometric_loss
+from .occupancy import OccupancyGrid
+from .pose import ExtrinsicCorrection, TrajectoryCorrection, compose_sensor_poses
+from .render import composite_weights, stratified_samples
 
 
 @dataclass

@@ -155,7 +155,7 @@ class SubsequenceData:
                 scan_sensor.append(li)
         if not scan_ts:
             raise DriveposeError("no LiDAR scan inside the subsequence", f"subsequence {subsequence.id}",
-                                 "moisst needs the reference LiDAR: check the subsequence bounds")
+                                 "the neural-field optimizers need the reference LiDAR: check the subsequence bounds")
         self.lidar_dirs = torch.as_tensor(np.concatenate(dirs_all), dtype=torch.float32, device=device)
         self.lidar_ranges = torch.as_tensor(np.concatenate(ranges_all), dtype=torch.float32, device=device)
         self.lidar_scan = torch.as_tensor(np.concatenate(scan_all), device=device)
