@@ -1,6 +1,7 @@
 """One subsequence's learnable state (field, sky, `T_cor`) and how it renders camera and LiDAR rays."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -70,28 +71,38 @@ class SubsequenceModel(nn.Module):
         return compose_sensor_poses(d.scan_T_local_from_rig, T_cor, d.T_rig_from_lidar[d.scan_sensor], E_cor)
 
     # --- rendering ------------------------------------------------------------------------------------------
-    def camera_loss(self, batch: dict, T_local_from_camera: torch.Tensor, generator: torch.Generator
-                    ) -> tuple[torch.Tensor, dict]:
+    def render_camera(self, dirs_camera: torch.Tensor, sensor: torch.Tensor, T_local_from_camera: torch.Tensor,
+                      generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """Colour of camera rays: unit directions (N, 3) in each ray's camera frame, camera sensor indices (N,),
+        poses (N, 4, 4). Returns rgb (N, 3), expected depth along the ray (N,; inf for sky) and hit (N,) bool."""
         s = self.sampling
-        T = T_local_from_camera[batch["image"]]
+        T = T_local_from_camera
         origins = T[:, :3, 3]
-        dirs = (T[:, :3, :3] @ batch["dirs"][:, :, None])[:, :, 0]
+        dirs = (T[:, :3, :3] @ dirs_camera[:, :, None])[:, :, 0]
         t_hit, t_end, hit = self.occupancy.first_hit(origins.detach(), dirs.detach(), s.near_m, s.far_m)
-        sky = self.sky(dirs.detach(), batch["sensor"])  # the sky does not move with the pose: no pose gradient
+        sky = self.sky(dirs.detach(), sensor)  # the sky does not move with the pose: no pose gradient
         rgb = sky
+        depth = torch.full_like(t_hit, math.inf)
         n_hit = int(hit.sum())
         if n_hit:
             o, d, th, te = origins[hit], dirs[hit], t_hit[hit], t_end[hit]
             t, delta = stratified_samples((th - s.surface_before_m).clamp(min=s.near_m), te + s.surface_after_m,
                                           s.camera_samples, generator)
             x = o[:, None, :] + t[:, :, None] * d[:, None, :]
-            app = batch["sensor"][hit][:, None].expand(-1, s.camera_samples).reshape(-1)
+            app = sensor[hit][:, None].expand(-1, s.camera_samples).reshape(-1)
             sigma, colour = self.field(x.reshape(-1, 3), app)
             w, left = composite_weights(sigma.view(n_hit, -1), delta)
             rgb_hit = (w[:, :, None] * colour.view(n_hit, -1, 3)).sum(1) + left[:, None] * sky[hit]
             rgb = rgb.index_put((hit.nonzero(as_tuple=True)[0],), rgb_hit)
-        loss = photometric_loss(rgb, batch["rgb"])
-        return loss, {"rgb_mse": loss.detach(), "hit_fraction": hit.float().mean()}
+            depth = depth.index_put((hit.nonzero(as_tuple=True)[0],), expected_depth(w, t, te + s.surface_after_m,
+                                                                                      left).to(depth.dtype))
+        return {"rgb": rgb, "depth": depth, "hit": hit}
+
+    def camera_loss(self, batch: dict, T_local_from_camera: torch.Tensor, generator: torch.Generator
+                    ) -> tuple[torch.Tensor, dict]:
+        out = self.render_camera(batch["dirs"], batch["sensor"], T_local_from_camera[batch["image"]], generator)
+        loss = photometric_loss(out["rgb"], batch["rgb"])
+        return loss, {"rgb_mse": loss.detach(), "hit_fraction": out["hit"].float().mean()}
 
     def lidar_loss(self, batch: dict, T_local_from_lidar: torch.Tensor, generator: torch.Generator,
                    los_eps: float) -> tuple[torch.Tensor, torch.Tensor, dict]:
