@@ -62,6 +62,9 @@ class NerfConfig:
     trajectory_layers: int = 2
     trajectory_residuals: bool = True  # per-sample residuals of T_cor at the rig timestamps (frame jitter)
     calibration_trajectory_from_cameras: bool = False  # stage 1: camera rays also move T_cor (else LiDAR only)
+    # --- image-space coarse-to-fine
+    image_blur_px: float = 0.0  # Gaussian sigma (px) of the photometric targets at the start of a stage (0 = off)
+    image_blur_end: float = 0.6  # ... decreasing linearly to sharp images at this fraction of the stage
     # --- losses
     rgb_weight: float = 1.0  # photometric MSE
     depth_weight: float = 0.05  # LiDAR expected-depth L1 (metres)

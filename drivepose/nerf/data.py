@@ -10,6 +10,7 @@ moving boxes (with a margin covering the initial pose errors) are dropped.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,6 +111,8 @@ class SubsequenceData:
             img[k, : im.shape[0], : im.shape[1]] = im
             valid[k, : mv.shape[0], : mv.shape[1]] = mv
         self.images = img.reshape(n_img * H * W, 3).to(device)
+        self._valid_image = valid  # (n_img, H, W) for the blurred targets (set_blur_levels)
+        self.blurred: dict[float, torch.Tensor] = {}  # sigma px -> images blurred like self.images (uint8)
         self.valid_pixels = torch.as_tensor(np.nonzero(valid.reshape(-1))[0], dtype=torch.int64, device=device)
         self.image_sensor = torch.as_tensor(np.asarray(sensor_of, dtype=np.int64), device=device)
         self.image_timestamps_ns = np.asarray(ts_img, dtype=np.int64)
@@ -193,9 +196,58 @@ class SubsequenceData:
         hi = np.maximum(p.max(axis=0), rig.max(axis=0)) + margin_m
         return lo, hi
 
+    # --- blurred targets (image-space coarse-to-fine) ----------------------------------------------------------
+    def set_blur_levels(self, sigmas_px) -> None:
+        """Precompute Gaussian-blurred copies of every image (sigma in pixels, > 0).
+
+        Early in a stage the photometric loss compares rendered rays with blurred images: the field can fit a
+        blurred scene well long before it can fit the sharp one, so the pose gradient is not dominated by what the
+        field cannot represent yet, and the basin of the pose is as wide as the blur. Dynamic pixels are left out
+        of the blur (normalised convolution) so moving objects do not bleed into their static neighbours.
+        """
+        import torch.nn.functional as F
+
+        valid = torch.from_numpy(self._valid_image).float()[:, None]  # (n, 1, H, W)
+        img = self.images.view(self.n_images, self.H, self.W, 3).permute(0, 3, 1, 2).float().cpu()
+        for sigma in sorted({float(x) for x in sigmas_px if float(x) > 0}):
+            if sigma in self.blurred:
+                continue
+            r = max(1, int(math.ceil(3.0 * sigma)))
+            k = torch.exp(-0.5 * (torch.arange(-r, r + 1, dtype=torch.float32) / sigma) ** 2)
+            k = k / k.sum()
+            out = torch.empty(self.n_images, self.H, self.W, 3, dtype=torch.uint8)
+            for a in range(0, self.n_images, 16):  # chunks: bounded memory on long subsequences
+                x, m = img[a:a + 16] * valid[a:a + 16], valid[a:a + 16]
+                def blur(t):
+                    c = t.shape[1]
+                    t = F.conv2d(F.pad(t, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).expand(c, 1, 1, -1),
+                                 groups=c)
+                    return F.conv2d(F.pad(t, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).expand(c, 1, -1, 1),
+                                    groups=c)
+                b = blur(x) / blur(m).clamp(min=1e-3)
+                out[a:a + 16] = b.clamp(0, 255).round().to(torch.uint8).permute(0, 2, 3, 1)
+            self.blurred[sigma] = out.reshape(-1, 3).to(self.device)
+
+    def _target_rgb(self, flat: torch.Tensor, blur_px: float) -> torch.Tensor:
+        """Colours at flat pixel indices, blurred by `blur_px` (linear blend of the two nearest precomputed levels)."""
+        sharp = self.images[flat].float() / 255.0
+        if blur_px <= 0 or not self.blurred:
+            return sharp
+        levels = [0.0, *sorted(self.blurred)]
+        blur_px = min(blur_px, levels[-1])
+        hi = next(i for i, s in enumerate(levels) if s >= blur_px)
+        if levels[hi] == blur_px:
+            return sharp if hi == 0 else self.blurred[levels[hi]][flat].float() / 255.0
+        lo = hi - 1
+        a = sharp if lo == 0 else self.blurred[levels[lo]][flat].float() / 255.0
+        b = self.blurred[levels[hi]][flat].float() / 255.0
+        f = (blur_px - levels[lo]) / (levels[hi] - levels[lo])
+        return a * (1 - f) + b * f
+
     # --- batches --------------------------------------------------------------------------------------------
-    def sample_pixels(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        """n random non-dynamic pixels: image index, camera sensor index, unit direction (camera frame), RGB."""
+    def sample_pixels(self, n: int, generator: torch.Generator, blur_px: float = 0.0) -> dict[str, torch.Tensor]:
+        """n random non-dynamic pixels: image index, camera sensor index, unit direction (camera frame), RGB
+        (blurred by `blur_px` pixels when `set_blur_levels` prepared such levels)."""
         pick = torch.randint(len(self.valid_pixels), (n,), generator=generator, device=self.device)
         flat = self.valid_pixels[pick]
         image = flat // (self.H * self.W)
@@ -208,7 +260,7 @@ class SubsequenceData:
                 h, w = self.camera_size[ci]
                 row, col = pixel[m] // self.W, pixel[m] % self.W
                 dirs[m] = cd[(row * w + col).clamp(max=h * w - 1)]
-        rgb = self.images[flat].float() / 255.0
+        rgb = self._target_rgb(flat, blur_px)
         return {"image": image, "sensor": sensor, "dirs": dirs, "rgb": rgb}
 
     def sample_lidar(self, n: int, generator: torch.Generator) -> dict[str, torch.Tensor]:

@@ -48,6 +48,15 @@ class StageSpec:
     method: str = "moisst"  # the optimizer named in error messages
 
 
+def blur_levels(sigma0: float) -> list[float]:
+    """Precomputed blur levels for a start sigma: sigma0, sigma0 / 2, ... down to ~0.5 px (blends fill between)."""
+    levels, s = [], float(sigma0)
+    while s >= 0.5:
+        levels.append(s)
+        s /= 2.0
+    return levels
+
+
 def _iteration_seed(seed: int, stage: str, iteration: int) -> int:
     return (seed * 1_000_003 + zlib.crc32(stage.encode()) * 7919 + iteration) % (2**63 - 1)
 
@@ -76,6 +85,10 @@ class StageRunner:
             groups.append({"params": traj_res, "lr": 0.0})
         self.trajectory_opt = torch.optim.Adam(groups, betas=(0.9, 0.99))
         self.extrinsic_opt = torch.optim.Adam([extrinsic.params], lr=0.0, betas=(0.9, 0.99))
+        self.blur_levels = blur_levels(getattr(c, "image_blur_px", 0.0))
+        if self.blur_levels:
+            for m in spec.models:
+                m.data.set_blur_levels(self.blur_levels)
         self.iteration = 0
         self.last_stats: dict[str, float] = {}
         self.best_loss = math.inf
@@ -116,7 +129,9 @@ class StageRunner:
                                                              always_on=c.coarse_levels_always_on))
             m.trajectory.set_frequency_weights(coarse_to_fine_weights(p, max(m.trajectory.n_frequencies, 1),
                                                                       *s.frequencies, always_on=0))
-        return {"trajectory_lr": t, "extrinsic_lr": e}
+        end = getattr(c, "image_blur_end", 0.0)
+        blur = getattr(c, "image_blur_px", 0.0) * max(0.0, 1.0 - p / end) if end > 0 else 0.0
+        return {"trajectory_lr": t, "extrinsic_lr": e, "blur_px": blur}
 
     # --- the loop --------------------------------------------------------------------------------------------
     def run(self, progress, save: Callable[["StageRunner"], None] | None = None) -> None:
@@ -146,7 +161,7 @@ class StageRunner:
                         T_lidar = m.lidar_poses(self.extrinsic, group)
                     loss = torch.zeros((), device=self.device)
                     if T_cam is not None and not geometry_only:
-                        l_rgb, info = m.camera_loss(m.data.sample_pixels(n_cam, gen), T_cam, gen)
+                        l_rgb, info = m.camera_loss(m.data.sample_pixels(n_cam, gen, lrs["blur_px"]), T_cam, gen)
                         loss = loss + c.rgb_weight * l_rgb
                         stats["rgb_mse"] += float(info["rgb_mse"]) / K
                         stats["hit_fraction"] += float(info["hit_fraction"]) / K

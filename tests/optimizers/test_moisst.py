@@ -342,3 +342,28 @@ def _patched(obj, name, value):
         yield
     finally:
         setattr(obj, name, old)
+
+
+# --- image-space coarse-to-fine -------------------------------------------------------------------------------
+def test_blurred_targets_smooth_the_images_and_blend_between_levels(scene):
+    from drivepose.nerf.data import SubsequenceData
+    from drivepose.nerf.train import blur_levels
+
+    assert blur_levels(4.0) == [4.0, 2.0, 1.0, 0.5] and blur_levels(0.0) == []
+    data = SubsequenceData(scene, scene.pose_set("original"), scene.subsequences()[0], scene.cameras(),
+                           scene.lidars(), torch.device("cpu"))
+    data.set_blur_levels([1.0, 2.0])
+    n, H, W = data.n_images, data.H, data.W
+    sharp = data.images.view(n, H, W, 3).float()
+    blurred = data.blurred[2.0].view(n, H, W, 3).float()
+
+    def variation(img):
+        return (img[:, 1:] - img[:, :-1]).abs().mean() + (img[:, :, 1:] - img[:, :, :-1]).abs().mean()
+
+    assert variation(blurred) < 0.6 * variation(sharp)
+    assert abs(float(blurred.mean() - sharp.mean())) < 2.0  # the blur moves no light around on average
+    flat = torch.arange(0, n * H * W, 97)
+    mid = data._target_rgb(flat, 1.5)
+    expected = 0.5 * (data.blurred[1.0][flat].float() + data.blurred[2.0][flat].float()) / 255.0
+    assert torch.allclose(mid, expected, atol=1e-6)
+    assert torch.equal(data._target_rgb(flat, 0.0), data.images[flat].float() / 255.0)
