@@ -62,6 +62,11 @@ class NerfConfig:
     trajectory_layers: int = 2
     trajectory_residuals: bool = True  # per-sample residuals of T_cor at the rig timestamps (frame jitter)
     calibration_trajectory_from_cameras: bool = False  # stage 1: camera rays also move T_cor (else LiDAR only)
+    # --- calibration rounds
+    calibration_rounds: int = 1  # stage 1 in rounds; each later round re-initialises the fields, keeps the poses
+    first_round_fraction: float = 0.4  # share of stage 1's iterations in the first round (the rest split evenly)
+    later_pose_warmup: float = 0.6  # later rounds: extrinsics frozen for this fraction of the round (field first)
+    later_extrinsic_lr_scale: float = 0.3  # later rounds: extrinsic_lr times this (smaller kicks near the optimum)
     # --- image-space coarse-to-fine
     image_blur_px: float = 0.0  # Gaussian sigma (px) of the photometric targets at the start of a stage (0 = off)
     image_blur_end: float = 0.6  # ... decreasing linearly to sharp images at this fraction of the stage

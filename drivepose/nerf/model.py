@@ -37,16 +37,30 @@ class SubsequenceModel(nn.Module):
         self.occupancy = OccupancyGrid(data.points_local, lo, hi, config.occupancy_voxel_m,
                                        config.occupancy_dilation, device=data.device)
         n_app = max(1, len(data.cameras))
-        self.field = TriplaneField(lo, hi, config.cell_sizes_m, config.plane_channels, config.max_plane_resolution,
-                                   config.hidden, config.geo_features, n_app, config.appearance_dim,
-                                   config.plane_combine, config.density_bias, seed=seed)
-        self.sky = SkyModel(n_app, config.appearance_dim)
+
+        def make_field(field_seed: int) -> TriplaneField:
+            return TriplaneField(lo, hi, config.cell_sizes_m, config.plane_channels, config.max_plane_resolution,
+                                 config.hidden, config.geo_features, n_app, config.appearance_dim,
+                                 config.plane_combine, config.density_bias, seed=field_seed)
+
+        self._make_field = make_field
+        self._make_sky = lambda: SkyModel(n_app, config.appearance_dim)
+        self.field = make_field(seed)
+        self.sky = self._make_sky()
         self.trajectory = TrajectoryCorrection(data.knot_tau, config.trajectory_frequencies, config.trajectory_hidden,
                                                config.trajectory_layers, config.translation_unit_m,
                                                config.trajectory_rotation_unit_rad, config.trajectory_residuals)
         self.sampling = SamplingSettings(config.camera_samples, config.surface_before_m, config.surface_after_m,
                                          config.lidar_surface_samples, config.lidar_free_samples,
                                          config.lidar_window_m, config.near_m, config.far_m)
+
+    def reset_field(self, seed: int) -> None:
+        """Re-initialise the field and the sky in place (optimizers keep their parameter references): a new round
+        of calibration starts from a field that has not painted the images with the previous, wrong poses."""
+        torch.manual_seed(seed)  # the decoders' default initialisation draws from the global generator
+        with torch.no_grad():
+            self.field.load_state_dict(self._make_field(seed).state_dict())
+            self.sky.load_state_dict(self._make_sky().state_dict())
 
     # --- poses ----------------------------------------------------------------------------------------------
     def camera_poses(self, extrinsic: ExtrinsicCorrection, group: int = 0,

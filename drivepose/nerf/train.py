@@ -48,6 +48,15 @@ class StageSpec:
     method: str = "moisst"  # the optimizer named in error messages
 
 
+def round_bounds(rounds: int, first: float) -> list[float]:
+    """Progress fractions where the calibration rounds start (and 1.0): the first round takes `first` of the stage,
+    the others share the rest equally."""
+    if rounds <= 1:
+        return [0.0, 1.0]
+    rest = (1.0 - first) / (rounds - 1)
+    return [0.0, first] + [first + rest * k for k in range(1, rounds - 1)] + [1.0]
+
+
 def blur_levels(sigma0: float) -> list[float]:
     """Precomputed blur levels for a start sigma: sigma0, sigma0 / 2, ... down to ~0.5 px (blends fill between)."""
     levels, s = [], float(sigma0)
@@ -89,6 +98,9 @@ class StageRunner:
         if self.blur_levels:
             for m in spec.models:
                 m.data.set_blur_levels(self.blur_levels)
+        rounds = int(getattr(c, "calibration_rounds", 1)) if spec.calibrate else 1
+        self.bounds = round_bounds(rounds, float(getattr(c, "first_round_fraction", 0.4)))
+        self.round_iterations = [int(round(b * spec.iterations)) for b in self.bounds]
         self.iteration = 0
         self.last_stats: dict[str, float] = {}
         self.best_loss = math.inf
@@ -112,8 +124,17 @@ class StageRunner:
         self.elapsed_s = float(state.get("elapsed_s", 0.0))
 
     # --- schedules -------------------------------------------------------------------------------------------
+    def _round(self, it: int) -> tuple[int, float]:
+        """(round index, progress inside the round) of iteration `it`."""
+        r = max(k for k in range(len(self.round_iterations) - 1) if self.round_iterations[k] <= it)
+        a, b = self.round_iterations[r], self.round_iterations[r + 1]
+        return r, (it - a) / max(b - a, 1)
+
     def _apply_schedules(self, p: float) -> dict[str, float]:
         c, s = self.cfg, self.spec
+        r, q = self._round(int(round(p * s.iterations)))
+        frequency_p = p  # T_cor's Fourier bands anneal once over the whole stage
+        p = q  # everything else restarts with each round's fresh field
         f = s.field_lr_scale * schedule.exponential(p, 1.0, c.field_lr_final_ratio)
         self.field_opt.param_groups[0]["lr"] = c.grid_lr * f
         self.field_opt.param_groups[1]["lr"] = c.mlp_lr * f
@@ -121,17 +142,18 @@ class StageRunner:
         self.trajectory_opt.param_groups[0]["lr"] = c.trajectory_lr * t
         if len(self.trajectory_opt.param_groups) > 1:
             self.trajectory_opt.param_groups[1]["lr"] = c.trajectory_residual_lr * t
-        e = schedule.delayed_cosine(p, s.pose_warmup, c.pose_ramp, c.extrinsic_lr, min(c.extrinsic_lr_final, c.extrinsic_lr)) \
-            if s.calibrate else 0.0
+        warmup, lr = (s.pose_warmup, c.extrinsic_lr) if r == 0 else \
+            (getattr(c, "later_pose_warmup", s.pose_warmup), c.extrinsic_lr * getattr(c, "later_extrinsic_lr_scale", 1.0))
+        e = schedule.delayed_cosine(p, warmup, c.pose_ramp, lr, min(c.extrinsic_lr_final, lr)) if s.calibrate else 0.0
         self.extrinsic_opt.param_groups[0]["lr"] = e
         for m in s.models:
             m.field.set_level_weights(coarse_to_fine_weights(p, m.field.n_levels, *s.coarse_to_fine,
                                                              always_on=c.coarse_levels_always_on))
-            m.trajectory.set_frequency_weights(coarse_to_fine_weights(p, max(m.trajectory.n_frequencies, 1),
+            m.trajectory.set_frequency_weights(coarse_to_fine_weights(frequency_p, max(m.trajectory.n_frequencies, 1),
                                                                       *s.frequencies, always_on=0))
         end = getattr(c, "image_blur_end", 0.0)
         blur = getattr(c, "image_blur_px", 0.0) * max(0.0, 1.0 - p / end) if end > 0 else 0.0
-        return {"trajectory_lr": t, "extrinsic_lr": e, "blur_px": blur}
+        return {"trajectory_lr": t, "extrinsic_lr": e, "blur_px": blur, "round": r, "round_progress": q}
 
     # --- the loop --------------------------------------------------------------------------------------------
     def run(self, progress, save: Callable[["StageRunner"], None] | None = None) -> None:
@@ -147,11 +169,13 @@ class StageRunner:
             while self.iteration < s.iterations:
                 it = self.iteration
                 p = it / s.iterations
+                if it in self.round_iterations[1:-1]:
+                    self._start_round(self.round_iterations.index(it))
                 lrs = self._apply_schedules(p)
                 gen.manual_seed(_iteration_seed(s.seed, s.name, it))
                 poses_train = lrs["trajectory_lr"] > 0 or lrs["extrinsic_lr"] > 0
-                eps = schedule.log_decay(p, c.line_of_sight_eps_start_m, c.line_of_sight_eps_end_m)
-                geometry_only = p < s.geometry_warmup  # pin the density on the LiDAR before colour and poses
+                eps = schedule.log_decay(lrs["round_progress"], c.line_of_sight_eps_start_m, c.line_of_sight_eps_end_m)
+                geometry_only = lrs["round_progress"] < s.geometry_warmup  # pin the density on the LiDAR before colour and poses
                 total = torch.zeros((), device=self.device)
                 stats = {"rgb_mse": 0.0, "depth_l1": 0.0, "los": 0.0, "hit_fraction": 0.0}
                 for m, group in zip(s.models, s.groups):
@@ -207,6 +231,15 @@ class StageRunner:
             raise OptimizerDivergedError(f"the scene field became non-finite in {s.name}", s.method,
                                          "lower grid_lr / mlp_lr")
 
+    def _start_round(self, r: int) -> None:
+        """Round r >= 1 of a calibration stage: fresh fields (so no colour painted with the earlier, wrong poses
+        survives) and fresh optimizer moments; the pose corrections found so far are kept."""
+        for k, m in enumerate(self.spec.models):
+            m.reset_field(_iteration_seed(self.spec.seed, f"{self.spec.name}:round{r}", k))
+        for opt in (self.field_opt, self.trajectory_opt, self.extrinsic_opt):
+            opt.state.clear()
+        self.best_loss, self.ema_loss = math.inf, None
+
     def _guard(self, total: torch.Tensor, it: int) -> None:
         value = float(total.detach())
         s, c = self.spec, self.cfg
@@ -214,7 +247,8 @@ class StageRunner:
             raise OptimizerDivergedError(f"the loss became {value} at iteration {it} of {s.name}", s.method,
                                          "lower the learning rates (grid_lr, extrinsic_lr, trajectory_lr)")
         self.ema_loss = value if self.ema_loss is None else 0.9 * self.ema_loss + 0.1 * value
-        if it >= max(20, int(0.05 * s.iterations)):
+        start = max(b for b in self.round_iterations[:-1] if b <= it)
+        if it - start >= max(20, int(0.05 * s.iterations)):
             if value > c.divergence_factor * self.best_loss:
                 parts = ", ".join(f"{k} {v:.4g}" for k, v in self.last_stats.items())
                 raise OptimizerDivergedError(

@@ -243,9 +243,12 @@ class InterruptingProgress(NullProgress):
         yield T()
 
 
-def test_checkpoint_resume_gives_the_same_result(scene, tmp_path):
+@pytest.mark.parametrize("rounds", [1, 2])
+def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, rounds):
     init = scene.pose_set("original")
-    cfg = fast_config(calibration_iterations=30, trajectory_iterations=10)
+    # rounds = 2: the second round (fresh field) starts at iteration 24, between the checkpoint and the interruption
+    cfg = fast_config(calibration_iterations=30, trajectory_iterations=10, calibration_rounds=rounds,
+                      first_round_fraction=0.8)
     reference = MoisstOptimizer(cfg).run(scene, init, scene.subsequences(), tmp_path / "uninterrupted", NullProgress())
     workdir = tmp_path / "interrupted"
     with pytest.raises(_Interrupt):  # stops at iteration 25 of 30 of stage 1; the checkpoint is at 20
@@ -367,3 +370,38 @@ def test_blurred_targets_smooth_the_images_and_blend_between_levels(scene):
     expected = 0.5 * (data.blurred[1.0][flat].float() + data.blurred[2.0][flat].float()) / 255.0
     assert torch.allclose(mid, expected, atol=1e-6)
     assert torch.equal(data._target_rgb(flat, 0.0), data.images[flat].float() / 255.0)
+
+
+# --- calibration rounds -----------------------------------------------------------------------------------------
+def test_round_bounds_split_the_stage():
+    from drivepose.nerf.train import round_bounds
+
+    assert round_bounds(1, 0.4) == [0.0, 1.0]
+    assert round_bounds(3, 0.4) == pytest.approx([0.0, 0.4, 0.7, 1.0])
+
+
+def test_a_new_round_starts_from_a_fresh_field_and_keeps_the_poses(scene):
+    from drivepose.nerf.data import SubsequenceData
+    from drivepose.nerf.model import SubsequenceModel
+    from drivepose.nerf.train import StageRunner, StageSpec
+
+    cfg = fast_config(calibration_rounds=2, first_round_fraction=0.5, pose_warmup=0.0, pose_ramp=0.0)
+    data = SubsequenceData(scene, scene.pose_set("original"), scene.subsequences()[0], scene.cameras(),
+                           scene.lidars(), torch.device("cpu"))
+    model = SubsequenceModel(data, cfg, seed=0)
+    ext = ExtrinsicCorrection(scene.cameras())
+    spec = StageSpec("calibration", [model], [0], 10, calibrate=True, seed=0, pose_warmup=0.0)
+    runner = StageRunner(spec, ext, cfg, torch.device("cpu"))
+    spec.iterations = 5  # run the first round only
+    runner.run(NullProgress())
+    trained = [p.detach().clone() for p in model.field.parameters()]
+    poses = ext.params.detach().clone()
+    assert poses.abs().sum() > 0
+    runner._start_round(1)
+    fresh = list(model.field.parameters())
+    assert all(not torch.equal(a, b) for a, b in zip(trained, fresh) if a.numel() > 1)
+    assert torch.equal(ext.params, poses) and runner.ema_loss is None
+    model.reset_field(123)  # deterministic for a seed
+    again = [p.detach().clone() for p in model.field.parameters()]
+    model.reset_field(123)
+    assert all(torch.equal(a, b) for a, b in zip(again, model.field.parameters()))
