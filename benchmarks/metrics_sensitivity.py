@@ -1,9 +1,18 @@
-"""Sensitivity of the ground-truth-free metrics (reprojection, track-length, p2m, prec) to known pose errors.
+"""Sensitivity of the ground-truth-free metrics (reprojection, track-length, p2m, prec; psnr, ssim, lpips) to known
+pose errors.
 
 ```
 .venv/bin/python benchmarks/metrics_sensitivity.py --preset default --out out/metrics_sensitivity
 .venv/bin/python benchmarks/metrics_sensitivity.py --preset tiny --seeds 1 --series extrinsic
+.venv/bin/python benchmarks/metrics_sensitivity.py --preset default --seeds 1 --series extrinsic \
+    --metrics psnr,ssim,lpips --units 000,001 --nvs-set iterations=400
 ```
+`--metrics` picks the metrics (default: the four geometric ones; the NVS metrics `psnr`, `ssim`, `lpips` fit one
+neural field per pose set and unit, ~1-3 min each on the default preset, so they are opt-in), `--units` the
+evaluation units (`all` = whole scene, or subsequence ids), `--set metric.key=value` any metric option and
+`--nvs-set key=value` one option for each selected NVS metric (they share their fit only with equal fit options).
+A metric that cannot run here (e.g. `lpips` without its backbone weights) is reported with its reason and left
+out of the checks.
 On a synthetic scene (generated once under `--out`, reused on rerun) it writes pose sets derived from
 `ground_truth`:
 - `extrinsic` series: every camera extrinsic `T_rig_from_camera @ Delta`, Delta rotating by exactly level x 1 deg
@@ -34,7 +43,8 @@ from drivepose.geometry import se3
 from drivepose.model import PoseSet, Trajectory
 from drivepose.progress import NullProgress
 
-METRICS = ("reprojection", "track-length", "p2m", "prec")
+METRICS = ("reprojection", "track-length", "p2m", "prec")  # the default selection
+NVS_METRICS = ("psnr", "ssim", "lpips")
 LEVELS = (0.5, 1.0, 2.0)
 SERIES = {"extrinsic": (1.0, 0.10), "trajectory": (0.2, 0.05)}  # (deg, m) at level 1
 M_PER_DEG = 0.1
@@ -90,7 +100,15 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=2, help="perturbation draws per level")
     ap.add_argument("--series", default="extrinsic,trajectory")
     ap.add_argument("--fresh", action="store_true", help="clear the metric caches and pose sets first")
+    ap.add_argument("--metrics", default=",".join(METRICS), help="comma-separated metric names")
+    ap.add_argument("--units", default=None, help="comma-separated units: all (whole scene) and/or subsequence "
+                    "ids; default every one")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="METRIC.KEY=VALUE")
+    ap.add_argument("--nvs-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an option for each selected NVS metric (psnr, ssim, lpips)")
+    ap.add_argument("--tag", default=None, help="JSON file suffix (default: derived from the metrics)")
     args = ap.parse_args(argv)
+    names = [m for m in args.metrics.split(",") if m]
 
     from drivepose.evaluation.runner import metric_workdir, prepare_metrics
 
@@ -108,8 +126,16 @@ def main(argv=None) -> int:
                 ps = perturbed(scene, gt, s, level, seed)
                 scene.write_pose_set(ps, overwrite=True)
                 sets.append((s, level, scene.pose_set(ps.name)))
-    metrics = {pm.name: pm for pm in prepare_metrics(",".join(METRICS))}
+    overrides = list(args.overrides) + [f"{m}.{kv}" for kv in args.nvs_set for m in names if m in NVS_METRICS]
+    metrics = {pm.name: pm for pm in prepare_metrics(",".join(names), overrides=overrides)}
+    for name, pm in list(metrics.items()):
+        if pm.unavailable:
+            print(f"{name}: unavailable here ({pm.unavailable})", file=sys.stderr)
+            del metrics[name]
     units = [None, *scene.subsequences()]
+    if args.units:
+        wanted = [u for u in args.units.split(",") if u]
+        units = [u for u in units if (u.id if u is not None else "all") in wanted]
     rows = []
     t_start = time.perf_counter()
     for unit in units:
@@ -117,8 +143,7 @@ def main(argv=None) -> int:
         for s, level, ps in sets:
             row = {"unit": uid, "series": s, "level": level, "pose_set": ps.name,
                    "true_error": true_error(scene, ps, gt, unit), "values": {}, "seconds": {}, "details": {}}
-            for name in METRICS:
-                pm = metrics[name]
+            for name, pm in metrics.items():
                 workdir = metric_workdir(scene.path, name)
                 workdir.mkdir(parents=True, exist_ok=True)
                 t0 = time.perf_counter()
@@ -126,19 +151,33 @@ def main(argv=None) -> int:
                 row["seconds"][name] = time.perf_counter() - t0
                 row["values"][name] = mv.value
                 row["details"][name] = mv.details
+                if mv.value is None:
+                    row["details"][name] = {**(mv.details or {}), "reason": mv.reason}
             rows.append(row)
-            print(f"{uid:>4} {ps.name:<24} " + " ".join(f"{n}={row['values'][n]:.4f}" for n in METRICS),
-                  file=sys.stderr)
+            print(f"{uid:>4} {ps.name:<24} " + " ".join(_fmt(n, row) for n in metrics), file=sys.stderr)
     total = time.perf_counter() - t_start
-    report = summarise(rows, metrics, series)
-    feats = rows[0]["details"]["reprojection"].get("features", {})
+    unavailable = {n: next(r["details"][n].get("reason") for r in rows if r["values"][n] is None)
+                   for n in metrics if any(r["values"][n] is None for r in rows)}
+    for n, reason in unavailable.items():
+        print(f"{n}: unavailable on some pose sets, left out of the checks ({reason})", file=sys.stderr)
+    scored = {n: pm for n, pm in metrics.items() if n not in unavailable}
+    report = summarise(rows, scored, series)
+    report["unavailable"] = unavailable
+    feats = rows[0]["details"]["reprojection"].get("features", {}) if "reprojection" in scored else {}
     doc = {"preset": args.preset, "scene": str(path), "seeds": args.seeds, "series": {s: SERIES[s] for s in series},
-           "levels": LEVELS, "rows": rows, "summary": report, "features": feats, "total_s": total}
-    out_json = args.out / f"metrics_{args.preset}.json"
+           "levels": LEVELS, "metrics": list(metrics), "overrides": overrides, "rows": rows, "summary": report,
+           "features": feats, "total_s": total}
+    tag = args.tag or ("" if names == list(METRICS) else "_" + "-".join(names))
+    out_json = args.out / f"metrics_{args.preset}{tag}.json"
     out_json.write_text(json.dumps(doc, indent=1, default=float))
-    print_report(doc, metrics)
+    print_report(doc, scored)
     print(f"\nwrote {out_json}")
     return 0 if report["all_ok"] else 1
+
+
+def _fmt(name: str, row: dict) -> str:
+    v = row["values"][name]
+    return f"{name}={v:.4f}" if v is not None else f"{name}=n/a"
 
 
 def summarise(rows: list[dict], metrics: dict, series: list[str]) -> dict:
@@ -167,11 +206,19 @@ def summarise(rows: list[dict], metrics: dict, series: list[str]) -> dict:
             u["spearman"][group] = {name: float(spearmanr(err, [r["values"][name] for r in grows]).statistic)
                                     for name in metrics}
         u["seconds"] = {name: float(np.median([r["seconds"][name] for r in urows[1:]])) for name in metrics}
-        u["stage_seconds"] = {
-            "triangulation": float(np.median([r["details"]["reprojection"]["triangulation_s"] for r in urows])),
-            "mesh": float(np.median([r["details"]["p2m"].get("mesh_s", 0.0) for r in urows])),
-            "lidar_distances": float(np.median([r["details"]["p2m"].get("distance_s", 0.0) for r in urows])),
-        }
+        stages = {}
+        if "reprojection" in metrics:
+            stages["triangulation"] = float(np.median([r["details"]["reprojection"]["triangulation_s"] for r in urows]))
+        if "p2m" in metrics:
+            stages["mesh"] = float(np.median([r["details"]["p2m"].get("mesh_s", 0.0) for r in urows]))
+            stages["lidar_distances"] = float(np.median([r["details"]["p2m"].get("distance_s", 0.0) for r in urows]))
+        nvs = next((n for n in NVS_METRICS if n in metrics), None)
+        if nvs is not None:  # the first NVS metric of a pose set pays for the shared fit + rendering
+            for k in ("load_s", "fit_s", "render_s"):
+                stages[f"nvs_{k[:-2]}"] = float(np.median([r["details"][nvs].get(k, 0.0) for r in urows]))
+            stages["nvs_train_psnr_db"] = float(np.median([r["details"][nvs].get("train_psnr_db") or 0.0
+                                                           for r in urows]))
+        u["stage_seconds"] = stages
         out["units"][uid] = u
     return out
 

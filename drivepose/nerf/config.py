@@ -51,7 +51,8 @@ class NerfConfig:
     max_plane_resolution: int = 1024  # cap of samples per plane axis
     hidden: int = 64  # decoder width
     geo_features: int = 15  # geometry features passed from the density to the colour decoder
-    appearance_dim: int = 8  # per-camera appearance embedding
+    appearance: Literal["embedding", "affine"] = "embedding"  # per-camera appearance: decoder input or colour gain/bias
+    appearance_dim: int = 8  # per-camera appearance embedding (appearance = embedding)
     density_bias: float = -1.0  # density = exp(raw + bias)
     # --- pose model
     translation_unit_m: float = 0.05  # one parameter unit of translation (E_cor and T_cor)

@@ -6,7 +6,11 @@ Each level has three axis-aligned planes (xy, xz, yz) of the subsequence's local
 is the product (K-Planes) or the sum (EG3D) of its three bilinear plane samples. Levels are concatenated after
 being scaled by coarse-to-fine weights (`set_level_weights`), so fine levels can be switched on progressively.
 Density comes from a truncated exponential (sharp surfaces need densities of ~100/m), colour from a sigmoid,
-conditioned on a per-camera appearance embedding (exposure / white balance differ per camera, not per image).
+with a per-camera appearance (exposure / white balance differ per camera, not per image): either an embedding fed to
+the colour decoder (`appearance="embedding"`, as in NeRF-W / nerfacto) or a per-camera affine colour correction of
+the decoded colour (`appearance="affine"`: gain and bias per channel). The embedding can learn a different colour
+field per camera, which hides exactly the cross-camera disagreement that calibrates the cameras; the affine model
+can only change exposure and white balance.
 """
 from __future__ import annotations
 
@@ -42,6 +46,17 @@ def trunc_exp(x: torch.Tensor) -> torch.Tensor:
     return _TruncExp.apply(x)
 
 
+class AffineAppearance(nn.Module):
+    """Per camera, colour' = colour * (1 + gain) + bias, per channel; `weight` (n, 6) = (gain, bias), zero = identity."""
+
+    def __init__(self, n_appearance: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.zeros(n_appearance, 6))
+
+    def forward(self, index: torch.Tensor) -> torch.Tensor:
+        return self.weight[index]
+
+
 def plane_resolutions(extent: Sequence[float], cell_sizes: Sequence[float], max_resolution: int) -> list[list[int]]:
     """Per level, the number of samples along x, y, z (cell size capped by `max_resolution`)."""
     return [[int(min(max_resolution, max(2, math.ceil(e / c) + 1))) for e in extent] for c in cell_sizes]
@@ -53,8 +68,11 @@ class TriplaneField(nn.Module):
     def __init__(self, bbox_min: Sequence[float], bbox_max: Sequence[float], cell_sizes: Sequence[float],
                  channels: int = 8, max_resolution: int = 1024, hidden: int = 64, geo_features: int = 15,
                  n_appearance: int = 1, appearance_dim: int = 8, combine: str = "product",
-                 density_bias: float = -1.0, seed: int = 0):
+                 density_bias: float = -1.0, seed: int = 0, appearance: str = "embedding"):
         super().__init__()
+        if appearance not in ("embedding", "affine"):
+            raise ValueError(f"appearance must be 'embedding' or 'affine', got {appearance!r}")
+        self.appearance_mode = appearance
         if combine not in ("product", "sum"):
             raise ValueError(f"combine must be 'product' or 'sum', got {combine!r}")
         self.combine = combine
@@ -80,10 +98,14 @@ class TriplaneField(nn.Module):
         self.geo_features = geo_features
         self.geometry_mlp = nn.Sequential(nn.Linear(channels * self.n_levels, hidden), nn.ReLU(),
                                           nn.Linear(hidden, 1 + geo_features))
-        self.appearance = nn.Embedding(n_appearance, appearance_dim)
-        nn.init.zeros_(self.appearance.weight)  # start with one shared appearance
-        self.colour_mlp = nn.Sequential(nn.Linear(geo_features + appearance_dim, hidden), nn.ReLU(),
-                                        nn.Linear(hidden, 3))
+        if appearance == "affine":
+            self.appearance = AffineAppearance(n_appearance)
+            decoder_in = geo_features
+        else:
+            self.appearance = nn.Embedding(n_appearance, appearance_dim)
+            nn.init.zeros_(self.appearance.weight)  # start with one shared appearance
+            decoder_in = geo_features + appearance_dim
+        self.colour_mlp = nn.Sequential(nn.Linear(decoder_in, hidden), nn.ReLU(), nn.Linear(hidden, 3))
 
     def set_level_weights(self, weights: Sequence[float]) -> None:
         self.level_weights.copy_(torch.as_tensor(list(weights), dtype=torch.float32))
@@ -125,7 +147,11 @@ class TriplaneField(nn.Module):
         sigma = torch.where(inside, sigma, torch.zeros_like(sigma))  # nothing outside the box: it is sky
         if appearance_index is None:
             return sigma, None
-        rgb = torch.sigmoid(self.colour_mlp(torch.cat([h[:, 1:], self.appearance(appearance_index)], dim=-1)))
+        if self.appearance_mode == "affine":
+            w = self.appearance(appearance_index)
+            rgb = torch.sigmoid(self.colour_mlp(h[:, 1:])) * (1.0 + w[:, :3]) + w[:, 3:]
+        else:
+            rgb = torch.sigmoid(self.colour_mlp(torch.cat([h[:, 1:], self.appearance(appearance_index)], dim=-1)))
         return sigma, rgb
 
 

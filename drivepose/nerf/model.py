@@ -41,7 +41,8 @@ class SubsequenceModel(nn.Module):
         def make_field(field_seed: int) -> TriplaneField:
             return TriplaneField(lo, hi, config.cell_sizes_m, config.plane_channels, config.max_plane_resolution,
                                  config.hidden, config.geo_features, n_app, config.appearance_dim,
-                                 config.plane_combine, config.density_bias, seed=field_seed)
+                                 config.plane_combine, config.density_bias, seed=field_seed,
+                                 appearance=getattr(config, "appearance", "embedding"))
 
         self._make_field = make_field
         self._make_sky = lambda: SkyModel(n_app, config.appearance_dim)
@@ -86,15 +87,19 @@ class SubsequenceModel(nn.Module):
 
     # --- rendering ------------------------------------------------------------------------------------------
     def render_camera(self, dirs_camera: torch.Tensor, sensor: torch.Tensor, T_local_from_camera: torch.Tensor,
-                      generator: torch.Generator) -> dict[str, torch.Tensor]:
+                      generator: torch.Generator, field: nn.Module | None = None, sky: nn.Module | None = None
+                      ) -> dict[str, torch.Tensor]:
         """Colour of camera rays: unit directions (N, 3) in each ray's camera frame, camera sensor indices (N,),
-        poses (N, 4, 4). Returns rgb (N, 3), expected depth along the ray (N,; inf for sky) and hit (N,) bool."""
+        poses (N, 4, 4). Returns rgb (N, 3), expected depth along the ray (N,; inf for sky) and hit (N,) bool.
+        `field` / `sky` render through other modules than this model's own (SOAC's per-camera fields)."""
         s = self.sampling
+        field = self.field if field is None else field
+        sky_model = self.sky if sky is None else sky
         T = T_local_from_camera
         origins = T[:, :3, 3]
         dirs = (T[:, :3, :3] @ dirs_camera[:, :, None])[:, :, 0]
         t_hit, t_end, hit = self.occupancy.first_hit(origins.detach(), dirs.detach(), s.near_m, s.far_m)
-        sky = self.sky(dirs.detach(), sensor)  # the sky does not move with the pose: no pose gradient
+        sky = sky_model(dirs.detach(), sensor)  # the sky does not move with the pose: no pose gradient
         rgb = sky
         depth = torch.full_like(t_hit, math.inf)
         n_hit = int(hit.sum())
@@ -104,7 +109,7 @@ class SubsequenceModel(nn.Module):
                                           s.camera_samples, generator)
             x = o[:, None, :] + t[:, :, None] * d[:, None, :]
             app = sensor[hit][:, None].expand(-1, s.camera_samples).reshape(-1)
-            sigma, colour = self.field(x.reshape(-1, 3), app)
+            sigma, colour = field(x.reshape(-1, 3), app)
             w, left = composite_weights(sigma.view(n_hit, -1), delta)
             rgb_hit = (w[:, :, None] * colour.view(n_hit, -1, 3)).sum(1) + left[:, None] * sky[hit]
             rgb = rgb.index_put((hit.nonzero(as_tuple=True)[0],), rgb_hit)
@@ -119,8 +124,9 @@ class SubsequenceModel(nn.Module):
         return loss, {"rgb_mse": loss.detach(), "hit_fraction": out["hit"].float().mean()}
 
     def lidar_loss(self, batch: dict, T_local_from_lidar: torch.Tensor, generator: torch.Generator,
-                   los_eps: float) -> tuple[torch.Tensor, torch.Tensor, dict]:
+                   los_eps: float, field: nn.Module | None = None) -> tuple[torch.Tensor, torch.Tensor, dict]:
         s = self.sampling
+        field = self.field if field is None else field
         T = T_local_from_lidar[batch["scan"]]
         origins = T[:, :3, 3]
         dirs = (T[:, :3, :3] @ batch["dirs"][:, :, None])[:, :, 0]
@@ -131,7 +137,7 @@ class SubsequenceModel(nn.Module):
         t = torch.cat([t_free, t_surf], dim=1)
         delta = torch.cat([d_free, d_surf], dim=1)
         x = origins[:, None, :] + t[:, :, None] * dirs[:, None, :]
-        sigma, _ = self.field(x.reshape(-1, 3))
+        sigma, _ = field(x.reshape(-1, 3))
         w, left = composite_weights(sigma.view(len(r), -1), delta)
         depth = expected_depth(w, t, r + s.lidar_window_m, left)
         l_depth = depth_l1_loss(depth, r)

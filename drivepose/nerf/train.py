@@ -15,7 +15,6 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-import numpy as np
 import torch
 
 from drivepose.errors import OptimizerDivergedError
@@ -189,6 +188,9 @@ class StageRunner:
                         loss = loss + c.rgb_weight * l_rgb
                         stats["rgb_mse"] += float(info["rgb_mse"]) / K
                         stats["hit_fraction"] += float(info["hit_fraction"]) / K
+                        for k, v in info.items():  # a model's own terms (e.g. SOAC's overlap_mse) reach the record
+                            if k not in ("rgb_mse", "hit_fraction"):
+                                stats[k] = stats.get(k, 0.0) + float(v) / K
                     n_l = n_lidar * (s.geometry_lidar_factor if geometry_only else 1)
                     l_depth, l_los, info = m.lidar_loss(m.data.sample_lidar(n_l, gen), T_lidar, gen, eps)
                     loss = loss + c.depth_weight * l_depth + c.line_of_sight_weight * l_los

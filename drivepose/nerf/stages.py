@@ -1,0 +1,298 @@
+"""The two-stage run of the rendering-based optimizers (`moisst`, `soac`): build one model per subsequence, run
+stage 1 (calibration) and stage 2 (trajectory), resume from checkpoints, and assemble the `OptimizerResult`.
+
+Stage 1 optimises the selected subsequences together in one process: each has its own model (field(s) and
+`T_cor`), and one `E_cor` (per non-reference sensor) is shared by all of them. Stage 2 freezes `E_cor` and refines
+each subsequence's model and `T_cor` on its own; a subsequence that was in stage 1 continues from its stage-1 state
+(`warm_start_trajectory`), with every coarse-to-fine level already on; the others start from scratch with the
+full schedule. The optimizer never reads the `ground_truth` pose set.
+
+A method plugs in through `NerfRun`: `method` (the name in records, errors, the pose set and the checkpoint file)
+and `make_model` (MOISST: one shared `SubsequenceModel`; SOAC: one field per camera). Moved here from the MOISST
+plugin so SOAC reuses it (plugins never import each other); MOISST's behaviour is unchanged.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import resource
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from drivepose.errors import DriveposeError
+from drivepose.model import PoseSet, Subsequence
+from drivepose.plugin_api import OptimizerResult
+
+from .checkpoint import Checkpointer, run_key
+from .data import LidarFilter, SubsequenceData
+from .device import resolve_device
+from .model import SubsequenceModel
+from .output import SubsequenceCorrection, build_pose_set
+from .pose import ExtrinsicCorrection
+from .train import StageRunner, StageSpec
+
+
+class NamedCheckpointer(Checkpointer):
+    """`Checkpointer` writing `<method>_checkpoint.pt`, so two methods sharing a workdir never read each other's."""
+
+    def __init__(self, workdir: Path | None, key: str, method: str):
+        super().__init__(workdir, key)
+        self.path = Path(workdir) / f"{method}_checkpoint.pt" if workdir is not None else None
+
+
+@contextlib.contextmanager
+def _determinism(enabled: bool, device: torch.device):
+    previous = torch.are_deterministic_algorithms_enabled()
+    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    if enabled:
+        # grid_sample's CUDA backward has no deterministic kernel: warn instead of failing there.
+        torch.use_deterministic_algorithms(True, warn_only=device.type == "cuda")
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
+
+
+def whole_scene_subsequence(init: PoseSet) -> Subsequence:
+    t = init.trajectory
+    return Subsequence("all", t.start_ns, t.end_ns, float(t.travelled_distance()[-1]), 0, len(t) - 1)
+
+
+def pick_evenly(items: list, n: int) -> list:
+    if n <= 0 or n >= len(items):
+        return list(items)
+    idx = np.unique(np.round(np.linspace(0, len(items) - 1, n)).astype(int))
+    return [items[i] for i in idx]
+
+
+def _peak_memory_mb(device: torch.device) -> float:
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
+
+
+class NerfRun:
+    """One optimizer run; subclasses set `method` and may override `make_model` and `extra_record`."""
+
+    method = "nerf"  # overridden by each optimizer
+
+    def __init__(self, config, scene, init: PoseSet, subsequences: list[Subsequence], workdir, progress):
+        self.cfg, self.scene, self.init, self.progress = config, scene, init, progress
+        self.device = resolve_device(config.device)
+        self.subsequences = subsequences or [whole_scene_subsequence(init)]
+        self.lidars = [s for s in scene.lidars() if s in init.extrinsics]
+        if not self.lidars:
+            raise DriveposeError(f"{self.method} needs a LiDAR", f"scene {scene.name}", "use a scene with a LiDAR sensor")
+        self.cameras = [s for s in scene.cameras() if s in init.extrinsics]
+        self.corrected = [s for s in [*self.cameras, *self.lidars] if s != init.reference_sensor]
+        self.config_dict = dataclasses.asdict(config)
+        self.checkpointer = NamedCheckpointer(workdir, run_key(self.config_dict, init, self.subsequences, scene.name),
+                                             self.method)
+        self.models: dict[str, SubsequenceModel] = {}
+        groups = len(self.subsequences) if config.per_subsequence_calibration else 1
+        self.extrinsic = ExtrinsicCorrection(self.corrected, groups, config.translation_unit_m,
+                                             config.rotation_unit_rad).to(self.device)
+        self.group_of = {s.id: (i if config.per_subsequence_calibration else 0) for i, s in enumerate(self.subsequences)}
+        self.completed: list[str] = []
+        self.records: dict[str, Any] = {}
+        self.final_trajectories: dict[str, dict] = {}
+        self.saved_models: dict[str, dict] = {}
+        self.current: dict[str, Any] | None = None
+
+    # --- models --------------------------------------------------------------------------------------------
+    def model(self, sub: Subsequence) -> SubsequenceModel:
+        if sub.id not in self.models:
+            c = self.cfg
+            index = [s.id for s in self.subsequences].index(sub.id)
+            data = SubsequenceData(self.scene, self.init, sub, self.cameras, self.lidars, self.device,
+                                   LidarFilter(dynamic_margin_m=c.dynamic_margin_m,
+                                               max_points_per_scan=c.lidar_max_points_per_scan or None),
+                                   seed=c.seed + index)
+            torch.manual_seed(c.seed * 1000 + index)  # MLP initialisations
+            m = self.make_model(data, seed=c.seed * 1000 + index).to(self.device)
+            if sub.id in self.saved_models:
+                m.load_state_dict(self.saved_models.pop(sub.id))
+            self.models[sub.id] = m
+        return self.models[sub.id]
+
+    def make_model(self, data: SubsequenceData, seed: int) -> SubsequenceModel:
+        """The learnable state of one subsequence (MOISST: one shared field)."""
+        return SubsequenceModel(data, self.cfg, seed=seed)
+
+    def extra_record(self) -> dict[str, Any]:
+        """Method-specific entries of the record (e.g. SOAC's overlap matrix)."""
+        return {}
+
+    # --- checkpoints ---------------------------------------------------------------------------------------
+    def save(self, runner: StageRunner | None = None) -> None:
+        models = {k: {n: t.detach().cpu() for n, t in m.state_dict().items()} for k, m in self.models.items()}
+        models.update({k: v for k, v in self.saved_models.items() if k not in models})
+        self.checkpointer.save({
+            "completed": list(self.completed), "records": self.records, "models": models,
+            "extrinsic": {n: t.detach().cpu() for n, t in self.extrinsic.state_dict().items()},
+            "final_trajectories": self.final_trajectories,
+            "current": None if runner is None else {"stage": runner.spec.name, "runner": runner.state_dict()},
+        })
+
+    def restore(self) -> bool:
+        state = self.checkpointer.load()
+        if state is None:
+            return False
+        self.completed = list(state["completed"])
+        self.records = state["records"]
+        self.saved_models = dict(state["models"])
+        self.extrinsic.load_state_dict(state["extrinsic"])
+        self.final_trajectories = state["final_trajectories"]
+        self.current = state["current"]
+        self.progress.log(f"{self.method}: resuming from {self.checkpointer.path} (done: {self.completed or 'nothing'})")
+        return True
+
+    # --- stages --------------------------------------------------------------------------------------------
+    def run_stage(self, spec: StageSpec) -> None:
+        if spec.name in self.completed:
+            return
+        spec.method = self.method
+        runner = StageRunner(spec, self.extrinsic, self.cfg, self.device)
+        if self.current is not None and self.current["stage"] == spec.name:
+            runner.load_state_dict(self.current["runner"])
+        self.current = None
+        runner.run(self.progress, save=self.save)
+        self.completed.append(spec.name)
+        self.records[spec.name] = {"iterations": spec.iterations, "wall_s": round(runner.elapsed_s, 2),
+                                   "subsequences": [m.data.subsequence.id for m in spec.models], "log": spec.log}
+        for m in spec.models:
+            self.final_trajectories[m.data.subsequence.id] = {
+                n: t.detach().cpu() for n, t in m.trajectory.state_dict().items()}
+        self.save()
+
+    def calibration_stage(self) -> None:
+        c = self.cfg
+        subs = pick_evenly(self.subsequences, c.calibration_subsequences)
+        spec = StageSpec("calibration", [self.model(s) for s in subs], [self.group_of[s.id] for s in subs],
+                         c.calibration_iterations, calibrate=True, seed=c.seed, pose_warmup=c.pose_warmup,
+                         trajectory_start=c.trajectory_start,
+                         coarse_to_fine=(c.coarse_to_fine_start, c.coarse_to_fine_end),
+                         frequencies=(c.frequency_start, c.frequency_end),
+                         trajectory_from_cameras=c.calibration_trajectory_from_cameras,
+                         camera_rays=c.camera_rays, lidar_rays=c.lidar_rays, geometry_warmup=c.geometry_warmup)
+        self.run_stage(spec)
+
+    def trajectory_stage(self, sub: Subsequence) -> None:
+        c = self.cfg
+        name = f"trajectory:{sub.id}"
+        if name in self.completed:
+            return
+        calibrated = self.records.get("calibration", {}).get("subsequences", [])
+        warm = c.warm_start_trajectory and "calibration" in self.completed and sub.id in calibrated
+        resuming = self.current is not None and self.current["stage"] == name
+        if not warm and not resuming:  # start from scratch: drop any stage-1 state of this subsequence
+            self.models.pop(sub.id, None)
+            self.saved_models.pop(sub.id, None)
+        model = self.model(sub)
+        if warm:  # the field is fitted: every level and band on, T_cor trains from the first iteration
+            spec = StageSpec(name, [model], [self.group_of[sub.id]], c.trajectory_iterations, calibrate=False,
+                             seed=c.seed, pose_warmup=1.0, trajectory_start=0.0, coarse_to_fine=(0.0, 0.0),
+                             frequencies=(0.0, 0.0), camera_rays=c.trajectory_camera_rays,
+                             lidar_rays=c.trajectory_lidar_rays, field_lr_scale=c.field_lr_final_ratio)
+        else:
+            spec = StageSpec(name, [model], [self.group_of[sub.id]], c.trajectory_iterations_cold, calibrate=False,
+                             seed=c.seed, pose_warmup=1.0, trajectory_start=c.trajectory_start,
+                             coarse_to_fine=(c.coarse_to_fine_start, c.coarse_to_fine_end),
+                             frequencies=(c.frequency_start, c.frequency_end),
+                             camera_rays=c.trajectory_camera_rays, lidar_rays=c.trajectory_lidar_rays,
+                             geometry_warmup=c.geometry_warmup)
+        self.run_stage(spec)
+        # Keep memory bounded on long scenes: a finished subsequence only needs its T_cor.
+        del self.models[sub.id]
+        self.saved_models.pop(sub.id, None)
+
+    # --- result --------------------------------------------------------------------------------------------
+    def result(self, wall_s: float) -> OptimizerResult:
+        c = self.cfg
+        groups = self.extrinsic.groups
+        twists = (self.extrinsic.params.detach().cpu().double() * self.extrinsic.units.cpu().double()).numpy()
+        if groups == 1:
+            ext = {s: twists[0, i] for i, s in enumerate(self.corrected)}
+        else:  # per-subsequence calibration: the written extrinsic is the per-component median
+            ext = {s: np.median(twists[:, i], axis=0) for i, s in enumerate(self.corrected)}
+        corrections = []
+        apply_trajectory = c.stage != "calibration"
+        for k, sub in enumerate(self.subsequences):
+            state = self.final_trajectories.get(sub.id)
+            if state is None:
+                continue
+            module = _trajectory_module(state, c)
+            t0, t1 = _time_span(self.init, sub)
+
+            def twist_fn(tau, module=module):
+                with torch.no_grad():
+                    return module.twists(torch.as_tensor(tau, dtype=torch.float32)).double().numpy()
+
+            per_sub = {s: twists[self.group_of[sub.id], i] for i, s in enumerate(self.corrected)} \
+                if groups > 1 else None
+            corrections.append(SubsequenceCorrection(sub, t0, t1, twist_fn, per_sub))
+        camera_frames = {cam: self.scene.frames(cam).timestamps_ns for cam in self.cameras}
+        metadata = {"method": self.method, "init": self.init.name, "stage": c.stage, "seed": c.seed,
+                    "device": str(self.device)}
+        pose_set = build_pose_set(self.init, self.method, corrections, ext, c.edge_blend_s, camera_frames,
+                                  apply_trajectory, metadata)
+        record = {
+            "method": self.method, "config": self.config_dict, "device": str(self.device),
+            "torch": torch.__version__, "wall_time_s": round(wall_s, 2),
+            "peak_memory_mb": round(_peak_memory_mb(self.device), 1),
+            "stages": self.records,
+            "extrinsic_corrections": {s: {"rot_deg": float(np.degrees(np.linalg.norm(v[3:]))),
+                                          "trans_cm": float(100 * np.linalg.norm(v[:3])),
+                                          "twist_m_rad": [float(x) for x in v]} for s, v in ext.items()},
+            "per_subsequence_extrinsics": ({sub.id: {s: [float(x) for x in twists[self.group_of[sub.id], i]]
+                                                     for i, s in enumerate(self.corrected)}
+                                            for sub in self.subsequences} if groups > 1 else None),
+            "subsequences": [s.id for s in self.subsequences],
+            **self.extra_record(),
+        }
+        return OptimizerResult(pose_set, record)
+
+
+def _time_span(init: PoseSet, sub: Subsequence) -> tuple[int, int]:
+    """The same time normalisation as `SubsequenceData` (subsequence bounds widened to its knots)."""
+    ts = init.trajectory.timestamps_ns
+    idx = np.nonzero(sub.contains(ts))[0]
+    if len(idx) < 2:
+        lo = max(0, int(np.searchsorted(ts, sub.start_ns)) - 1)
+        idx = np.arange(lo, min(len(ts), lo + 2))
+    return int(min(sub.start_ns, ts[idx[0]])), int(max(sub.end_ns, ts[idx[-1]]))
+
+
+def _trajectory_module(state: dict, c):
+    from .pose import TrajectoryCorrection
+
+    module = TrajectoryCorrection(state["knots"].numpy(), c.trajectory_frequencies, c.trajectory_hidden,
+                                  c.trajectory_layers, c.translation_unit_m, c.trajectory_rotation_unit_rad,
+                                  c.trajectory_residuals)
+    module.load_state_dict(state)
+    return module
+
+
+def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subsequences: list[Subsequence],
+                   workdir: Path | None, progress) -> OptimizerResult:
+    """Stage 1 then stage 2 (as `config.stage` asks) with `run_class`, resuming from its checkpoint."""
+    start = time.perf_counter()
+    run = run_class(config, scene, init, subsequences, workdir, progress)
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed % 2**32)
+    if run.device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(run.device)
+    with _determinism(config.deterministic, run.device):
+        run.restore()
+        if config.stage in ("calibration", "both"):
+            run.calibration_stage()
+        if config.stage in ("trajectory", "both"):
+            for sub in run.subsequences:
+                run.trajectory_stage(sub)
+        return run.result(time.perf_counter() - start)

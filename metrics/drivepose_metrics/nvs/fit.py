@@ -1,0 +1,269 @@
+"""The one computation `psnr`, `ssim` and `lpips` share: fit the field with the evaluated poses frozen on the
+training frames, render the held-out frames completely, and cache the renders.
+
+Cache: `SCENE/cache/metrics/_nvs/renders-<key>.npz` + `.json` when the metric's `workdir` is the evaluation
+runner's `SCENE/cache/metrics/<metric>/` (else `<workdir>/_nvs/`). The key hashes the scene, the pose set's
+content, the subsequence's bounds, the fit fields of the config and the image files' sizes and times; the `.json`
+is written last, so an interrupted fit leaves no entry and a rerun fits again. The renders are stored as uint8
+(like the images they are compared with) with the real images and the static-pixel masks, so the three metrics
+only score them.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import FIT_FIELDS, FROZEN_POSE_FIELDS, NvsConfig
+
+SHARED_DIR = "_nvs"
+CACHE_VERSION = 1
+
+
+@dataclass
+class Renders:
+    """Held-out images of one (scene, subsequence, pose set): rendered, real, static masks (padded to H x W)."""
+
+    rendered: np.ndarray  # (n, H, W, 3) uint8
+    real: np.ndarray  # (n, H, W, 3) uint8
+    static: np.ndarray  # (n, H, W) bool, True = scored pixel
+    sizes: np.ndarray  # (n, 2) int: (h, w) of each image
+    names: list[str]  # "<camera>/<frame index>"
+    info: dict[str, Any]  # split, timings, training PSNR, cache flags
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def image(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rendered, real, static) of held-out image i at its own size."""
+        h, w = (int(x) for x in self.sizes[i])
+        return self.rendered[i, :h, :w], self.real[i, :h, :w], self.static[i, :h, :w]
+
+    def camera(self, i: int) -> str:
+        return self.names[i].rsplit("/", 1)[0]
+
+
+def cache_root(workdir: Path) -> Path:
+    """`SCENE/cache/metrics/_nvs` beside the runner's per-metric workdirs, else `<workdir>/_nvs`."""
+    workdir = Path(workdir)
+    if workdir.parent.name == "metrics" and workdir.parent.parent.name == "cache":
+        root = workdir.parent / SHARED_DIR
+    else:
+        root = workdir / SHARED_DIR
+    root.mkdir(parents=True, exist_ok=True)
+    return root
+
+
+def where(scene: Any, poses: Any, subsequence: Any) -> str:
+    return f"{scene.name}, subsequence {subsequence.id if subsequence is not None else 'all'}, poses {poses.name}"
+
+
+def _unit(poses: Any, subsequence: Any):
+    """The subsequence, or the pose set's whole time span when None (as the optimizers do)."""
+    if subsequence is not None:
+        return subsequence
+    from drivepose.model import Subsequence
+
+    t = poses.trajectory
+    return Subsequence("all", t.start_ns, t.end_ns, float(t.travelled_distance()[-1]), 0, len(t) - 1)
+
+
+def _sensors(scene: Any, poses: Any, cfg: NvsConfig, place: str) -> tuple[list[str], list[str]]:
+    from drivepose.errors import MetricUnavailableError
+
+    cameras = [c for c in scene.cameras() if c in poses.extrinsics]
+    if cfg.cameras:
+        unknown = [c for c in cfg.cameras if c not in cameras]
+        if unknown:
+            raise MetricUnavailableError(f"camera {unknown[0]!r} is not in the pose set", place,
+                                         f"set cameras to some of {cameras} (or empty for all)")
+        cameras = [c for c in cameras if c in cfg.cameras]
+    lidars = [s for s in scene.lidars() if s in poses.extrinsics]
+    if not cameras:
+        raise MetricUnavailableError("no camera to render", place, "use a scene and pose set with cameras")
+    if not lidars:
+        raise MetricUnavailableError("no LiDAR: the NVS field is LiDAR-supervised", place,
+                                     "use a scene with a LiDAR sensor")
+    return cameras, lidars
+
+
+def _image_files_key(scene: Any, cameras: list[str]) -> list:
+    """Sizes and modification times of the first and last image of each camera: a re-converted scene refits."""
+    out = []
+    for cam in cameras:
+        frames = scene.frames(cam)
+        if len(frames) == 0:
+            continue
+        first, last = frames[0].path, frames[len(frames) - 1].path
+        out.append([cam, len(frames), os.stat(first).st_mtime_ns, os.stat(last).st_mtime_ns])
+    return out
+
+
+def fit_key(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig) -> str:
+    from drivepose.evaluation.runner import pose_set_hash
+
+    from .._cache import digest, subset
+
+    unit = _unit(poses, subsequence)
+    cameras, _ = _sensors(scene, poses, cfg, where(scene, poses, subsequence))
+    return digest(CACHE_VERSION, scene.name, pose_set_hash(poses), [unit.id, int(unit.start_ns), int(unit.end_ns)],
+                  subset(cfg, FIT_FIELDS), _image_files_key(scene, cameras))
+
+
+def load_or_fit(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, workdir: Path, progress: Any) -> Renders:
+    """The held-out renders of (scene, subsequence, pose set) from the cache, or fit + render + store them."""
+    from drivepose.atomic import write_json, write_npz
+
+    from .._cache import STATS
+
+    key = fit_key(scene, poses, subsequence, cfg)
+    root = cache_root(workdir)
+    npz, meta = root / f"renders-{key}.npz", root / f"renders-{key}.json"
+    if npz.is_file() and meta.is_file():
+        try:
+            info = json.loads(meta.read_text())
+            with np.load(npz) as z:
+                renders = Renders(z["rendered"], z["real"], z["static"], z["sizes"], list(info["names"]),
+                                  {**info["info"], "fit_cached": True})
+            STATS["nvs_fit.reused"] += 1
+            return renders
+        except (OSError, ValueError, KeyError):  # a damaged entry is recomputed
+            pass
+    STATS["nvs_fit.computed"] += 1
+    renders = fit_and_render(scene, poses, subsequence, cfg, progress)
+    write_npz(npz, rendered=renders.rendered, real=renders.real, static=renders.static, sizes=renders.sizes)
+    write_json(meta, {"key": key, "names": renders.names, "info": renders.info})
+    return renders
+
+
+@contextlib.contextmanager
+def _deterministic(enabled: bool, device):
+    import torch
+
+    previous = torch.are_deterministic_algorithms_enabled()
+    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    if enabled:  # grid_sample's CUDA backward has no deterministic kernel: warn there instead of failing
+        torch.use_deterministic_algorithms(True, warn_only=device.type == "cuda")
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
+
+
+def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, progress: Any) -> Renders:
+    """Fit the field on the training frames with `poses` frozen, render every held-out frame."""
+    import torch
+
+    from drivepose.errors import DriveposeError, MetricUnavailableError, OptimizerDivergedError
+    from drivepose.nerf.config import validate
+    from drivepose.nerf.data import LidarFilter, SubsequenceData
+    from drivepose.nerf.device import resolve_device
+    from drivepose.nerf.holdout import HeldOutImages, render_image
+    from drivepose.nerf.model import SubsequenceModel
+    from drivepose.nerf.pose import ExtrinsicCorrection
+    from drivepose.nerf.train import StageRunner, StageSpec
+
+    place = where(scene, poses, subsequence)
+    cfg = validate(dataclasses.replace(cfg, **FROZEN_POSE_FIELDS))
+    device = resolve_device(cfg.device)
+    unit = _unit(poses, subsequence)
+    cameras, lidars = _sensors(scene, poses, cfg, place)
+    t0 = time.perf_counter()
+    try:
+        data = SubsequenceData(scene, poses, unit, cameras, lidars, device,
+                               LidarFilter(dynamic_margin_m=cfg.dynamic_margin_m,
+                                           max_points_per_scan=cfg.lidar_max_points_per_scan or None),
+                               seed=cfg.seed)
+    except MetricUnavailableError:
+        raise
+    except DriveposeError as e:  # e.g. no LiDAR scan inside the subsequence
+        raise MetricUnavailableError(e.what, place, e.fix) from None
+    try:
+        held = HeldOutImages(data, cfg.holdout_every, cfg.holdout_offset)
+    except ValueError as e:
+        raise MetricUnavailableError(str(e), place, "set holdout_every >= 2 and 0 <= holdout_offset < every") from None
+    if len(held.held_out) < max(cfg.min_held_out_images, 1) or len(held.train) == 0:
+        raise MetricUnavailableError(
+            f"too few images to hold out: {data.n_images} image(s) of {len(cameras)} camera(s) give "
+            f"{len(held.train)} training and {len(held.held_out)} held-out image(s) (need at least "
+            f"{max(cfg.min_held_out_images, 1)} held out and one to train on)", place,
+            "evaluate a longer subsequence or lower min_held_out_images")
+    if len(data.valid_pixels) == 0:
+        raise MetricUnavailableError("every training pixel is masked as dynamic", place)
+    load_s = time.perf_counter() - t0
+
+    with _deterministic(cfg.deterministic, device), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        model = SubsequenceModel(data, cfg, seed=cfg.seed).to(device)
+        no_corrections = ExtrinsicCorrection([], 1, cfg.translation_unit_m, cfg.rotation_unit_rad).to(device)
+        spec = StageSpec(f"NVS field ({poses.name}, {unit.id})", [model], [0], cfg.iterations, calibrate=False,
+                         seed=cfg.seed, pose_warmup=1.0, trajectory_start=1.0,
+                         coarse_to_fine=(cfg.coarse_to_fine_start, cfg.coarse_to_fine_end), frequencies=(0.0, 0.0),
+                         trajectory_from_cameras=False, camera_rays=cfg.camera_rays, lidar_rays=cfg.lidar_rays,
+                         geometry_warmup=cfg.geometry_warmup, method="nvs")
+        runner = StageRunner(spec, no_corrections, cfg, device)
+        t1 = time.perf_counter()
+        try:
+            runner.run(progress)
+        except OptimizerDivergedError as e:  # this pose set cannot be scored with these options; others may
+            raise MetricUnavailableError(f"the NVS field diverged: {e.what}", place, e.fix) from None
+        fit_s = time.perf_counter() - t1
+        with torch.no_grad():
+            drift = float(model.trajectory.twists(model.trajectory.knots).abs().max()) \
+                if len(model.trajectory.knots) else 0.0
+        if drift > 1e-9:  # the protocol's premise: the evaluated poses are not refined
+            raise DriveposeError(f"the evaluated poses moved during the NVS fit (T_cor {drift:.3g})", place,
+                                 "report this bug: the NVS fit must keep every pose learning rate at 0")
+        t2 = time.perf_counter()
+        with torch.no_grad():
+            T_local_from_camera = model.camera_poses(no_corrections, 0, False)
+        n = len(held.held_out)
+        rendered = np.zeros((n, data.H, data.W, 3), np.uint8)
+        real = np.zeros_like(rendered)
+        static = np.zeros((n, data.H, data.W), bool)
+        sizes = np.zeros((n, 2), np.int64)
+        names = []
+        gen = torch.Generator(device=device)
+        with progress.task(f"NVS render ({poses.name}, {unit.id})", total=n) as task:
+            for i, k in enumerate(held.held_out):
+                gen.manual_seed(cfg.seed * 1_000_003 + int(k))  # the sample jitter of each image is fixed
+                rgb = render_image(model, T_local_from_camera, int(k), cfg.render_chunk, gen)
+                if not np.isfinite(rgb).all():
+                    raise MetricUnavailableError(f"the field rendered non-finite colours for image {int(k)}", place,
+                                                 "lower grid_lr / mlp_lr")
+                h, w = held.size(int(k))
+                rendered[i, :h, :w] = np.round(rgb * 255.0).astype(np.uint8)
+                real[i, :h, :w] = held.real(int(k))
+                static[i, :h, :w] = held.static_mask(int(k))
+                sizes[i] = (h, w)
+                names.append(f"{held.camera(int(k))}/{int(data.image_frame_index[k])}")
+                task.advance(1)
+        render_s = time.perf_counter() - t2
+    last = spec.log[-1] if spec.log else {}
+    info = {"images": int(data.n_images), "images_train": int(len(held.train)),
+            "images_held_out": int(n), "held_out_per_camera": held.per_camera(held.held_out),
+            "train_per_camera": held.per_camera(held.train), "holdout_every": cfg.holdout_every,
+            "holdout_offset": cfg.holdout_offset, "iterations": cfg.iterations,
+            "train_psnr_db": _finite(last.get("psnr")),
+            "load_s": round(load_s, 3), "fit_s": round(fit_s, 3), "render_s": round(render_s, 3),
+            "device": str(device), "fit_cached": False}
+    return Renders(rendered, real, static, sizes, names, info)
+
+
+def _finite(x: Any) -> float | None:
+    """A JSON-safe number: None for a missing or non-finite value."""
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return round(x, 3) if np.isfinite(x) else None
+
+
+__all__ = ["Renders", "load_or_fit", "fit_and_render", "fit_key", "cache_root"]

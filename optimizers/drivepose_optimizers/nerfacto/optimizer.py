@@ -1,0 +1,338 @@
+"""The nerfacto run: per subsequence, fit a camera-only field and one pose correction per image, then assemble the
+per-image pose set (`output.build_pose_set`) and the record.
+
+Each subsequence is independent (own field, own corrections), processed one after the other so memory stays
+bounded. Everything an iteration does is a function of (state, iteration): the random generator is re-seeded
+from (seed, subsequence, iteration) and the schedules are functions of the iteration, so resuming from a
+checkpoint reproduces an uninterrupted run exactly. The optimizer never reads the `ground_truth` pose set, nor
+any LiDAR point (the LiDAR is loaded by `SubsequenceData` only because the reference sensor defines its frame).
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import math
+import resource
+import sys
+import time
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from drivepose.errors import DriveposeError, OptimizerDivergedError
+from drivepose.geometry import se3
+from drivepose.model import PoseSet, Subsequence
+from drivepose.plugin_api import OptimizerResult
+from drivepose.nerf.camera_only import CameraOnlyModel, ProposalSettings, camera_box
+from drivepose.nerf.checkpoint import Checkpointer, run_key
+from drivepose.nerf.data import SubsequenceData
+from drivepose.nerf.device import resolve_device
+from drivepose.nerf.losses import photometric_loss
+from drivepose.nerf.proposal import distortion_loss
+
+from .camera_opt import ImagePoseCorrection, apply_in_world
+from .output import build_pose_set
+
+CHECKPOINT = "nerfacto_checkpoint.pt"
+METHOD = "nerfacto"
+
+
+@contextlib.contextmanager
+def _determinism(enabled: bool, device: torch.device):
+    previous = torch.are_deterministic_algorithms_enabled()
+    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    if enabled:  # grid_sample's CUDA backward has no deterministic kernel: warn there instead of failing
+        torch.use_deterministic_algorithms(True, warn_only=device.type == "cuda")
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
+
+
+def _iteration_seed(seed: int, name: str, iteration: int) -> int:
+    return (seed * 1_000_003 + zlib.crc32(name.encode()) * 7919 + iteration) % (2**63 - 1)
+
+
+def _peak_memory_mb(device: torch.device) -> float:
+    if device.type == "cuda":
+        return torch.cuda.max_memory_allocated(device) / 2**20
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
+
+
+def pose_lr(c, iteration: int) -> float:
+    """nerfstudio's ExponentialDecayScheduler (no warm-up ramp): log-linear from pose_lr to pose_lr_final over
+    pose_lr_decay_steps, counted from the end of `pose_warmup`; 0 during the warm-up."""
+    start = int(round(c.pose_warmup * c.iterations))
+    if iteration < start or c.pose_lr == 0:
+        return 0.0
+    q = min((iteration - start) / c.pose_lr_decay_steps, 1.0)
+    return math.exp(math.log(c.pose_lr) * (1.0 - q) + math.log(c.pose_lr_final) * q)
+
+
+def whole_scene_subsequence(init: PoseSet) -> Subsequence:
+    t = init.trajectory
+    return Subsequence("all", t.start_ns, t.end_ns, float(t.travelled_distance()[-1]), 0, len(t) - 1)
+
+
+class _Run:
+    def __init__(self, config, scene, init: PoseSet, subsequences: list[Subsequence], workdir, progress):
+        self.cfg, self.scene, self.init, self.progress = config, scene, init, progress
+        self.device = resolve_device(config.device)
+        self.subsequences = subsequences or [whole_scene_subsequence(init)]
+        self.cameras = [s for s in scene.cameras() if s in init.extrinsics]
+        if not self.cameras:
+            raise DriveposeError("nerfacto needs at least one camera", f"scene {scene.name}",
+                                 "use a scene with camera images")
+        lidars = [s for s in scene.lidars() if s in init.extrinsics]
+        # Only the frame definition needs a LiDAR (SubsequenceData's local frame); its points are never used.
+        self.lidars = [init.reference_sensor] if init.reference_sensor in lidars else lidars[:1]
+        if not self.lidars:
+            raise DriveposeError("nerfacto needs the scene's reference LiDAR to define its working frame",
+                                 f"scene {scene.name}", "use a scene with a LiDAR sensor")
+        self.config_dict = dataclasses.asdict(config)
+        key = run_key(self.config_dict, init, self.subsequences, scene.name)
+        if init.sensor_trajectories:  # per-frame init poses are inputs too
+            h = hashlib.sha256(key.encode())
+            for s in sorted(init.sensor_trajectories):
+                h.update(s.encode())
+                h.update(np.ascontiguousarray(init.sensor_trajectories[s].T_world_from_x).tobytes())
+            key = h.hexdigest()[:16]
+        self.checkpointer = Checkpointer(workdir, key)
+        if self.checkpointer.path is not None:
+            self.checkpointer.path = self.checkpointer.path.with_name(CHECKPOINT)
+        self.completed: dict[str, dict[str, Any]] = {}  # subsequence id -> its corrected images
+        self.records: dict[str, Any] = {}
+        self.current: dict[str, Any] | None = None
+
+    # --- checkpoints ---------------------------------------------------------------------------------------
+    def save(self, current: dict[str, Any] | None = None) -> None:
+        self.checkpointer.save({"completed": self.completed, "records": self.records, "current": current})
+
+    def restore(self) -> None:
+        state = self.checkpointer.load()
+        if state is None:
+            return
+        self.completed, self.records, self.current = state["completed"], state["records"], state["current"]
+        self.progress.log(f"nerfacto: resuming from {self.checkpointer.path} "
+                          f"(done: {sorted(self.completed) or 'nothing'})")
+
+    # --- one subsequence -----------------------------------------------------------------------------------
+    def fit(self, index: int, sub: Subsequence) -> None:
+        if sub.id in self.completed:
+            return
+        c = self.cfg
+        data = SubsequenceData(self.scene, self.init, sub, self.cameras, self.lidars, self.device,
+                               seed=c.seed + index)
+        if data.n_images == 0:
+            self.completed[sub.id] = {"images": []}
+            self.records[sub.id] = {"images": 0, "skipped": "no camera image inside the subsequence"}
+            self.save()
+            return
+        # Base poses from the init's own camera poses (honours per-frame overrides of a per-image init).
+        T_world_from_cam0 = self._init_camera_poses(data)
+        base = torch.as_tensor(data.T_local_from_world @ T_world_from_cam0, dtype=torch.float32,
+                               device=self.device)
+        lo, hi = camera_box(base[:, :3, 3].cpu().numpy(), c.box_along_m, c.box_lateral_m, c.box_below_m,
+                            c.box_above_m)
+        seed = c.seed * 1000 + index
+        torch.manual_seed(seed)  # MLP initialisations
+        model = CameraOnlyModel(data, lo, hi, c.cell_sizes_m, c.plane_channels, c.max_plane_resolution, c.hidden,
+                                c.geo_features, c.appearance_dim, c.plane_combine, c.density_bias,
+                                ProposalSettings(tuple(c.proposal_samples), c.camera_samples, c.linear_until_m,
+                                                 c.uniform_mix, c.near_m, c.far_m), seed=seed).to(self.device)
+        correction = ImagePoseCorrection(data.n_images).to(self.device)
+        grid = model.field.grid_parameters()
+        mlp = model.field.mlp_parameters() + list(model.sky.parameters())
+        field_opt = torch.optim.Adam([{"params": grid, "lr": c.grid_lr}, {"params": mlp, "lr": c.mlp_lr}],
+                                     betas=(0.9, 0.99), eps=1e-15, fused=True)  # fused: ~2x faster on CPU
+        pose_opt = torch.optim.Adam([correction.params], lr=c.pose_lr, eps=1e-15)  # nerfstudio's camera_opt
+        state = {"iteration": 0, "best_loss": math.inf, "ema_loss": None, "log": [], "elapsed_s": 0.0}
+        if self.current is not None and self.current.get("subsequence") == sub.id:
+            cur = self.current
+            model.load_state_dict(cur["model"])
+            correction.load_state_dict(cur["correction"])
+            field_opt.load_state_dict(cur["field_opt"])
+            pose_opt.load_state_dict(cur["pose_opt"])
+            state = {k: cur[k] for k in state}
+        self.current = None
+
+        def checkpoint(it_state):
+            self.save({"subsequence": sub.id, **it_state,
+                       "model": {n: t.detach().cpu() for n, t in model.state_dict().items()},
+                       "correction": {n: t.detach().cpu() for n, t in correction.state_dict().items()},
+                       "field_opt": field_opt.state_dict(), "pose_opt": pose_opt.state_dict()})
+
+        name = f"nerfacto:{sub.id}"
+        gen = torch.Generator(device=self.device)
+        n_rays = c.camera_rays
+        with self.progress.task(name, total=c.iterations) as task:
+            if state["iteration"]:
+                task.advance(state["iteration"])
+            t_start = time.perf_counter() - state["elapsed_s"]
+            acc: dict[str, float] = {}
+            while state["iteration"] < c.iterations:
+                it = state["iteration"]
+                p = it / c.iterations
+                f = c.field_lr_final_ratio ** p
+                field_opt.param_groups[0]["lr"] = c.grid_lr * f
+                field_opt.param_groups[1]["lr"] = c.mlp_lr * f
+                lr_pose = pose_lr(c, it)
+                pose_opt.param_groups[0]["lr"] = lr_pose
+                gen.manual_seed(_iteration_seed(c.seed, name, it))
+                batch = data.sample_pixels(n_rays, gen)
+                # frozen poses (warm-up): no pose graph at all
+                T = correction.apply(base[batch["image"]], batch["image"]) if lr_pose > 0 else base[batch["image"]]
+                origins = T[:, :3, 3]
+                dirs = (T[:, :3, :3] @ batch["dirs"][:, :, None])[:, :, 0]
+                out = model.render(origins, dirs, batch["sensor"], gen)
+                l_rgb = photometric_loss(out["rgb"], batch["rgb"])
+                l_dist = distortion_loss(out["weights"], out["spacing"]) if out["weights"] is not None \
+                    else torch.zeros((), device=self.device)
+                reg = correction.regulariser(c.trans_l2_penalty, c.rot_l2_penalty)
+                loss = c.rgb_weight * l_rgb + c.distortion_weight * l_dist + reg
+                self._guard(loss, it, name, state,
+                            {"rgb_mse": float(l_rgb.detach()), "distortion": float(l_dist.detach())})
+                field_opt.zero_grad(set_to_none=True)
+                pose_opt.zero_grad(set_to_none=True)
+                loss.backward()
+                field_opt.step()
+                if lr_pose > 0:
+                    pose_opt.step()
+                if not bool(torch.isfinite(correction.params).all()):
+                    raise OptimizerDivergedError(f"a per-image pose correction became non-finite at iteration {it} "
+                                                 f"of {name}", METHOD, "lower pose_lr, or check the inputs")
+                for k, v in (("loss", float(loss.detach())), ("rgb_mse", float(l_rgb.detach())),
+                             ("distortion", float(l_dist.detach()))):
+                    acc[k] = acc.get(k, 0.0) + v
+                state["iteration"] = it + 1
+                if state["iteration"] % c.log_every == 0 or state["iteration"] == c.iterations:
+                    n = (state["iteration"] - 1) % c.log_every + 1
+                    entry = self._log_entry(state, {k: v / n for k, v in acc.items()}, correction, lr_pose,
+                                            time.perf_counter() - t_start, name)
+                    acc = {}
+                    task.advance(n, loss=entry["loss"], psnr=entry["psnr"], rot_deg=entry["max_rot_deg"],
+                                 trans_cm=entry["max_trans_cm"])
+                if c.checkpoint_every and state["iteration"] % c.checkpoint_every == 0 \
+                        and state["iteration"] < c.iterations:
+                    state["elapsed_s"] = time.perf_counter() - t_start
+                    checkpoint(state)
+            state["elapsed_s"] = time.perf_counter() - t_start
+        if not all(bool(torch.isfinite(q).all()) for q in [*grid, *mlp]):
+            raise OptimizerDivergedError(f"the scene field became non-finite in {name}", METHOD,
+                                         "lower grid_lr / mlp_lr")
+        twists = correction.params.detach().cpu().double().numpy()
+        self.completed[sub.id] = {
+            "twists": twists, "frame_index": data.image_frame_index.copy(),
+            "sensor": [data.cameras[int(i)] for i in data.image_sensor.cpu().numpy()],
+            "timestamps_ns": data.image_timestamps_ns.copy(),
+            "T_world_from_local": data.T_world_from_local.copy(),
+        }
+        rot, trans = correction.magnitudes()
+        self.records[sub.id] = {"iterations": c.iterations, "wall_s": round(state["elapsed_s"], 2),
+                                "images": int(data.n_images), "box_min": [float(x) for x in lo],
+                                "box_max": [float(x) for x in hi],
+                                "final_psnr": state["log"][-1]["psnr"] if state["log"] else None,
+                                "correction_rot_deg": {"mean": float(rot.mean()), "max": float(rot.max())},
+                                "correction_trans_cm": {"mean": float(trans.mean()), "max": float(trans.max())},
+                                "log": state["log"]}
+        self.save()
+
+    def _init_camera_poses(self, data: SubsequenceData) -> np.ndarray:
+        T = np.zeros((data.n_images, 4, 4))
+        sensors = data.image_sensor.cpu().numpy()
+        for ci, cam in enumerate(data.cameras):
+            m = sensors == ci
+            if m.any():
+                T[m] = self.init.T_world_from_sensor(cam, data.image_timestamps_ns[m], outside="clamp")
+        return T
+
+    def _guard(self, loss: torch.Tensor, it: int, name: str, state: dict, parts: dict[str, float]) -> None:
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise OptimizerDivergedError(f"the loss became {value} at iteration {it} of {name}", METHOD,
+                                         "lower the learning rates (grid_lr, mlp_lr, pose_lr)")
+        state["ema_loss"] = value if state["ema_loss"] is None else 0.9 * state["ema_loss"] + 0.1 * value
+        if it >= max(20, int(0.05 * self.cfg.iterations)):
+            if value > self.cfg.divergence_factor * state["best_loss"]:
+                detail = ", ".join(f"{k} {v:.4g}" for k, v in parts.items())
+                raise OptimizerDivergedError(
+                    f"the loss blew up at iteration {it} of {name}: {value:.4g} vs a best running average of "
+                    f"{state['best_loss']:.4g} ({detail})", METHOD,
+                    "lower the learning rates or raise divergence_factor")
+            state["best_loss"] = min(state["best_loss"], state["ema_loss"])
+
+    def _log_entry(self, state: dict, avg: dict[str, float], correction: ImagePoseCorrection, lr_pose: float,
+                   elapsed: float, name: str) -> dict[str, Any]:
+        rot, trans = correction.magnitudes()
+        c = self.cfg
+        if rot.max() > c.max_correction_deg or trans.max() > 100.0 * c.max_correction_m:
+            k = int(np.argmax(rot / c.max_correction_deg + trans / (100.0 * c.max_correction_m)))
+            raise OptimizerDivergedError(
+                f"the pose correction of image {k} reached {rot[k]:.2f} deg / {trans[k]:.1f} cm in {name}", METHOD,
+                "lower pose_lr, or raise max_correction_deg/_m if the initial poses are really that far off")
+        entry = {"iteration": state["iteration"], "time_s": round(elapsed, 3),
+                 **{k: float(v) for k, v in avg.items()},
+                 "psnr": float(-10.0 * math.log10(max(avg.get("rgb_mse", 1.0), 1e-10))), "pose_lr": lr_pose,
+                 "mean_rot_deg": float(rot.mean()), "max_rot_deg": float(rot.max()),
+                 "mean_trans_cm": float(trans.mean()), "max_trans_cm": float(trans.max())}
+        state["log"].append(entry)
+        return entry
+
+    # --- result --------------------------------------------------------------------------------------------
+    def result(self, wall_s: float) -> OptimizerResult:
+        init = self.init
+        candidates: dict[str, dict[int, tuple[float, np.ndarray]]] = {cam: {} for cam in self.cameras}
+        by_id = {s.id: s for s in self.subsequences}
+        for sub_id, done in self.completed.items():
+            if not len(done.get("sensor", [])):
+                continue
+            sub = by_id[sub_id]
+            ts = np.asarray(done["timestamps_ns"], np.int64)
+            sensors = np.asarray(done["sensor"])
+            T0 = np.zeros((len(ts), 4, 4))
+            for cam in set(done["sensor"]):
+                m = sensors == cam
+                T0[m] = init.T_world_from_sensor(cam, ts[m], outside="clamp")
+            T_new = apply_in_world(T0, done["twists"], done["T_world_from_local"])
+            score = np.minimum(ts - sub.start_ns, sub.end_ns - ts).astype(np.float64)
+            for k in range(len(ts)):
+                cam, frame = str(sensors[k]), int(done["frame_index"][k])
+                if frame not in candidates[cam] or score[k] > candidates[cam][frame][0]:
+                    candidates[cam][frame] = (float(score[k]), T_new[k])
+        camera_frames = {cam: self.scene.frames(cam).timestamps_ns for cam in self.cameras}
+        metadata = {"method": METHOD, "init": init.name, "seed": self.cfg.seed, "device": str(self.device)}
+        pose_set, spread = build_pose_set(init, METHOD, camera_frames, candidates, metadata)
+        derived = {}
+        for cam in self.cameras:
+            r, t = se3.relative_error(pose_set.extrinsics[cam], init.extrinsics[cam])
+            derived[cam] = {"rot_deg": float(r), "trans_cm": float(100 * t)}
+        record = {
+            "method": METHOD, "config": self.config_dict, "device": str(self.device), "torch": torch.__version__,
+            "wall_time_s": round(wall_s, 2), "peak_memory_mb": round(_peak_memory_mb(self.device), 1),
+            "subsequences": self.records,
+            "corrected_frames": {cam: len(candidates[cam]) for cam in self.cameras},
+            "rig_spread": spread,
+            "derived_extrinsic_change": derived,
+            "note": "per-image poses in sensor_trajectories; the extrinsic is their mean, rig_spread its spread",
+        }
+        return OptimizerResult(pose_set, record)
+
+
+def run_nerfacto(config, scene, init: PoseSet, subsequences: list[Subsequence], workdir: Path | None,
+                 progress) -> OptimizerResult:
+    start = time.perf_counter()
+    run = _Run(config, scene, init, subsequences, workdir, progress)
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed % 2**32)
+    if run.device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(run.device)
+    with _determinism(config.deterministic, run.device):
+        run.restore()
+        for index, sub in enumerate(run.subsequences):
+            run.fit(index, sub)
+        return run.result(time.perf_counter() - start)
