@@ -1,4 +1,5 @@
-"""Shared neural-field machinery for the rendering-based optimizers (MOISST, SOAC, ...).
+"""Shared neural-field machinery for the rendering-based optimizers (MOISST, SOAC, nerfacto) and the
+novel-view-synthesis metrics (psnr, ssim, lpips); plugins import it, never each other.
 
 One job per module:
 
@@ -9,7 +10,15 @@ One job per module:
 - `render`: sample placement along rays and volume compositing;
 - `losses`: photometric, expected-depth and line-of-sight losses;
 - `data`: one subsequence's images, masks, LiDAR rays and base poses, recentred for float32 work;
-- `device`: `auto|cpu|cuda` resolution.
+- `device`: `auto|cpu|cuda` resolution;
+- `config`: `NerfConfig`, the settings every plugin above subclasses;
+- `model`: `SubsequenceModel`, one subsequence's field + sky + `T_cor` and how camera / LiDAR rays render;
+- `train`: `StageRunner`, the training loop (schedules, calibration rounds, divergence guard, resumable state);
+- `stages`, `output`, `checkpoint`: the two-stage run (calibration, then trajectory), the output pose set, and
+  the checkpoints a rerun resumes from;
+- `overlap`: per-camera visibility grids and the overlap matrix (SOAC);
+- `proposal`, `camera_only`: proposal-style sampling and a camera-only model without LiDAR (nerfacto);
+- `holdout`: one-frame-in-two hold-out split and full-image rendering (NVS metrics).
 
 Everything imports torch: import these modules inside a plugin's methods, not at discovery time.
 """
