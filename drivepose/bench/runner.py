@@ -15,10 +15,12 @@ resumes from the run folder's checkpoints), `metrics` (one job per (scene, subse
 and the subsequence bounds), then the cheap in-process steps (true errors, tables, vote, selection, plots).
 So an interrupted bench resumes and a rerun computes only what changed.
 
-Jobs are independent items handed to an `Executor` (`SequentialExecutor` by default): `map(fn, jobs)` yields
-`(job, result)` as jobs finish, in any order. `fn` is a module-level function bound to a picklable `JobContext`
-(it re-opens scenes and re-prepares metrics lazily in the process that runs it), so a process-pool or Ray executor
-can ship jobs to workers without changing the runner.
+Jobs are independent items handed to an `Executor` (`drivepose.bench.executors`; `SequentialExecutor` by default
+here, a process pool by default in the CLI): `map(fn, jobs)` yields `(job, result)` as jobs finish, in any order.
+`fn` is a module-level function bound to a picklable `JobContext` (it re-opens scenes and re-prepares metrics
+lazily in the process that runs it). A parallel executor gets only the metric jobs without a stored result (probed
+here), grouped into one `MetricBatch` per (scene, subsequence, pose set), each scene's first batch before its others
+(see `_metric_results`).
 """
 from __future__ import annotations
 
@@ -27,18 +29,17 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Protocol, Sequence, TypeVar
+from typing import Any, Callable, Iterator, Sequence
 
 from ..errors import ConfigError, DriveposeError
 from ..evaluation import runner as evaluation_runner
 from ..progress import NullProgress, Progress
+from .executors import Executor, ProcessExecutor, RayExecutor, SequentialExecutor
 from .leaderboard import MetricInfo, ScoreTable, family_of, summary_document, table_document
 from .spec import BASELINE, SELECTED, BenchSpec, DatasetEntry, OptimizerEntry, safe_name
 
 FORMAT = "drivepose-bench"
 FORMAT_VERSION = 1
-J = TypeVar("J")
-R = TypeVar("R")
 
 
 # --- jobs and executors --------------------------------------------------------------------------------------
@@ -65,21 +66,6 @@ class MetricJob:
     @property
     def label(self) -> str:
         return f"{self.metric} on {Path(self.scene_path).name}/{self.subsequence}/{self.pose_set}"
-
-
-class Executor(Protocol):
-    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
-        """Run `fn` on every job; yield (job, result) as each finishes. An exception stops the run (finished
-        results are already stored, so a rerun resumes)."""
-        ...
-
-
-class SequentialExecutor:
-    """Runs jobs one after the other in this process (the default)."""
-
-    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
-        for job in jobs:
-            yield job, fn(job)
 
 
 class JobContext:
@@ -157,6 +143,83 @@ def run_optimizer_job(job: OptimizerJob, context: JobContext) -> dict[str, Any]:
     context.progress.log(f"optimizing: {job.label}")
     return run_optimizer(job.scene_path, e.method, e.init, job.subsequences, e.config_file, e.overrides, e.name,
                          progress=context.progress, warn=context.progress.log)
+
+
+@dataclass(frozen=True)
+class MetricBatch:
+    """The metric jobs of one (scene, subsequence, pose set), in metric order: a parallel executor runs them in one
+    worker, one after the other, because they share that pose set's cached work (COLMAP triangulation, mesh)."""
+
+    jobs: tuple[MetricJob, ...]
+
+    @property
+    def label(self) -> str:
+        j = self.jobs[0]
+        return f"{'+'.join(x.metric for x in self.jobs)} on {Path(j.scene_path).name}/{j.subsequence}/{j.pose_set}"
+
+
+def run_metric_batch(batch: MetricBatch, context: JobContext) -> list[Any]:
+    return [run_metric_job(job, context) for job in batch.jobs]
+
+
+class _MustCompute(Exception):
+    """Raised by the probe metric: the result is not stored yet."""
+
+
+class _Probe:
+    def evaluate(self, *args: Any, **kwargs: Any) -> Any:
+        raise _MustCompute()
+
+
+def probe_metric_job(job: MetricJob, context: JobContext) -> Any:
+    """The stored result of `job` if the evaluation runner would reuse it, else None; computes nothing. The probe
+    goes through `run_evaluation` itself (with a metric that refuses to evaluate), so it uses the runner's own
+    cache key. Results that need no evaluation (metric unavailable, missing sensor kinds) come back as well."""
+    import dataclasses
+
+    if context.force:
+        return None
+    pm = dataclasses.replace(context.metrics[job.metric], _instance=_Probe())
+    subs = [job.subsequence] if job.subsequence != evaluation_runner.WHOLE_SCENE else "all"
+    try:
+        evaluation = evaluation_runner.run_evaluation(context.scene(job.scene_path), [job.pose_set], [pm], subs,
+                                                      NullProgress())
+    except _MustCompute:
+        return None
+    return evaluation.results[0]
+
+
+def _metric_results(executor: Executor, context: JobContext, jobs: Sequence[MetricJob],
+                    progress: Progress) -> Iterator[tuple[MetricJob, Any]]:
+    """(job, result) for every metric job, as they finish.
+
+    In-process executors get the jobs one by one. Parallel ones get only what is not stored yet (probed here, so
+    a rerun starts no worker), as `MetricBatch`es per (scene, subsequence, pose set); the first batch of each scene
+    runs before the scene's other batches, so that pose-independent caches (COLMAP features and matches of the
+    scene's images) are built once, not by several workers at the same time into the same folder."""
+    if getattr(executor, "in_process", False):
+        yield from executor.map(functools.partial(run_metric_job, context=context), jobs)
+        return
+    todo: dict[tuple[str, str, str], list[MetricJob]] = {}
+    for job in jobs:
+        stored = probe_metric_job(job, context)
+        if stored is not None:
+            yield job, stored
+        else:
+            todo.setdefault((job.scene_path, job.subsequence, job.pose_set), []).append(job)
+    batches = [MetricBatch(tuple(v)) for v in todo.values()]
+    first: dict[str, MetricBatch] = {}
+    for b in batches:
+        first.setdefault(b.jobs[0].scene_path, b)
+    seeds = list(first.values())
+    rest = [b for b in batches if all(b is not s for s in seeds)]
+    fn = functools.partial(run_metric_batch, context=context)
+    for stage in (seeds, rest):
+        for batch, results in executor.map(fn, stage):
+            for job, result in zip(batch.jobs, results):
+                if not result.cached:
+                    progress.log(f"computed {job.label} ({result.wall_time_s:.1f} s)")
+                yield job, result
 
 
 # --- stages --------------------------------------------------------------------------------------------------
@@ -330,10 +393,16 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
                          spec.subsequences) for p in plans for e in p.to_run]
     optimizer_runs = []
     if jobs:
+        parallel = not getattr(executor, "in_process", False)
         with progress.task("optimize", total=len(jobs)) as task:
+            if parallel:  # the workers' own progress stays in the workers
+                progress.log(f"optimizing {len(jobs)} pose set(s) with the {getattr(executor, 'name', '?')} executor: "
+                             + ", ".join(j.label for j in jobs))
             for job, summary in executor.map(functools.partial(run_optimizer_job, context=context), jobs):
                 optimizer_runs.append({"scene": job.scene_path, "pose_set": job.entry.name,
                                        "method": job.entry.method, "wall_time_s": summary["wall_time_s"]})
+                if parallel:
+                    progress.log(f"optimized {job.label} in {summary['wall_time_s']:.0f} s")
                 task.advance(1)
         context.forget_scenes()
         for plan in plans:
@@ -356,7 +425,7 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
     for j in metric_jobs:
         remaining[j.metric] = remaining.get(j.metric, 0) + 1
     with progress.task("metrics", total=len(metric_jobs)) as task:
-        for job, result in executor.map(functools.partial(run_metric_job, context=context), metric_jobs):
+        for job, result in _metric_results(executor, context, metric_jobs, progress):
             results[(job.scene_path, job.subsequence, job.pose_set, job.metric)] = result
             remaining[job.metric] -= 1
             if result.cached:
@@ -365,6 +434,8 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
                 computed += 1
                 seconds.setdefault(job.metric, []).append(result.wall_time_s)
             eta = _eta(remaining, seconds)
+            if eta is not None:  # jobs run `parallelism` at a time
+                eta /= max(1, int(getattr(executor, "parallelism", 1)))
             task.advance(1, computed=computed, reused=cached,
                          **({"eta_s": round(eta, 1)} if eta is not None and computed else {}))
 
@@ -435,7 +506,9 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
            "warnings": warnings,
            "stats": {"scenes": len(plans), "optimizers_run": len(optimizer_runs),
                      "optimizers_reused": sum(len(p.reused) for p in plans), "optimizer_runs": optimizer_runs,
-                     "metric_jobs": len(metric_jobs), "computed": computed, "cached": cached}}
+                     "metric_jobs": len(metric_jobs), "computed": computed, "cached": cached,
+                     "executor": executor.describe() if hasattr(executor, "describe") else
+                     {"executor": type(executor).__name__}}}
 
     # 5. files and plots
     _write_outputs(doc, spec, plans, progress)
@@ -608,5 +681,6 @@ def _write_outputs(doc: dict[str, Any], spec: BenchSpec, plans: Sequence[_SceneP
                 files["plots"] = [str(p) for p in written]
 
 
-__all__ = ["run_bench", "Executor", "SequentialExecutor", "JobContext", "MetricJob", "OptimizerJob",
-           "run_metric_job", "run_optimizer_job"]
+__all__ = ["run_bench", "Executor", "SequentialExecutor", "ProcessExecutor", "RayExecutor", "JobContext",
+           "MetricJob", "MetricBatch", "OptimizerJob", "run_metric_job", "run_metric_batch", "run_optimizer_job",
+           "probe_metric_job"]

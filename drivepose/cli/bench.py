@@ -1,12 +1,14 @@
 """`drivepose bench SCENE... [--poses original,kiss-icp,...] [--metrics all|a,b] [--subsequences all|ID,...]
 [--config FILE] [--set metric.key=v] [--optimizer-set NAME.key=v] [--reference ground_truth] [--include-reference]
-[--true-error absolute|aligned] [--out DIR] [--no-plots] [--no-select] [--force] [--json]`
+[--true-error absolute|aligned] [--out DIR] [--no-plots] [--no-select] [--force]
+[--executor process|sequential|ray] [--workers N] [--address RAY_ADDRESS] [--json]`
 or `drivepose bench BENCH.yaml [same options, which override the file]`.
 
 Runs the optimizers named in `--poses` whose pose set the scene lacks (`NAME=METHOD` writes pose set NAME with
 optimizer METHOD), scores every pose set on every subsequence with the metrics (cached: a rerun computes only what
 changed), prints the leaderboard, selects the best pose set per subsequence by majority vote and writes pose set
-`selected`, the tables (Markdown, CSV, JSON) and plots into `--out` (default SCENE/bench/). See docs/bench.md.
+`selected`, the tables (Markdown, CSV, JSON) and plots into `--out` (default SCENE/bench/). Jobs run in a local
+process pool by default (`drivepose.bench.executors`). See docs/bench.md.
 """
 from __future__ import annotations
 
@@ -66,9 +68,14 @@ def _optimizer_entries(poses: str | None, optimizer_sets: tuple[str, ...]):
 @click.option("--plots/--no-plots", default=None, help="Write PNG plots [default: on].")
 @click.option("--select/--no-select", default=None, help="Write pose set `selected` from the vote [default: on].")
 @click.option("--force", is_flag=True, help="Recompute stored metric results.")
+@click.option("--executor", type=click.Choice(["process", "sequential", "ray"]), default="process",
+              show_default=True, help="Where jobs run: a local process pool, this process, or a Ray cluster.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Parallel jobs [default: one per core, at most one per job; Ray: the cluster's CPUs].")
+@click.option("--address", default=None, help="Ray cluster address (with --executor ray) [default: a local instance].")
 @click.option("--json", "as_json", is_flag=True, help="Print the leaderboard document as JSON on stdout.")
 def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overrides, optimizer_sets, reference,
-          include_reference, true_error, out, plots, select, force, as_json):
+          include_reference, true_error, out, plots, select, force, executor, workers, address, as_json):
     """Optimize, score and rank pose sets of SCENE(s) or of a benchmark file; select the best by majority vote."""
     from drivepose.bench.runner import run_bench
     from drivepose.bench.spec import from_cli, load_bench_file, split_names
@@ -103,7 +110,11 @@ def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overri
         if value is not None:
             setattr(spec, attr, value)
     spec.force = force
-    doc = run_bench(spec, progress(as_json))
+    from drivepose.bench.executors import make_executor
+
+    reporter = progress(as_json)
+    with make_executor(executor, workers, address, log=reporter.log) as jobs_executor:
+        doc = run_bench(spec, reporter, executor=jobs_executor)
     if as_json:
         emit_json(doc)
         return

@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "evaluate": ("drivepose.cli.evaluate", "evaluate", "Score pose sets with metric plugins (no ground truth needed)."),
     "bench": ("drivepose.cli.bench", "bench",
               "Optimize, score and rank pose sets; select the best per subsequence by majority vote."),
+    "demo": ("drivepose.cli.demo", "demo",
+             "The quickstart in one command: synthetic scene, every optimizer, bench, leaderboard and plots."),
     "export": ("drivepose.cli.export", "export",
                "Write a pose set to the dataset's own files, nerfstudio, COLMAP, TUM or KITTI."),
     "plugins": ("drivepose.cli.plugins", "plugins", "List and inspect adapter, optimizer and metric plugins."),

@@ -12,6 +12,7 @@ from drivepose import open_scene
 from drivepose.geometry import se3
 
 LOCAL = '''
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,9 +28,9 @@ class _Config:
 
 
 def _count(workdir, name):
-    counter = Path(workdir) / f"calls-{name}"
-    calls = int(counter.read_text()) + 1 if counter.exists() else 1
-    counter.write_text(str(calls))
+    # one appended line per call: safe when several worker processes count at once
+    with open(Path(workdir) / f"calls-{name}", "a") as counter:
+        counter.write("1\\n")
 
 
 class GtDistance:
@@ -72,6 +73,11 @@ class Picky(GtDistance):
 
     def evaluate(self, scene, poses, subsequence, workdir, progress):
         _count(workdir, self.name)
+        if os.environ.get("DP_BENCH_BOOM") == poses.name:  # a plain error, wherever it runs (executor tests)
+            raise RuntimeError(f"boom on {poses.name}")
+        parent = os.environ.get("DP_BENCH_BOOM_OUTSIDE")
+        if parent and parent != str(os.getpid()) and poses.name == "near":  # fails in worker processes only
+            raise RuntimeError("only when run side by side")
         if poses.name.startswith("far"):
             raise MetricUnavailableError("too few points", "picky")
         return MetricValue(float(poses.trajectory.positions[:, 0].mean()))
@@ -92,8 +98,8 @@ class Shift:
         self.config = config
 
     def run(self, scene, init, subsequences, workdir, progress):
-        counter = Path(workdir).parent / "shift-runs"
-        counter.write_text(str(int(counter.read_text()) + 1 if counter.exists() else 1))
+        with open(Path(workdir).parent / "shift-runs", "a") as counter:
+            counter.write("1\\n")
         ps = init.copy()
         ps.trajectory.T_world_from_x[:, 0, 3] += self.config.dx_m
         return OptimizerResult(ps, {"dx_m": self.config.dx_m})

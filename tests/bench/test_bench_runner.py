@@ -20,9 +20,13 @@ def spec_for(scene: Path, tmp_path: Path, poses="original,near,far", metrics="gt
     return from_cli([scene], poses, metrics, "all", tmp_path / "out", **options)
 
 
+def count_calls(path: Path) -> int:
+    """How many times a test plugin ran (one line per call in its counter file, see conftest.py)."""
+    return len(path.read_text().split()) if path.exists() else 0
+
+
 def calls(scene: Path, metric: str) -> int:
-    counter = scene / "cache" / "metrics" / metric / f"calls-{metric}"
-    return int(counter.read_text()) if counter.exists() else 0
+    return count_calls(scene / "cache" / "metrics" / metric / f"calls-{metric}")
 
 
 def test_bench_tables_vote_selection_and_truth(bench_plugins, small_scene, tmp_path):
@@ -127,7 +131,7 @@ def test_optimizers_run_only_without_a_result(bench_plugins, small_scene, tmp_pa
                                optimizers=entries))
     assert again["stats"]["optimizers_run"] == 0 and again["stats"]["optimizers_reused"] == 2
     assert again["stats"]["computed"] == 0
-    assert (small_scene / "runs" / "shift-runs").read_text() == "2"
+    assert count_calls(small_scene / "runs" / "shift-runs") == 2
     assert again["warnings"] == []
     changed = [OptimizerEntry("shift-big", "shift", overrides=["dx_m=0.3"])]
     warned = run_bench(spec_for(small_scene, tmp_path, poses="original", metrics="gt_distance", plots=False,

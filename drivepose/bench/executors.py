@@ -1,0 +1,467 @@
+"""Where the bench's independent jobs run: in this process, in a local process pool, or on a Ray cluster.
+
+```python
+from drivepose.bench.executors import make_executor
+
+with make_executor("process", workers=2) as executor:        # or "sequential", or "ray" (address=...)
+    doc = run_bench(spec, progress, executor=executor)
+```
+An executor's `map(fn, jobs)` yields `(job, result)` as each job finishes, in any order. `fn` is a picklable
+callable (a module-level function bound to a `JobContext` with `functools.partial`); it is pickled once per `map`
+call and unpickled once per worker, so a worker keeps its opened scenes and prepared metrics between jobs.
+
+- `SequentialExecutor`: one job after the other in this process (`in_process = True`: the runner hands it single
+  metric jobs, exactly as before the executors existed).
+- `ProcessExecutor`: a `concurrent.futures` pool of spawned processes (spawn, not fork: the parent may hold torch /
+  OpenMP / COLMAP threads, which do not survive a fork), at most `workers` (default: the cores), started on demand
+  and kept between `map` calls until `close()` (a `with` block), so a bench's stages share the workers and their
+  imports. Each limits torch / OpenMP / BLAS threads to `cores // workers` (or `OMP_NUM_THREADS` if lower) so
+  the workers together do not oversubscribe the machine. With `workers=None` (auto), no worker started yet and a
+  single job (or a single core), the job runs in this process instead (nothing to parallelise, and it keeps every
+  core).
+- `RayExecutor`: one Ray task per job on the instance at `address` (or the one this process already initialised,
+  or a new local one), each task asking for `cpus_per_job` CPUs and using that many threads.
+
+A job that raises in a worker (anything but a deliberate `DriveposeError`) is run once more in this process after
+the other jobs of the `map` (`retry=True`, the default: a failure that only happens when jobs run side by side then
+goes away, with a logged note); if it raises again, that exception stops the run like the sequential path does,
+with a note naming the worker's attempt.
+With `retry=False` the worker's exception itself is re-raised here (its traceback as the cause, a note naming the
+job). Finished results are stored either way, so a rerun resumes. A worker that dies (killed, out of memory) is a
+`DriveposeError` naming the job.
+"""
+from __future__ import annotations
+
+import os
+import pickle
+import sys
+import traceback
+import uuid
+from typing import Any, Callable, Iterator, Protocol, Sequence, TypeVar
+
+from ..errors import ConfigError, DriveposeError, MissingDependencyError
+
+J = TypeVar("J")
+R = TypeVar("R")
+
+EXECUTORS = ("process", "sequential", "ray")
+# Environment variables the native thread pools read when they start (torch's OpenMP, MKL, OpenBLAS, numexpr).
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+class Executor(Protocol):
+    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
+        """Run `fn` on every job; yield (job, result) as each finishes. An exception stops the run (finished
+        results are already stored, so a rerun resumes)."""
+        ...
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, which containers and `taskset` narrow)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def limit_threads(threads: int) -> None:
+    """Cap the native thread pools of this (worker) process at `threads`: the environment for libraries not
+    imported yet, torch's intra-op pool if it is."""
+    threads = max(1, int(threads))
+    for name in THREAD_VARIABLES:
+        os.environ[name] = str(threads)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(threads)
+
+
+def _thread_limit_of_environment() -> int | None:
+    try:
+        return max(1, int(os.environ["OMP_NUM_THREADS"]))
+    except (KeyError, ValueError):
+        return None
+
+
+class _ExecutorBase:
+    name = "?"
+    in_process = False
+
+    @property
+    def parallelism(self) -> int:
+        """How many jobs run at once (the ETA divides the remaining work by it)."""
+        return 1
+
+    def describe(self) -> dict[str, Any]:
+        return {"executor": self.name, "parallelism": self.parallelism}
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class SequentialExecutor(_ExecutorBase):
+    """Runs jobs one after the other in this process (the library default)."""
+
+    name = "sequential"
+    in_process = True
+
+    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
+        for job in jobs:
+            yield job, fn(job)
+
+
+# --- what a worker sends back --------------------------------------------------------------------------------
+def _label(job: Any) -> str:
+    return str(getattr(job, "label", job))
+
+
+def _outcome(fn: Callable[[Any], Any], job: Any) -> tuple:
+    """("ok", result) or ("error", exception that survives pickling, traceback text, pid)."""
+    try:
+        return ("ok", fn(job))
+    except Exception as e:  # noqa: BLE001 - shipped back and re-raised in the parent
+        text = traceback.format_exc()
+        try:
+            pickle.loads(pickle.dumps(e))
+            error: BaseException = e
+        except Exception:  # noqa: BLE001 - an exception class whose constructor pickling cannot replay
+            error = DriveposeError(f"{type(e).__name__}: {e}", f"job {_label(job)}",
+                                   "see the worker traceback above; rerun to resume")
+        return ("error", error, text, os.getpid())
+
+
+class RemoteTraceback(Exception):
+    """The traceback of an exception raised in a worker (the `__cause__` of the re-raised exception)."""
+
+    def __init__(self, text: str):
+        super().__init__(text)
+        self.text = text
+
+    def __str__(self) -> str:
+        return f"\n\"\"\"\n{self.text}\"\"\""
+
+
+def _unwrap(outcome: tuple, job: Any, where: str) -> Any:
+    if outcome[0] == "ok":
+        return outcome[1]
+    _, error, text, pid = outcome
+    error.add_note(f"raised by job {_label(job)} in {where} (pid {pid})")
+    raise error from RemoteTraceback(text)
+
+
+def _retryable(outcome: tuple) -> bool:
+    """A `DriveposeError` is deliberate (a diverged optimizer, a bad option): running it again changes nothing."""
+    return outcome[0] == "error" and not isinstance(outcome[1], DriveposeError)
+
+
+def _retry_here(fn: Callable[[Any], Any], failed: list[tuple[Any, tuple]], where: str,
+                log: Callable[[str], None] | None) -> Iterator[tuple[Any, Any]]:
+    """Run the jobs that raised in a worker once more, here, after the other workers are done.
+
+    A failure that only happens when jobs run side by side (two COLMAP processes opening one scene's feature
+    database at once: "No registered database factory succeeded") then goes away; a real error raises again, here,
+    with the worker's first error attached as a note, and stops the run like the sequential path."""
+    for job, outcome in failed:
+        _, error, text, pid = outcome
+        first = f"{type(error).__name__}: {str(error).strip().splitlines()[0] if str(error).strip() else ''}"
+        if log is not None:
+            log(f"{_label(job)} failed in {where} (pid {pid}): {first}; running it again in this process")
+        try:
+            result = fn(job)
+        except Exception as e:  # noqa: BLE001 - re-raised with the worker's attempt named
+            e.add_note(f"job {_label(job)} also failed in {where} (pid {pid}): {first}")
+            raise
+        yield job, result
+
+
+# --- local process pool --------------------------------------------------------------------------------------
+_WORKER_FN: dict[str, Callable[[Any], Any]] = {}  # the one `fn` of this worker process (token -> fn)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Linux: end this worker when the bench process ends (killed, crashed), instead of finishing a long job
+    (an optimizer) as an orphan. Elsewhere the pool's own shutdown is all there is."""
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:  # the parent ended before the signal was armed
+        os._exit(1)
+
+
+def _init_process_worker(threads: int, parent_pid: int) -> None:
+    _die_with_parent(parent_pid)
+    limit_threads(threads)
+
+
+def _worker_fn(token: str, fn_bytes: bytes) -> Callable[[Any], Any]:
+    """The `fn` of a `map` call, unpickled once per worker (it keeps its opened scenes and metrics between jobs)."""
+    if token not in _WORKER_FN:
+        _WORKER_FN.clear()
+        _WORKER_FN[token] = pickle.loads(fn_bytes)
+    return _WORKER_FN[token]
+
+
+def _run_in_process_worker(token: str, fn_bytes: bytes, job: Any) -> tuple:
+    return _outcome(_worker_fn(token, fn_bytes), job)
+
+
+class ProcessExecutor(_ExecutorBase):
+    """A local pool of `workers` spawned processes (default: one per core), kept from one `map` call to the next
+    (the workers import torch / COLMAP / open3d once per bench, not once per stage) until `close()`."""
+
+    name = "process"
+
+    def __init__(self, workers: int | None = None, threads_per_worker: int | None = None,
+                 start_method: str = "spawn", retry: bool = True, log: Callable[[str], None] | None = None):
+        if workers is not None and workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {workers}", "--workers", "pass 1 or more")
+        self.workers = workers
+        self.threads_per_worker = threads_per_worker
+        self.start_method = start_method
+        self.retry = retry  # rerun a job that raised in a worker once in this process (see `_retry_here`)
+        self.log = log
+        self._pool: Any = None
+
+    @property
+    def parallelism(self) -> int:
+        return self.workers or available_cores()
+
+    def pool_size(self, jobs: int) -> int:
+        return max(1, min(self.parallelism, jobs))
+
+    def _get_pool(self) -> Any:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        if self._pool is None:
+            # processes start on demand (a 1-job stage starts one); threads split the cores between all of them
+            threads = self.threads_per_worker or max(1, available_cores() // self.parallelism)
+            threads = min(threads, _thread_limit_of_environment() or threads)  # a lower OMP_NUM_THREADS stands
+            self._pool = ProcessPoolExecutor(self.parallelism, mp_context=multiprocessing.get_context(
+                self.start_method), initializer=_init_process_worker, initargs=(threads, os.getpid()))
+        return self._pool
+
+    def _kill_pool(self) -> None:
+        """Stop every worker now (an error or an interrupt; finished results are stored)."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in list((getattr(pool, "_processes", None) or {}).values()):
+            process.terminate()
+
+    def close(self) -> None:
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True)
+
+    def __del__(self) -> None:
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
+
+    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        jobs = list(jobs)
+        if not jobs:
+            return
+        size = self.pool_size(len(jobs))
+        if size == 1 and self.workers is None and self._pool is None:
+            # auto and nothing to spread (and no workers yet): keep every core in this process
+            yield from SequentialExecutor().map(fn, jobs)
+            return
+        pool = self._get_pool()
+        token, fn_bytes = uuid.uuid4().hex, pickle.dumps(fn)
+        where = f"a worker process of {self.parallelism}"
+        failed: list[tuple[Any, tuple]] = []
+        finished = False
+        try:
+            pending = {pool.submit(_run_in_process_worker, token, fn_bytes, job): job for job in jobs}
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    job = pending.pop(future)
+                    try:
+                        outcome = future.result()
+                    except BrokenProcessPool:
+                        running = ", ".join(_label(j) for j in [job, *pending.values()][:3])
+                        raise DriveposeError(f"a worker process died while running {running}",
+                                             f"process pool of {self.parallelism}",
+                                             "rerun to resume (finished results are stored); if it ran out of "
+                                             "memory, pass fewer --workers") from None
+                    if self.retry and _retryable(outcome):
+                        failed.append((job, outcome))
+                        continue
+                    yield job, _unwrap(outcome, job, where)
+            finished = True
+        finally:
+            if not finished:
+                self._kill_pool()
+        yield from _retry_here(fn, failed, where, self.log)
+
+    def describe(self) -> dict[str, Any]:
+        return {"executor": self.name, "parallelism": self.parallelism, "workers": self.workers or "auto"}
+
+
+# --- Ray -----------------------------------------------------------------------------------------------------
+def _run_in_ray_worker(token: str, fn_box: list, job: Any, threads: int) -> tuple:
+    """A Ray task: `fn_box` holds the ObjectRef of `fn` (in a list, so Ray does not fetch it for every task);
+    the worker fetches it once per `map` call."""
+    if token not in _WORKER_FN:
+        import ray
+
+        _WORKER_FN.clear()
+        _WORKER_FN[token] = ray.get(fn_box[0])
+    limit_threads(threads)
+    return _outcome(_WORKER_FN[token], job)
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise MissingDependencyError("the ray executor needs the optional package 'ray', which is not installed",
+                                     "--executor ray",
+                                     "pip install 'drivepose[ray]' (or pip install ray), or use --executor process"
+                                     ) from None
+    return ray
+
+
+class RayExecutor(_ExecutorBase):
+    """One Ray task per job. `address`: a running cluster (`ray start --head`, `auto`, `ray://host:10001`);
+    without one, the Ray instance this process already initialised, else a new local instance with `workers`
+    CPUs (default: the cores here). Scene folders must be on a file system every Ray node sees at the same path.
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, workers: int | None = None, cpus_per_job: int = 1,
+                 init_options: dict[str, Any] | None = None, retry: bool = True,
+                 log: Callable[[str], None] | None = None):
+        if workers is not None and workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {workers}", "--workers", "pass 1 or more")
+        self.address = address
+        self.workers = workers
+        self.cpus_per_job = max(1, int(cpus_per_job))
+        self.init_options = dict(init_options or {})
+        self.retry = retry  # as ProcessExecutor.retry
+        self.log = log
+        self._started = False
+
+    @property
+    def parallelism(self) -> int:
+        if self.workers:
+            return self.workers
+        ray = sys.modules.get("ray")
+        if ray is not None and ray.is_initialized():
+            return max(1, int(ray.cluster_resources().get("CPU", 1)) // self.cpus_per_job)
+        return available_cores()
+
+    def _ensure_ray(self) -> Any:
+        ray = _import_ray()
+        if ray.is_initialized():
+            return ray
+        options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, **self.init_options}
+        plugins = os.environ.get("DRIVEPOSE_PLUGINS")
+        if plugins and self.address:  # a cluster's workers do not inherit this process's environment
+            options.setdefault("runtime_env", {"env_vars": {"DRIVEPOSE_PLUGINS": plugins}})
+        if self.address:
+            options["address"] = self.address
+        else:
+            options.setdefault("num_cpus", self.workers or available_cores())
+        try:
+            ray.init(**options)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            raise DriveposeError(f"cannot start or reach Ray: {str(e).strip().splitlines()[0] if str(e) else e!r}",
+                                 f"--address {self.address}" if self.address else "local Ray instance",
+                                 "check the address (`ray status` on the head node) or use --executor process"
+                                 ) from None
+        self._started = True
+        return ray
+
+    def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
+        jobs = list(jobs)
+        if not jobs:
+            return
+        ray = self._ensure_ray()
+        task = ray.remote(num_cpus=self.cpus_per_job, max_retries=0)(_run_in_ray_worker)
+        token = uuid.uuid4().hex
+        fn_box = [ray.put(fn)]
+        limit = self.workers or len(jobs)  # tasks in flight; Ray queues the rest on its own anyway
+        queue = list(jobs)
+        pending: dict[Any, Any] = {}
+        failed: list[tuple[Any, tuple]] = []
+        finished = False
+        try:
+            while queue or pending:
+                while queue and len(pending) < limit:
+                    job = queue.pop(0)
+                    pending[task.remote(token, fn_box, job, self.cpus_per_job)] = job
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                job = pending.pop(ready[0])
+                try:
+                    outcome = ray.get(ready[0])
+                except ray.exceptions.RayError as e:  # the worker died or the task could not run
+                    raise DriveposeError(f"Ray could not run {_label(job)}: {type(e).__name__}: "
+                                         f"{str(e).strip().splitlines()[0] if str(e) else ''}", "ray executor",
+                                         "rerun to resume (finished results are stored)") from None
+                if self.retry and _retryable(outcome):
+                    failed.append((job, outcome))
+                    continue
+                yield job, _unwrap(outcome, job, "a Ray worker")
+            finished = True
+        finally:
+            if not finished:
+                for ref in pending:
+                    try:
+                        ray.cancel(ref, force=True)
+                    except Exception:  # noqa: BLE001 - best effort; the run is stopping anyway
+                        pass
+        yield from _retry_here(fn, failed, "a Ray worker", self.log)
+
+    def close(self) -> None:
+        """Shut down the Ray instance this executor started (one it found running is left alone)."""
+        if self._started:
+            import ray
+
+            ray.shutdown()
+            self._started = False
+
+    def describe(self) -> dict[str, Any]:
+        return {"executor": self.name, "parallelism": self.parallelism, "address": self.address,
+                "cpus_per_job": self.cpus_per_job}
+
+
+def make_executor(name: str = "process", workers: int | None = None, address: str | None = None,
+                  log: Callable[[str], None] | None = None) -> Any:
+    """The executor of `--executor NAME [--workers N] [--address ADDR]`; `log` gets its messages (retries)."""
+    if name == "sequential":
+        if workers not in (None, 1):
+            raise ConfigError(f"--workers {workers} needs a parallel executor", "--executor sequential",
+                              "use --executor process")
+        return SequentialExecutor()
+    if address is not None and name != "ray":
+        raise ConfigError("--address is an option of the Ray executor", f"--executor {name}",
+                          "add --executor ray")
+    if name == "process":
+        return ProcessExecutor(workers, log=log)
+    if name == "ray":
+        _import_ray()  # fail before any work when ray is missing
+        return RayExecutor(address, workers, log=log)
+    raise ConfigError(f"unknown executor {name!r}", "--executor", f"use one of {', '.join(EXECUTORS)}")
+
+
+__all__ = ["Executor", "SequentialExecutor", "ProcessExecutor", "RayExecutor", "make_executor", "EXECUTORS",
+           "available_cores", "limit_threads", "RemoteTraceback"]

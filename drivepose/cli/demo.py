@@ -1,0 +1,276 @@
+"""`drivepose demo [--quick] [--out DIR] [--executor process|sequential|ray] [--workers N] [--address A] [--json]`
+
+The README's quickstart in one command: generate the synthetic scene (`default`, or `tiny` with `--quick`), run
+every optimizer plugin that is installed (discovered through `drivepose.plugins`, so optimizers added later join
+by themselves; one whose optional dependency is missing, or that fails, is skipped with a note) with a short demo
+config, then `drivepose bench` with every available metric: leaderboard, majority vote, `selected`, plots, and the
+true errors against the synthetic ground truth, all under `--out` (default `demo/`, `demo-quick/` with `--quick`).
+Rerunning resumes: the scene, finished pose sets (optimizer checkpoints otherwise) and metric results are reused.
+
+Demo configs (`demo_overrides`): the option values below are applied to an optimizer only where its `Config` has
+that option (the neural-field optimizers share `drivepose.nerf.config.NerfConfig`); an optimizer class can give
+its own with a class attribute `demo_overrides = {"full": ["key=value", ...], "quick": [...]}`. The hidden
+environment variable `DRIVEPOSE_DEMO_BUDGET=test` makes `--quick` even smaller (the test suite's end-to-end run).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .common import emit_json, progress as make_progress
+
+BUDGETS = ("full", "quick", "test")
+SCENE_PRESET = {"full": "default", "quick": "tiny", "test": "tiny"}
+SEED = 0
+# Neural-field options per budget, for optimizers and metrics alike (applied where the plugin's Config has them).
+# `full`: MOISST's default is 1500 + 300 iterations per subsequence (~20 min alone on the 2-core CPU), nerfacto's
+# 1500 per subsequence, the NVS metrics' field fit 600 per (pose set, subsequence); the demo uses a fourth to a
+# fifth of them.
+FIELD_BUDGETS: dict[str, dict[str, Any]] = {
+    "full": {"calibration_iterations": 400, "trajectory_iterations": 80, "trajectory_iterations_cold": 400,
+             "iterations": 300},
+    "quick": {"calibration_iterations": 60, "trajectory_iterations": 15, "trajectory_iterations_cold": 60,
+              "iterations": 60, "camera_rays": 1024, "lidar_rays": 512, "trajectory_camera_rays": 512,
+              "trajectory_lidar_rays": 1024, "checkpoint_every": 30},
+    "test": {"calibration_iterations": 12, "trajectory_iterations": 4, "trajectory_iterations_cold": 12,
+             "iterations": 12, "camera_rays": 256, "lidar_rays": 128, "trajectory_camera_rays": 128,
+             "trajectory_lidar_rays": 256, "camera_samples": 8, "lidar_surface_samples": 6, "lidar_free_samples": 2,
+             "cell_sizes_m": [1.6, 0.4], "plane_channels": 4, "hidden": 16, "checkpoint_every": 0, "log_every": 4},
+}
+# The NVS metrics fit a field per (pose set, subsequence): fewer iterations than the optimizers, whose fields also
+# have to move the poses.
+METRIC_BUDGETS: dict[str, dict[str, Any]] = {
+    "full": {"iterations": 150},
+    "quick": {"iterations": 30, "camera_rays": 1024, "lidar_rays": 512},
+    "test": {"iterations": 8, "camera_rays": 256, "lidar_rays": 128, "camera_samples": 8, "cell_sizes_m": [1.6, 0.4],
+             "plane_channels": 4, "hidden": 16},
+}
+# Plugin-specific demo options (every budget): kiss-icp with the anchor that improves `original` here
+# (benchmarks/README.md, KISS-ICP).
+PLUGIN_OPTIONS: dict[str, dict[str, Any]] = {"kiss-icp": {"anchor": "smooth", "anchor_window_s": 0.2}}
+
+
+def _override(key: str, value: Any) -> str:
+    import yaml
+
+    if isinstance(value, str):
+        return f"{key}={value}"
+    return f"{key}={yaml.safe_dump(value, default_flow_style=True).strip().removesuffix('...').strip()}"
+
+
+def demo_overrides(name: str, cls: type, budget: str, table: dict[str, dict[str, Any]]) -> list[str]:
+    """`key=value` options of plugin `name` for the demo budget: the plugin's own `demo_overrides[budget]` (`test`
+    falls back to `quick`), else the options of `table[budget]` its Config has, plus `PLUGIN_OPTIONS[name]`."""
+    own = getattr(cls, "demo_overrides", None)
+    if isinstance(own, dict):
+        key = budget if budget in own else "quick" if budget == "test" and "quick" in own else None
+        if key is not None:
+            return [str(o) for o in own[key]]
+    fields = {f.name for f in dataclasses.fields(cls.Config)}
+    options = {**{k: v for k, v in table[budget].items() if k in fields}, **PLUGIN_OPTIONS.get(name, {})}
+    return [_override(k, v) for k, v in options.items()]
+
+
+def metric_overrides(budget: str) -> list[str]:
+    """`metric.key=value` demo options of every metric plugin that loads (the others are `n/a` in the bench)."""
+    from drivepose.errors import DriveposeError
+    from drivepose.plugins import load_plugin, plugin_names
+
+    out = []
+    for name in plugin_names("metric"):
+        try:
+            cls = load_plugin("metric", name, requirements=False)
+        except DriveposeError:
+            continue  # the bench records why it cannot run
+        out += [f"{name}.{o}" for o in demo_overrides(name, cls, budget, METRIC_BUDGETS)]
+    return out
+
+
+def discover_optimizers(budget: str) -> tuple[list[Any], list[dict[str, str]]]:
+    """Optimizer entries for every installed optimizer plugin that loads here, and notes for the others."""
+    from drivepose.bench.spec import OptimizerEntry
+    from drivepose.errors import DriveposeError, MissingDependencyError
+    from drivepose.plugins import load_plugin, plugin_names
+
+    entries, skipped = [], []
+    for name in plugin_names("optimizer"):
+        try:
+            cls = load_plugin("optimizer", name)
+        except MissingDependencyError as e:
+            skipped.append({"optimizer": name, "reason": f"missing optional dependency: {e.one_line()}"})
+            continue
+        except DriveposeError as e:
+            skipped.append({"optimizer": name, "reason": f"cannot load it: {e.one_line()}"})
+            continue
+        entries.append(OptimizerEntry(name, name, overrides=demo_overrides(name, cls, budget, FIELD_BUDGETS)))
+    return entries, skipped
+
+
+def try_optimizer_job(job: Any, context: Any) -> dict[str, Any]:
+    """`run_optimizer_job`, with an optimizer's own failure returned as a note: one broken optimizer (a plugin
+    still being written, a diverged run) must not stop the demo of the others."""
+    from drivepose.bench.runner import run_optimizer_job
+    from drivepose.errors import DriveposeError
+
+    try:
+        return run_optimizer_job(job, context)
+    except DriveposeError as e:
+        return {"error": e.one_line()}
+    except Exception as e:  # noqa: BLE001 - reported in the summary, the demo goes on with the others
+        return {"error": f"{type(e).__name__}: {e}"}
+
+
+def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, Any]:
+    """Scene -> optimizers -> bench into `out`; the leaderboard document with a `demo` section."""
+    import functools
+
+    from drivepose import open_scene
+    from drivepose.bench.runner import JobContext, OptimizerJob, run_bench
+    from drivepose.bench.spec import BenchSpec, DatasetEntry
+    from drivepose.plugins import create_plugin
+
+    started = time.perf_counter()
+    timings: dict[str, float] = {}
+    out = Path(out).resolve()
+    preset = SCENE_PRESET[budget]
+    # 1. the synthetic scene (kept when it exists)
+    adapter_options = [f"preset={preset}", f"seed={SEED}"]
+    adapter = create_plugin("adapter", "synthetic", overrides=adapter_options)
+    scene_path = out / "scenes" / adapter.scenes(None)[0]
+    t0 = time.perf_counter()
+    if not (scene_path / "scene.json").is_file():
+        progress.log(f"generating the synthetic {preset!r} scene (seed {SEED}) into {scene_path}")
+        with progress.task("convert", total=1) as task:
+            adapter.convert(None, None, scene_path, progress)
+            task.advance(1)
+    else:
+        progress.log(f"reusing the scene {scene_path}")
+    timings["convert_s"] = round(time.perf_counter() - t0, 1)
+    # 2. every optimizer that loads, with its demo config; failures become notes
+    entries, skipped = discover_optimizers(budget)
+    scene = open_scene(scene_path)
+    existing = set(scene.pose_sets())
+    # the test budget optimizes and scores the first subsequence only
+    subsequences: Any = [scene.subsequences()[0].id] if budget == "test" and scene.subsequences() else "all"
+    todo = [OptimizerJob("synthetic", str(scene_path), e, subsequences) for e in entries if e.name not in existing]
+    optimized: dict[str, dict[str, Any]] = {e.name: {"method": e.method, "overrides": e.overrides,
+                                                     "status": "reused" if e.name in existing else "run"}
+                                            for e in entries}
+    t0 = time.perf_counter()
+    if todo:
+        context = JobContext("all", None, [], False, progress)
+        with progress.task("optimize", total=len(todo)) as task:
+            progress.log("optimizing: " + ", ".join(f"{j.entry.name} ({' '.join(j.entry.overrides) or 'defaults'})"
+                                                    for j in todo))
+            for job, summary in executor.map(functools.partial(try_optimizer_job, context=context), todo):
+                info = optimized[job.entry.name]
+                if "error" in summary:
+                    info.update(status="failed", reason=summary["error"])
+                    progress.log(f"{job.entry.name} failed and is left out: {summary['error']}")
+                else:
+                    info["wall_time_s"] = round(float(summary["wall_time_s"]), 1)
+                    progress.log(f"optimized {job.entry.name} in {summary['wall_time_s']:.0f} s")
+                task.advance(1)
+    timings["optimize_s"] = round(time.perf_counter() - t0, 1)
+    for name, info in optimized.items():
+        if info["status"] == "failed":
+            skipped.append({"optimizer": name, "reason": f"failed: {info['reason']}"})
+    ran = [e for e in entries if optimized[e.name]["status"] != "failed"]
+    # 3. the bench: every available metric on every pose set, vote, selection, plots, ground truth
+    spec = BenchSpec(f"demo-{budget}", [DatasetEntry("synthetic", [scene_path])], out,
+                     ["original"] + [e.name for e in ran], ran, subsequences, "all",
+                     metric_overrides=metric_overrides(budget))
+    t0 = time.perf_counter()
+    doc = run_bench(spec, progress, executor=executor)
+    timings["bench_s"] = round(time.perf_counter() - t0, 1)
+    timings["total_s"] = round(time.perf_counter() - started, 1)
+    doc["demo"] = {"budget": budget, "scene": str(scene_path), "preset": preset, "seed": SEED,
+                   "optimizers": optimized, "metric_overrides": spec.metric_overrides, "skipped": skipped,
+                   "timings": timings,
+                   "executor": executor.describe() if hasattr(executor, "describe") else None}
+    from drivepose.atomic import write_json
+    from drivepose.evaluation.runner import jsonable
+
+    write_json(out / "demo.json", jsonable(doc["demo"]))
+    return doc
+
+
+TRUE_COLUMNS = (("true_error", "true error m"), ("extrinsic_rotation_deg", "extrinsic rot. deg"),
+                ("extrinsic_translation_m", "extrinsic transl. m"), ("ate_rmse_m", "ATE m"))
+
+
+def print_summary(doc: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from drivepose.bench.leaderboard import print_rich
+
+    console = Console()
+    print_rich(doc, console)
+    plain = Console(soft_wrap=True)  # paths on one line each, whatever the terminal width
+    d = doc["datasets"][0]
+    mean = d["mean"]["values"]
+    table = Table(title="True errors against the synthetic ground truth (mean over the subsequences, lower is better)")
+    table.add_column("pose set")
+    shown = [(k, label) for k, label in TRUE_COLUMNS if k in mean]
+    for _, label in shown:
+        table.add_column(label, justify="right")
+    for pose in d["ranked"]:
+        table.add_row(pose, *("n/a" if mean[k].get(pose) is None else f"{mean[k][pose]:.4g}" for k, _ in shown))
+    console.print(table)
+    demo = doc["demo"]
+    for label, sel in d["selection"].items():
+        picks = ", ".join(f"{sub}: {w}" for sub, w in sel["subsequences"].items())
+        plain.print(f"majority vote ({label}): {picks}; extrinsics from {sel['extrinsics_from']}", highlight=False)
+    gt = d.get("ground_truth") or {}
+    acc = gt.get("vote_accuracy") or {}
+    if acc.get("total"):
+        plain.print(f"the vote picked the truly best pose set in {acc['hits']}/{acc['total']} subsequences",
+                    highlight=False)
+    for s in demo["skipped"]:
+        plain.print(f"skipped optimizer {s['optimizer']}: {s['reason']}", highlight=False, markup=False)
+    t = demo["timings"]
+    plain.print(f"time: {t['total_s']:.0f} s (scene {t['convert_s']:.0f} s, optimizers {t['optimize_s']:.0f} s, "
+                f"bench {t['bench_s']:.0f} s; {doc['stats']['computed']} metric results computed, "
+                f"{doc['stats']['cached']} reused)", highlight=False)
+    files = doc["files"]
+    plain.print(f"scene: {demo['scene']}\nleaderboard: {files['leaderboard_md']} (also .csv, .json)\n"
+                f"vote: {files['vote_md']}, selection: {files['selection']}"
+                + (f"\nplots: {Path(files['plots'][0]).parent}" if files.get("plots") else ""),
+                highlight=False, markup=False)
+
+
+@click.command()
+@click.option("--quick", is_flag=True, help="The tiny scene and short optimizer configs (a few minutes).")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder [default: demo/, or demo-quick/ with --quick].")
+@click.option("--executor", type=click.Choice(["process", "sequential", "ray"]), default="process",
+              show_default=True, help="Where the jobs run (as `drivepose bench`).")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel jobs [default: one per core].")
+@click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
+@click.option("--json", "as_json", is_flag=True, help="Print the leaderboard document (with a `demo` section).")
+def demo(quick, out, executor, workers, address, as_json):
+    """Synthetic scene -> every optimizer -> bench: leaderboard, vote, selection, plots and true errors."""
+    from drivepose.bench.executors import make_executor
+    from drivepose.errors import ConfigError
+
+    budget = "quick" if quick else "full"
+    hidden = os.environ.get("DRIVEPOSE_DEMO_BUDGET")
+    if hidden:
+        if hidden not in BUDGETS:
+            raise ConfigError(f"unknown demo budget {hidden!r}", "environment variable DRIVEPOSE_DEMO_BUDGET",
+                              f"use one of {', '.join(BUDGETS)} or unset it")
+        budget = hidden
+    out = out or Path("demo-quick" if budget != "full" else "demo")
+    reporter = make_progress(as_json)
+    with make_executor(executor, workers, address, log=reporter.log) as jobs_executor:
+        doc = run_demo(out, budget, jobs_executor, reporter)
+    if as_json:
+        emit_json(doc)
+    else:
+        print_summary(doc)
