@@ -9,6 +9,7 @@ The rig (x forward, y left, z up) drives along world x at `speed_mps` with a sli
 """
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Iterable
 
@@ -129,3 +130,34 @@ def make_scene(path: str | Path, n_frames: int = 5, cameras: int = 1, lidar: boo
         if subsequences is not None:
             w.set_subsequences(subsequences)
     return path
+
+
+# --- resume tests ---------------------------------------------------------------------------------------------
+class Interrupt(Exception):
+    """Raised by `InterruptingProgress`: stands for a Ctrl-C in the middle of a run."""
+
+
+class InterruptingProgress:
+    """A progress sink that raises `Interrupt` after `after` progress advances (optimizers advance every
+    `log_every` iterations), to test that a rerun resumes from the checkpoints."""
+
+    def __init__(self, after: int):
+        self.after, self.count = after, 0
+
+    @contextlib.contextmanager
+    def task(self, description, total=None):
+        outer = self
+
+        class _Task:
+            def advance(self, n=1, **fields):
+                outer.count += 1
+                if outer.count > outer.after:
+                    raise Interrupt()
+
+            def update(self, **fields):
+                pass
+
+        yield _Task()
+
+    def log(self, message: str) -> None:
+        pass

@@ -216,31 +216,7 @@ def test_per_subsequence_calibration_outputs_the_median_and_per_frame_camera_pos
 
 
 # --- checkpoint / resume / determinism ----------------------------------------------------------------------
-class _Interrupt(Exception):
-    pass
-
-
-class InterruptingProgress(NullProgress):
-    """Raises after `after` progress advances (every `log_every` iterations), like a Ctrl-C mid-run."""
-
-    def __init__(self, after: int):
-        self.after = after
-        self.count = 0
-
-    @contextlib.contextmanager
-    def task(self, description, total=None):
-        outer = self
-
-        class T:
-            def advance(self, n=1, **fields):
-                outer.count += 1
-                if outer.count > outer.after:
-                    raise _Interrupt()
-
-            def update(self, **fields):
-                pass
-
-        yield T()
+from scene_helpers import Interrupt as _Interrupt, InterruptingProgress  # noqa: E402  (tests/scene_helpers.py)
 
 
 @pytest.mark.parametrize("rounds", [1, 2])

@@ -6,7 +6,6 @@ Tests assert behaviour, not speed or benchmark accuracy (benchmarks/optimizers_a
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 
@@ -279,30 +278,7 @@ def test_config_is_validated():
 
 
 # --- checkpoint / resume -----------------------------------------------------------------------------------------
-class _Interrupt(Exception):
-    pass
-
-
-class InterruptingProgress(NullProgress):
-    """Raises after `after` progress advances (every `log_every` iterations), like a Ctrl-C mid-run."""
-
-    def __init__(self, after: int):
-        self.after, self.count = after, 0
-
-    @contextlib.contextmanager
-    def task(self, description, total=None):
-        outer = self
-
-        class T:
-            def advance(self, n=1, **fields):
-                outer.count += 1
-                if outer.count > outer.after:
-                    raise _Interrupt()
-
-            def update(self, **fields):
-                pass
-
-        yield T()
+from scene_helpers import Interrupt as _Interrupt, InterruptingProgress  # noqa: E402  (tests/scene_helpers.py)
 
 
 def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, conformance_result):
