@@ -1,6 +1,8 @@
 """Resolve the `device` config value (`auto`, `cpu`, `cuda`, `cuda:1`)."""
 from __future__ import annotations
 
+import contextlib
+
 import torch
 
 from drivepose.errors import ConfigError
@@ -15,3 +17,16 @@ def resolve_device(name: str) -> torch.device:
     if name != "cpu" and not name.startswith("cuda"):
         raise ConfigError(f"unknown device {name!r}", "config: device", "use auto, cpu or cuda")
     return torch.device(name)
+
+
+@contextlib.contextmanager
+def deterministic(enabled: bool, device: torch.device):
+    """torch's deterministic algorithms inside the block (restored after), so a run is repeatable for a seed."""
+    previous = torch.are_deterministic_algorithms_enabled()
+    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    if enabled:  # grid_sample's CUDA backward has no deterministic kernel: warn there instead of failing
+        torch.use_deterministic_algorithms(True, warn_only=device.type == "cuda")
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)

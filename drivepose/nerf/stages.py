@@ -13,7 +13,6 @@ plugin so SOAC reuses it (plugins never import each other); MOISST's behaviour i
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import resource
 import sys
@@ -30,7 +29,7 @@ from drivepose.plugin_api import OptimizerResult
 
 from .checkpoint import Checkpointer, run_key
 from .data import LidarFilter, SubsequenceData
-from .device import resolve_device
+from .device import deterministic, resolve_device
 from .model import SubsequenceModel
 from .output import SubsequenceCorrection, build_pose_set
 from .pose import ExtrinsicCorrection
@@ -43,19 +42,6 @@ class NamedCheckpointer(Checkpointer):
     def __init__(self, workdir: Path | None, key: str, method: str):
         super().__init__(workdir, key)
         self.path = Path(workdir) / f"{method}_checkpoint.pt" if workdir is not None else None
-
-
-@contextlib.contextmanager
-def _determinism(enabled: bool, device: torch.device):
-    previous = torch.are_deterministic_algorithms_enabled()
-    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    if enabled:
-        # grid_sample's CUDA backward has no deterministic kernel: warn instead of failing there.
-        torch.use_deterministic_algorithms(True, warn_only=device.type == "cuda")
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
 
 
 def whole_scene_subsequence(init: PoseSet) -> Subsequence:
@@ -288,7 +274,7 @@ def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subse
     np.random.seed(config.seed % 2**32)
     if run.device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(run.device)
-    with _determinism(config.deterministic, run.device):
+    with deterministic(config.deterministic, run.device):
         run.restore()
         if config.stage in ("calibration", "both"):
             run.calibration_stage()

@@ -22,12 +22,13 @@ CACHE_VERSION = 1
 STATS: Counter = Counter()
 
 
-def cache_root(workdir: Path) -> Path:
+def cache_root(workdir: Path, shared_dir: str = SHARED_DIR) -> Path:
+    """`SCENE/cache/metrics/<shared_dir>` beside the runner's per-metric workdirs, else `<workdir>/<shared_dir>`."""
     workdir = Path(workdir)
     if workdir.parent.name == "metrics" and workdir.parent.parent.name == "cache":
-        root = workdir.parent / SHARED_DIR
+        root = workdir.parent / shared_dir
     else:
-        root = workdir / SHARED_DIR
+        root = workdir / shared_dir
     root.mkdir(parents=True, exist_ok=True)
     return root
 

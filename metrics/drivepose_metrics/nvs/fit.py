@@ -10,7 +10,6 @@ only score them.
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
@@ -21,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from .._cache import cache_root as _shared_cache_root
 from .config import FIT_FIELDS, FROZEN_POSE_FIELDS, NvsConfig
 
 SHARED_DIR = "_nvs"
@@ -52,13 +52,7 @@ class Renders:
 
 def cache_root(workdir: Path) -> Path:
     """`SCENE/cache/metrics/_nvs` beside the runner's per-metric workdirs, else `<workdir>/_nvs`."""
-    workdir = Path(workdir)
-    if workdir.parent.name == "metrics" and workdir.parent.parent.name == "cache":
-        root = workdir.parent / SHARED_DIR
-    else:
-        root = workdir / SHARED_DIR
-    root.mkdir(parents=True, exist_ok=True)
-    return root
+    return _shared_cache_root(workdir, SHARED_DIR)
 
 
 def where(scene: Any, poses: Any, subsequence: Any) -> str:
@@ -143,20 +137,6 @@ def load_or_fit(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, workdi
     return renders
 
 
-@contextlib.contextmanager
-def _deterministic(enabled: bool, device):
-    import torch
-
-    previous = torch.are_deterministic_algorithms_enabled()
-    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    if enabled:  # grid_sample's CUDA backward has no deterministic kernel: warn there instead of failing
-        torch.use_deterministic_algorithms(True, warn_only=device.type == "cuda")
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
-
-
 def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, progress: Any) -> Renders:
     """Fit the field on the training frames with `poses` frozen, render every held-out frame."""
     import torch
@@ -164,7 +144,7 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
     from drivepose.errors import DriveposeError, MetricUnavailableError, OptimizerDivergedError
     from drivepose.nerf.config import validate
     from drivepose.nerf.data import LidarFilter, SubsequenceData
-    from drivepose.nerf.device import resolve_device
+    from drivepose.nerf.device import deterministic, resolve_device
     from drivepose.nerf.holdout import HeldOutImages, render_image
     from drivepose.nerf.model import SubsequenceModel
     from drivepose.nerf.pose import ExtrinsicCorrection
@@ -199,7 +179,7 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
         raise MetricUnavailableError("every training pixel is masked as dynamic", place)
     load_s = time.perf_counter() - t0
 
-    with _deterministic(cfg.deterministic, device), torch.random.fork_rng(devices=[]):
+    with deterministic(cfg.deterministic, device), torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         model = SubsequenceModel(data, cfg, seed=cfg.seed).to(device)
         no_corrections = ExtrinsicCorrection([], 1, cfg.translation_unit_m, cfg.rotation_unit_rad).to(device)

@@ -9,7 +9,6 @@ any LiDAR point (the LiDAR is loaded by `SubsequenceData` only because the refer
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import math
@@ -30,7 +29,7 @@ from drivepose.plugin_api import OptimizerResult
 from drivepose.nerf.camera_only import CameraOnlyModel, ProposalSettings, camera_box
 from drivepose.nerf.checkpoint import Checkpointer, run_key
 from drivepose.nerf.data import SubsequenceData
-from drivepose.nerf.device import resolve_device
+from drivepose.nerf.device import deterministic, resolve_device
 from drivepose.nerf.losses import photometric_loss
 from drivepose.nerf.proposal import distortion_loss
 
@@ -39,18 +38,6 @@ from .output import build_pose_set
 
 CHECKPOINT = "nerfacto_checkpoint.pt"
 METHOD = "nerfacto"
-
-
-@contextlib.contextmanager
-def _determinism(enabled: bool, device: torch.device):
-    previous = torch.are_deterministic_algorithms_enabled()
-    previous_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    if enabled:  # grid_sample's CUDA backward has no deterministic kernel: warn there instead of failing
-        torch.use_deterministic_algorithms(True, warn_only=device.type == "cuda")
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(previous, warn_only=previous_warn)
 
 
 def _iteration_seed(seed: int, name: str, iteration: int) -> int:
@@ -331,7 +318,7 @@ def run_nerfacto(config, scene, init: PoseSet, subsequences: list[Subsequence], 
     np.random.seed(config.seed % 2**32)
     if run.device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(run.device)
-    with _determinism(config.deterministic, run.device):
+    with deterministic(config.deterministic, run.device):
         run.restore()
         for index, sub in enumerate(run.subsequences):
             run.fit(index, sub)
