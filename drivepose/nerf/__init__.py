@@ -10,7 +10,9 @@ One job per module:
 - `render`: sample placement along rays and volume compositing;
 - `losses`: photometric, expected-depth and line-of-sight losses;
 - `data`: one subsequence's images, masks, LiDAR rays and base poses, recentred for float32 work;
-- `device`: `auto|cpu|cuda` resolution;
+- `device`: `auto|cpu|cuda` resolution and the deterministic-algorithms context;
+- `session`: what every optimizer run does around its work (seeding, CUDA peak-memory reset, determinism,
+  checkpoint restore), peak memory, the whole-scene subsequence;
 - `config`: `NerfConfig`, the settings every plugin above subclasses;
 - `model`: `SubsequenceModel`, one subsequence's field + sky + `T_cor` and how camera / LiDAR rays render;
 - `train`: `StageRunner`, the training loop (schedules, calibration rounds, divergence guard, resumable state);

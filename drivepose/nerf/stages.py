@@ -14,8 +14,6 @@ plugin so SOAC reuses it (plugins never import each other); MOISST's behaviour i
 from __future__ import annotations
 
 import dataclasses
-import resource
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -23,16 +21,17 @@ from typing import Any
 import numpy as np
 import torch
 
-from drivepose.errors import DriveposeError
+from drivepose.errors import DriveposeError, OptimizerDivergedError
 from drivepose.model import PoseSet, Subsequence
 from drivepose.plugin_api import OptimizerResult
 
 from .checkpoint import Checkpointer, run_key
 from .data import LidarFilter, SubsequenceData
-from .device import deterministic, resolve_device
+from .device import resolve_device
 from .model import SubsequenceModel
 from .output import SubsequenceCorrection, build_pose_set
 from .pose import ExtrinsicCorrection
+from .session import peak_memory_mb, run_session, whole_scene_subsequence
 from .train import StageRunner, StageSpec
 
 
@@ -44,23 +43,11 @@ class NamedCheckpointer(Checkpointer):
         self.path = Path(workdir) / f"{method}_checkpoint.pt" if workdir is not None else None
 
 
-def whole_scene_subsequence(init: PoseSet) -> Subsequence:
-    t = init.trajectory
-    return Subsequence("all", t.start_ns, t.end_ns, float(t.travelled_distance()[-1]), 0, len(t) - 1)
-
-
 def pick_evenly(items: list, n: int) -> list:
     if n <= 0 or n >= len(items):
         return list(items)
     idx = np.unique(np.round(np.linspace(0, len(items) - 1, n)).astype(int))
     return [items[i] for i in idx]
-
-
-def _peak_memory_mb(device: torch.device) -> float:
-    if device.type == "cuda":
-        return torch.cuda.max_memory_allocated(device) / 2**20
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
 
 
 class NerfRun:
@@ -157,6 +144,30 @@ class NerfRun:
                 n: t.detach().cpu() for n, t in m.trajectory.state_dict().items()}
         self.save()
 
+    def photometric_stage(self) -> None:
+        """Stage 0 (`photometric_init`): camera extrinsics aligned to the LiDAR points' colours, no field."""
+        from .photometric import PhotometricProblem, PhotometricSettings, align_extrinsics
+
+        c = self.cfg
+        if not c.photometric_init or "photometric" in self.completed or not self.cameras:
+            return
+        subs = pick_evenly(self.subsequences, c.calibration_subsequences)
+        settings = PhotometricSettings(iterations=c.photometric_iterations, blur_px=tuple(c.photometric_blur_px),
+                                       lr=c.photometric_lr, max_points=c.photometric_points)
+        start = time.perf_counter()
+        problems = [PhotometricProblem(self.model(s).data, self.model(s).occupancy, settings, seed=c.seed + i)
+                    for i, s in enumerate(subs)]
+        with self.progress.task(f"{self.method} photometric alignment", total=settings.iterations) as task:
+            log = align_extrinsics(problems, [self.group_of[s.id] for s in subs], self.extrinsic, self.cameras,
+                                   settings, task)
+        if not bool(torch.isfinite(self.extrinsic.params).all()):
+            raise OptimizerDivergedError(f"{self.method}: the photometric alignment gave non-finite extrinsics",
+                                         "stage photometric", "run without photometric_init=true")
+        self.completed.append("photometric")
+        self.records["photometric"] = {"iterations": settings.iterations, "wall_s": round(time.perf_counter() - start, 2),
+                                       "subsequences": [s.id for s in subs], "log": log}
+        self.save()
+
     def calibration_stage(self) -> None:
         c = self.cfg
         subs = pick_evenly(self.subsequences, c.calibration_subsequences)
@@ -231,7 +242,7 @@ class NerfRun:
         record = {
             "method": self.method, "config": self.config_dict, "device": str(self.device),
             "torch": torch.__version__, "wall_time_s": round(wall_s, 2),
-            "peak_memory_mb": round(_peak_memory_mb(self.device), 1),
+            "peak_memory_mb": round(peak_memory_mb(self.device), 1),
             "stages": self.records,
             "extrinsic_corrections": {s: {"rot_deg": float(np.degrees(np.linalg.norm(v[3:]))),
                                           "trans_cm": float(100 * np.linalg.norm(v[:3])),
@@ -270,13 +281,9 @@ def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subse
     """Stage 1 then stage 2 (as `config.stage` asks) with `run_class`, resuming from its checkpoint."""
     start = time.perf_counter()
     run = run_class(config, scene, init, subsequences, workdir, progress)
-    torch.manual_seed(config.seed)
-    np.random.seed(config.seed % 2**32)
-    if run.device.type == "cuda":
-        torch.cuda.reset_peak_memory_stats(run.device)
-    with deterministic(config.deterministic, run.device):
-        run.restore()
+    with run_session(run, config):
         if config.stage in ("calibration", "both"):
+            run.photometric_stage()
             run.calibration_stage()
         if config.stage in ("trajectory", "both"):
             for sub in run.subsequences:

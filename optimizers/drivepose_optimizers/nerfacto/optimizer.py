@@ -12,8 +12,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import resource
-import sys
 import time
 import zlib
 from pathlib import Path
@@ -29,9 +27,10 @@ from drivepose.plugin_api import OptimizerResult
 from drivepose.nerf.camera_only import CameraOnlyModel, ProposalSettings, camera_box
 from drivepose.nerf.checkpoint import Checkpointer, run_key
 from drivepose.nerf.data import SubsequenceData
-from drivepose.nerf.device import deterministic, resolve_device
+from drivepose.nerf.device import resolve_device
 from drivepose.nerf.losses import photometric_loss
 from drivepose.nerf.proposal import distortion_loss
+from drivepose.nerf.session import peak_memory_mb, run_session, whole_scene_subsequence
 
 from .camera_opt import ImagePoseCorrection, apply_in_world
 from .output import build_pose_set
@@ -44,13 +43,6 @@ def _iteration_seed(seed: int, name: str, iteration: int) -> int:
     return (seed * 1_000_003 + zlib.crc32(name.encode()) * 7919 + iteration) % (2**63 - 1)
 
 
-def _peak_memory_mb(device: torch.device) -> float:
-    if device.type == "cuda":
-        return torch.cuda.max_memory_allocated(device) / 2**20
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
-
-
 def pose_lr(c, iteration: int) -> float:
     """nerfstudio's ExponentialDecayScheduler (no warm-up ramp): log-linear from pose_lr to pose_lr_final over
     pose_lr_decay_steps, counted from the end of `pose_warmup`; 0 during the warm-up."""
@@ -59,11 +51,6 @@ def pose_lr(c, iteration: int) -> float:
         return 0.0
     q = min((iteration - start) / c.pose_lr_decay_steps, 1.0)
     return math.exp(math.log(c.pose_lr) * (1.0 - q) + math.log(c.pose_lr_final) * q)
-
-
-def whole_scene_subsequence(init: PoseSet) -> Subsequence:
-    t = init.trajectory
-    return Subsequence("all", t.start_ns, t.end_ns, float(t.travelled_distance()[-1]), 0, len(t) - 1)
 
 
 class _Run:
@@ -300,7 +287,7 @@ class _Run:
             derived[cam] = {"rot_deg": float(r), "trans_cm": float(100 * t)}
         record = {
             "method": METHOD, "config": self.config_dict, "device": str(self.device), "torch": torch.__version__,
-            "wall_time_s": round(wall_s, 2), "peak_memory_mb": round(_peak_memory_mb(self.device), 1),
+            "wall_time_s": round(wall_s, 2), "peak_memory_mb": round(peak_memory_mb(self.device), 1),
             "subsequences": self.records,
             "corrected_frames": {cam: len(candidates[cam]) for cam in self.cameras},
             "rig_spread": spread,
@@ -314,12 +301,7 @@ def run_nerfacto(config, scene, init: PoseSet, subsequences: list[Subsequence], 
                  progress) -> OptimizerResult:
     start = time.perf_counter()
     run = _Run(config, scene, init, subsequences, workdir, progress)
-    torch.manual_seed(config.seed)
-    np.random.seed(config.seed % 2**32)
-    if run.device.type == "cuda":
-        torch.cuda.reset_peak_memory_stats(run.device)
-    with deterministic(config.deterministic, run.device):
-        run.restore()
+    with run_session(run, config):
         for index, sub in enumerate(run.subsequences):
             run.fit(index, sub)
         return run.result(time.perf_counter() - start)
