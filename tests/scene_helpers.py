@@ -161,3 +161,24 @@ class InterruptingProgress:
 
     def log(self, message: str) -> None:
         pass
+
+
+# --- short real runs ------------------------------------------------------------------------------------------
+# The benchmark's tiny configuration of the two-stage optimizers (benchmarks/README.md "SOAC vs MOISST").
+TINY_CALIBRATION = dict(stage="calibration", device="cpu", calibration_iterations=300, camera_rays=1024,
+                        lidar_rays=512, camera_samples=16)
+
+
+def tiny_calibration_run(optimizer_class, scene):
+    """Run `optimizer_class` (moisst, soac) with `TINY_CALIBRATION` from the scene's `original` pose set on its
+    subsequences. Returns (result, (rotation before, after), (translation before, after)): the medians over the
+    scene's cameras of the extrinsic error against `ground_truth` (rad, m)."""
+    from drivepose.progress import NullProgress
+
+    init, gt = scene.pose_set("original"), scene.pose_set("ground_truth")
+    result = optimizer_class(optimizer_class.Config(**TINY_CALIBRATION)).run(scene, init, scene.subsequences(), None,
+                                                                             NullProgress())
+    before = np.array([se3.relative_error(init.extrinsics[s], gt.extrinsics[s]) for s in scene.cameras()])
+    after = np.array([se3.relative_error(result.pose_set.extrinsics[s], gt.extrinsics[s]) for s in scene.cameras()])
+    return (result, (float(np.median(before[:, 0])), float(np.median(after[:, 0]))),
+            (float(np.median(before[:, 1])), float(np.median(after[:, 1]))))

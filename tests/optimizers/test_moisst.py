@@ -5,11 +5,11 @@ Tests assert behaviour, not speed or benchmark accuracy (benchmarks/moisst_accur
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 
 import numpy as np
 import pytest
+from unittest import mock
 
 torch = pytest.importorskip("torch")
 
@@ -168,7 +168,7 @@ def test_shared_extrinsic_collects_both_subsequences_in_one_stage(scene):
         return original_step(self, *a, **k)
 
     cfg = fast_config(calibration_iterations=12, pose_warmup=0.0, trajectory_start=0.0, pose_ramp=0.0, stage="calibration")
-    with _patched(torch.optim.Adam, "step", spy):
+    with mock.patch.object(torch.optim.Adam, "step", spy):
         result = MoisstOptimizer(cfg).run(scene, scene.pose_set("original"), halves(scene), None, NullProgress())
     assert result.record["stages"]["calibration"]["subsequences"] == ["a", "b"]
     assert captured["grads"] and all(g.abs().sum() > 0 for g in captured["grads"])
@@ -216,7 +216,7 @@ def test_per_subsequence_calibration_outputs_the_median_and_per_frame_camera_pos
 
 
 # --- checkpoint / resume / determinism ----------------------------------------------------------------------
-from scene_helpers import Interrupt as _Interrupt, InterruptingProgress  # noqa: E402  (tests/scene_helpers.py)
+from scene_helpers import Interrupt as _Interrupt, InterruptingProgress, tiny_calibration_run  # noqa: E402
 
 
 @pytest.mark.parametrize("rounds", [1, 2])
@@ -297,30 +297,11 @@ def test_output_blends_edges_and_keeps_far_poses():
                    "camera rotation error only from 2.0 to ~1.5-1.9 deg (translation 20 -> 10-22 cm); see docs/moisst.md")
 def test_tiny_run_halves_the_calibration_error(scene):
     """A few hundred iterations on the tiny scene: the extrinsic error must at least halve."""
-    init, gt = scene.pose_set("original"), scene.pose_set("ground_truth")
-    cfg = MoisstOptimizer.Config(stage="calibration", device="cpu", calibration_iterations=300, camera_rays=1024,
-                                 lidar_rays=512, camera_samples=16)
-    result = MoisstOptimizer(cfg).run(scene, init, scene.subsequences(), None, NullProgress())
-    before, after = [], []
-    for s in scene.cameras():
-        before.append(se3.relative_error(init.extrinsics[s], gt.extrinsics[s]))
-        after.append(se3.relative_error(result.pose_set.extrinsics[s], gt.extrinsics[s]))
-    rot_b, rot_a = np.median([b[0] for b in before]), np.median([a[0] for a in after])
-    tr_b, tr_a = np.median([b[1] for b in before]), np.median([a[1] for a in after])
+    result, (rot_b, rot_a), (tr_b, tr_a) = tiny_calibration_run(MoisstOptimizer, scene)
     assert rot_a <= 0.5 * rot_b, (rot_b, rot_a)
     assert tr_a <= 0.5 * tr_b, (tr_b, tr_a)
     assert np.isfinite(result.pose_set.trajectory.T_world_from_x).all()
     assert result.record["wall_time_s"] > 0 and result.record["device"] == "cpu"
-
-
-@contextlib.contextmanager
-def _patched(obj, name, value):
-    old = getattr(obj, name)
-    setattr(obj, name, value)
-    try:
-        yield
-    finally:
-        setattr(obj, name, old)
 
 
 # --- image-space coarse-to-fine -------------------------------------------------------------------------------

@@ -5,10 +5,10 @@ Tests assert behaviour, not speed or benchmark accuracy (benchmarks/optimizers_a
 """
 from __future__ import annotations
 
-import contextlib
 
 import numpy as np
 import pytest
+from unittest import mock
 
 torch = pytest.importorskip("torch")
 
@@ -193,7 +193,7 @@ def test_overlap_rays_alone_give_the_extrinsic_a_gradient(first_half_model):
     ext = ExtrinsicCorrection(model.data.cameras)
     batch, g = _camera_batch(model, camera=1, n=256, seed=1)
     model.zero_grad(set_to_none=True)
-    with _patched(model, "own_weight", 0.0):
+    with mock.patch.object(model, "own_weight", 0.0):
         loss, info = model.camera_loss(batch, model.camera_poses(ext), g)
     loss.backward()
     assert info["overlap_rays"] > 0
@@ -229,7 +229,7 @@ def test_shared_extrinsic_gets_gradient_from_every_subsequence(scene):
 
 
 # --- checkpoint / resume ------------------------------------------------------------------------------------
-from scene_helpers import Interrupt as _Interrupt, InterruptingProgress  # noqa: E402  (tests/scene_helpers.py)
+from scene_helpers import Interrupt as _Interrupt, InterruptingProgress, tiny_calibration_run  # noqa: E402
 
 
 def test_checkpoint_resume_gives_the_same_result(scene, tmp_path):
@@ -268,24 +268,7 @@ def test_tiny_run_improves_the_calibration(scene):
     by side": median rotation 2.00 -> 0.90 deg, translation 20.0 -> 15.2 cm on seed 0) must cut the median rotation
     error by 30 % and not worsen the median translation error. ~2 min on a quiet 2-core machine, 8 under load;
     shorter runs (120 iterations of 512 rays) did not improve reliably."""
-    init, gt = scene.pose_set("original"), scene.pose_set("ground_truth")
-    cfg = SoacOptimizer.Config(stage="calibration", device="cpu", calibration_iterations=300, camera_rays=1024,
-                               lidar_rays=512, camera_samples=16)
-    result = SoacOptimizer(cfg).run(scene, init, scene.subsequences(), None, NullProgress())
-    before = [se3.relative_error(init.extrinsics[s], gt.extrinsics[s]) for s in scene.cameras()]
-    after = [se3.relative_error(result.pose_set.extrinsics[s], gt.extrinsics[s]) for s in scene.cameras()]
-    rot_b, rot_a = np.median([b[0] for b in before]), np.median([a[0] for a in after])
-    tr_b, tr_a = np.median([b[1] for b in before]), np.median([a[1] for a in after])
+    result, (rot_b, rot_a), (tr_b, tr_a) = tiny_calibration_run(SoacOptimizer, scene)
     assert rot_a <= 0.7 * rot_b, (rot_b, rot_a)
     assert tr_a <= 0.95 * tr_b, (tr_b, tr_a)
     assert result.record["wall_time_s"] > 0 and result.record["device"] == "cpu"
-
-
-@contextlib.contextmanager
-def _patched(obj, name, value):
-    old = getattr(obj, name)
-    setattr(obj, name, value)
-    try:
-        yield
-    finally:
-        setattr(obj, name, old)
