@@ -10,16 +10,23 @@ For each subsequence (the whole scene when there is none), in time order:
    `time_offset_s` but their points are already motion compensated (fused in world coordinates by the dataset):
    use `--set deskew=false` there.
 2. Anchoring to the init trajectory (`anchor`), i.e. choosing `T_world_from_first`:
-   - `se3` (default): the rigid transform minimising, over all the subsequence's scans, the squared distances between
+   - `se3`: the rigid transform minimising, over all the subsequence's scans, the squared distances between
      the odometry poses and the init LiDAR poses `T_world_from_rig_init(t) @ T_rig_from_lidar` — their positions
      and the tips of their unit axes (`drivepose.compare.align_poses`, the same alignment `drivepose compare` uses
      for the aligned ATE). The init's placement and heading are kept on average; the odometry's shape (free of the
      init's jitter and non-rigid drift, but with its own drift) is kept exactly.
    - `first`: the odometry starts at the init's first LiDAR pose of the subsequence (its drift grows from there).
-   - `smooth`: `se3`, then the remaining disagreement with the init, as a body-frame twist per scan
+   - `smooth` (default): `se3`, then the remaining disagreement with the init, as a body-frame twist per scan
      `log(inv(T_odometry) @ T_init)`, is low-passed (Gaussian-weighted local-linear fit over `anchor_window_s`) and
      applied: the result follows the odometry's short-term motion (no frame jitter) and the init's long-term course
      (no odometry drift beyond the window; the init's own slow drift is kept).
+   Why `smooth` with a 0.1 s window is the default (benchmarks/README.md "KISS-ICP", `kiss_icp_drift.py`): on the
+   synthetic scenes KISS-ICP drifts more than the injected error (pitch ~0.05-0.07 deg per sweep with 32 beams,
+   40-65 cm over a 22 m subsequence, against 5-13 cm injected), because scan-to-scan ICP of two scans with the same
+   sparse beam pattern is biased (a 128-beam target removes it; the scans sit exactly on the mesh at the true
+   poses, so no frame, timestamp or deskew mistake). Rigid anchoring (`se3`) then makes the trajectory worse (ATE
+   5.1 -> 7.3 cm on `default`), `smooth` 0.1 s better (5.1 -> 4.4 cm; `tiny` 4.8 -> 4.6 cm); with a denser or less
+   drifting LiDAR a longer window (or `se3`) also removes more of the init's drift.
 3. `T_world_from_rig = T_world_from_lidar @ inv(T_rig_from_lidar)` with the init extrinsic of the LiDAR.
 
 Output: a pose at every init rig timestamp, as `T_world_from_rig_init(t) @ C(t)` with a body-frame correction C:
@@ -57,8 +64,8 @@ class Config:
     voxel_size: Optional[float] = None  # m; kiss-icp map voxel (None: kiss-icp's default, max_range / 100)
     deskew: bool = True  # deskew scans that have per-point times (column `time_column`, s relative to the scan)
     time_column: str = "time_offset_s"  # the point column holding per-point times in seconds from the scan timestamp
-    anchor: Literal["se3", "first", "smooth"] = "se3"  # how the odometry is tied to the init trajectory (see module)
-    anchor_window_s: float = 1.0  # `smooth` anchor: Gaussian sigma (s) of the low-pass of odometry vs init
+    anchor: Literal["se3", "first", "smooth"] = "smooth"  # how the odometry is tied to the init trajectory (module)
+    anchor_window_s: float = 0.1  # `smooth` anchor: Gaussian sigma (s) of the low-pass of odometry vs init
     threads: int = 0  # kiss-icp threads (0: all cores; fixed by the first kiss-icp run of a process)
     max_alignment_rms_m: float = 2.0  # an anchoring residual above this is a failed odometry (raises)
     kiss_icp: Dict[str, Any] = field(default_factory=dict)  # other kiss-icp KISSConfig fields, by dotted name
@@ -251,6 +258,7 @@ def _run(c: Config, scene: Any, init: Any, subsequences: list, progress: Any):
     record = {
         "lidar": lidar,
         "anchor": c.anchor,
+        "anchor_window_s": c.anchor_window_s if c.anchor == "smooth" else None,
         "scans": int(scans_total),
         "wall_time_s": round(seconds, 3),
         "kiss_icp_version": odometry.kiss_icp_version(),

@@ -1,10 +1,10 @@
 """`kiss-icp` optimizer: conformance, anchoring and output assembly (with an exact odometry stand-in), accuracy of
 the real odometry on the tiny synthetic scene, the CLI, and the missing-dependency error.
 
-The real KISS-ICP on the tiny scene's sparse 16-beam LiDAR drifts (~0.15 deg of pitch per sweep), so its rigidly
-anchored trajectory (`anchor=se3`, the default) is *not* closer to the ground truth than `original` there; see
+The real KISS-ICP on the tiny scene's sparse 16-beam LiDAR drifts (~0.1-0.17 deg of pitch per sweep), so its
+rigidly anchored trajectory (`anchor=se3`) is *not* closer to the ground truth than `original` there; see
 benchmarks/README.md (KISS-ICP). The plumbing is checked with exact odometry instead, and the accuracy test uses the
-`smooth` anchor, which keeps the odometry's short-term motion (removing the injected jitter) only.
+default `smooth` anchor (0.1 s), which keeps the odometry's short-term motion (removing the injected jitter) only.
 """
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def test_se3_anchor_with_exact_odometry_recovers_the_true_shape(scene, exact_odo
     """Whole scene: the odometry rigidly aligned to `original` is the ground truth moved rigidly, so the aligned
     ATE and the RPE vanish (the injected jitter and drift are gone), and the extrinsics are untouched."""
     init = scene.pose_set("original")
-    result = KissIcpOptimizer(config()).run(scene, init, [], None, NullProgress())
+    result = KissIcpOptimizer(config("anchor=se3")).run(scene, init, [], None, NullProgress())
     ps = result.pose_set
     assert len(exact_odometry) == 1 and len(exact_odometry[0]) == 16
     np.testing.assert_array_equal(ps.trajectory.timestamps_ns, init.trajectory.timestamps_ns)
@@ -104,7 +104,7 @@ def test_subsequences_edges_and_outside_frames(scene, exact_odometry):
     bit-for-bit, a time shared by two is the blend of both (continuous)."""
     init = scene.pose_set("original")
     subs = scene.subsequences()  # 000: frames 0..8, 001: frames 8..14; frame 15 is in none
-    result = KissIcpOptimizer(config()).run(scene, init, subs, None, NullProgress())
+    result = KissIcpOptimizer(config("anchor=se3")).run(scene, init, subs, None, NullProgress())
     T, T0 = result.pose_set.trajectory.T_world_from_x, init.trajectory.T_world_from_x
     assert [len(t) for t in exact_odometry] == [9, 7]
     np.testing.assert_array_equal(T[15], T0[15])
@@ -120,10 +120,11 @@ def test_subsequences_edges_and_outside_frames(scene, exact_odometry):
 
 
 def test_real_odometry_removes_the_jitter_on_tiny(scene):
-    """KISS-ICP itself, `smooth` anchor with a short window: closer to the ground truth than `original` (aligned
-    ATE and frame-to-frame RPE), extrinsics unchanged."""
+    """KISS-ICP itself with the default anchor (`smooth`, 0.1 s window): closer to the ground truth than `original`
+    (aligned ATE and frame-to-frame RPE), extrinsics unchanged."""
     init = scene.pose_set("original")
-    result = KissIcpOptimizer(config("anchor=smooth", "anchor_window_s=0.1")).run(
+    assert (config().anchor, config().anchor_window_s) == ("smooth", 0.1)
+    result = KissIcpOptimizer(config()).run(
         scene, init, scene.subsequences(), None, NullProgress())
     before, after = trajectory_errors(scene, init), trajectory_errors(scene, result.pose_set)
     assert after["ate_aligned_rmse_m"] < 0.95 * before["ate_aligned_rmse_m"]
