@@ -23,6 +23,9 @@ close matches.
 A file written by `save_config` has the config under `config:` next to `drivepose_version` and `git_commit`;
 `load_config` accepts it as well as a plain mapping of fields, so a saved `config.yaml` can be passed back to
 `--config` to rerun with the same settings.
+
+Execution fields (`EXECUTION_FIELDS = ("num_threads",)` on a Config class) change how a result is computed, not
+the result; `result_config_dict` leaves them out, so the metric results' cache key does not depend on them.
 """
 from __future__ import annotations
 
@@ -433,6 +436,29 @@ def _to_plain(x: Any) -> Any:
     return str(x)
 
 
+EXECUTION_FIELDS_ATTRIBUTE = "EXECUTION_FIELDS"
+
+
+def execution_fields(config: Any) -> tuple[str, ...]:
+    """Fields of a config dataclass (instance or class) that change how a result is computed, not the result:
+    threads, logging and checkpoint intervals. A Config names them in a class attribute
+    `EXECUTION_FIELDS: ClassVar[tuple[str, ...]]` (inherited); cache keys of results leave them out."""
+    cls = config if isinstance(config, type) else type(config)
+    names = tuple(getattr(cls, EXECUTION_FIELDS_ATTRIBUTE, ()) or ())
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ConfigError(f"{cls.__name__}.{EXECUTION_FIELDS_ATTRIBUTE} names {unknown[0]!r}, which is not a field",
+                          f"{cls.__module__}.{cls.__qualname__}", "name fields of the dataclass")
+    return names
+
+
+def result_config_dict(instance: Any) -> dict[str, Any]:
+    """`config_to_dict` without the execution fields: what a cached result of this config depends on."""
+    skip = set(execution_fields(instance))
+    return {k: v for k, v in config_to_dict(instance).items() if k not in skip}
+
+
 def config_hash(instance_or_dict: Any, length: int = 12) -> str:
     """A short stable hash of a config's values (key order does not matter)."""
     d = instance_or_dict if isinstance(instance_or_dict, dict) else config_to_dict(instance_or_dict)
@@ -548,4 +574,5 @@ def describe_config(cls: type, prefix: str = "", defaults: Any = None) -> list[F
 
 
 __all__ = ["load_config", "build_config", "read_config_file", "parse_override", "apply_overrides", "config_to_dict",
-           "config_hash", "save_config", "git_commit", "describe_config", "FieldInfo", "field_types", "type_name"]
+           "config_hash", "execution_fields", "result_config_dict", "save_config", "git_commit", "describe_config",
+           "FieldInfo", "field_types", "type_name"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Any, ClassVar, Literal, Optional
 
 import pytest
 import yaml
@@ -207,3 +207,31 @@ def test_untyped_mappings_from_dotted_overrides_hold_parsed_values():
 
     c = build_config(Free, {}, ["options.mapping.max_points=5", "options.name=abc", "options.flags=[1, x]"])
     assert c.options == {"mapping": {"max_points": 5}, "name": "abc", "flags": [1, "x"]}
+
+
+def test_execution_fields_are_left_out_of_the_result_config():
+    from drivepose.config import execution_fields, result_config_dict
+
+    @dataclass
+    class Threaded:
+        size: int = 3
+        threads: int = -1
+        EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("threads",)
+
+    @dataclass
+    class Child(Threaded):
+        extra: float = 0.5
+
+    assert execution_fields(Threaded) == execution_fields(Child()) == ("threads",)  # inherited
+    assert result_config_dict(Child(threads=8)) == {"size": 3, "extra": 0.5}
+    assert config_hash(result_config_dict(Threaded(threads=1))) == config_hash(result_config_dict(Threaded(threads=8)))
+    assert config_hash(result_config_dict(Threaded(size=4))) != config_hash(result_config_dict(Threaded()))
+    assert execution_fields(Schedule) == ()
+
+    @dataclass
+    class Wrong:
+        size: int = 3
+        EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("thread",)
+
+    with pytest.raises(ConfigError, match="'thread', which is not a field"):
+        execution_fields(Wrong)

@@ -75,6 +75,9 @@ def test_demo_quick_end_to_end(tiny_scene_master, tmp_path, monkeypatch, capsys)
     assert {"moisst", "kiss-icp"} <= set(built_in)  # discovered, not listed by the demo
     assert doc["pose_sets"] == ["original"] + built_in and doc["stats"]["optimizers_reused"] == len(built_in)
     assert demo["optimizers"]["moisst"]["overrides"][0] == "calibration_iterations=12"
+    # the metric batches of original and ground truth ran beside the optimizers; the bench found them stored
+    assert demo["timings"]["metric_batches_beside"] == 2
+    assert doc["stats"]["cached"] >= 2 * len(plugin_names("metric"))
     d = doc["datasets"][0]
     assert set(plugin_names("metric")) <= set(d["metrics"])  # every metric plugin is a column ...
     assert {"true_error", "extrinsic_rotation_deg"} <= set(d["metrics"])  # ... with the true errors

@@ -22,13 +22,16 @@ call and unpickled once per worker, so a worker keeps its opened scenes and prep
 - `RayExecutor`: one Ray task per job on the instance at `address` (or the one this process already initialised,
   or a new local one), each task asking for `cpus_per_job` CPUs and using that many threads.
 
-A job that raises in a worker (anything but a deliberate `DriveposeError`) is run once more in this process after
-the other jobs of the `map` (`retry=True`, the default: a failure that only happens when jobs run side by side then
-goes away, with a logged note); if it raises again, that exception stops the run like the sequential path does,
-with a note naming the worker's attempt.
-With `retry=False` the worker's exception itself is re-raised here (its traceback as the cause, a note naming the
-job). Finished results are stored either way, so a rerun resumes. A worker that dies (killed, out of memory) is a
-`DriveposeError` naming the job.
+A job that raises in a worker stops the run like the sequential path does: the worker's exception is re-raised
+here (its traceback as the cause, a note naming the job and the worker) and the other jobs are stopped. Finished
+results are stored, so a rerun resumes. A worker that dies (killed, out of memory) is a `DriveposeError` naming the
+job. (Jobs that share work on one scene are safe side by side by construction: the COLMAP feature database is
+built once under a file lock and each triangulation reads its own copy, `drivepose_metrics.colmap`; nothing is
+retried.)
+
+Progress: given a `progress` (the CLI's display), both parallel executors relay what jobs report in their workers
+(stage bars with iteration counts, loss and ETA; messages) to it, one row per running job
+(`drivepose.bench.relay`); the sequential executor runs jobs with the caller's progress anyway.
 """
 from __future__ import annotations
 
@@ -40,6 +43,8 @@ import uuid
 from typing import Any, Callable, Iterator, Protocol, Sequence, TypeVar
 
 from ..errors import ConfigError, DriveposeError, MissingDependencyError
+from ..progress import Progress
+from . import relay as _relay
 
 J = TypeVar("J")
 R = TypeVar("R")
@@ -154,33 +159,9 @@ def _unwrap(outcome: tuple, job: Any, where: str) -> Any:
     raise error from RemoteTraceback(text)
 
 
-def _retryable(outcome: tuple) -> bool:
-    """A `DriveposeError` is deliberate (a diverged optimizer, a bad option): running it again changes nothing."""
-    return outcome[0] == "error" and not isinstance(outcome[1], DriveposeError)
-
-
-def _retry_here(fn: Callable[[Any], Any], failed: list[tuple[Any, tuple]], where: str,
-                log: Callable[[str], None] | None) -> Iterator[tuple[Any, Any]]:
-    """Run the jobs that raised in a worker once more, here, after the other workers are done.
-
-    A failure that only happens when jobs run side by side (two COLMAP processes opening one scene's feature
-    database at once: "No registered database factory succeeded") then goes away; a real error raises again, here,
-    with the worker's first error attached as a note, and stops the run like the sequential path."""
-    for job, outcome in failed:
-        _, error, text, pid = outcome
-        first = f"{type(error).__name__}: {str(error).strip().splitlines()[0] if str(error).strip() else ''}"
-        if log is not None:
-            log(f"{_label(job)} failed in {where} (pid {pid}): {first}; running it again in this process")
-        try:
-            result = fn(job)
-        except Exception as e:  # noqa: BLE001 - re-raised with the worker's attempt named
-            e.add_note(f"job {_label(job)} also failed in {where} (pid {pid}): {first}")
-            raise
-        yield job, result
-
-
 # --- local process pool --------------------------------------------------------------------------------------
 _WORKER_FN: dict[str, Callable[[Any], Any]] = {}  # the one `fn` of this worker process (token -> fn)
+_PROGRESS_QUEUE: list[Any] = []  # the process pool's progress queue, in its workers (set by the initializer)
 
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -198,9 +179,10 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _init_process_worker(threads: int, parent_pid: int) -> None:
+def _init_process_worker(threads: int, parent_pid: int, progress_queue: Any = None) -> None:
     _die_with_parent(parent_pid)
     limit_threads(threads)
+    _PROGRESS_QUEUE[:] = [progress_queue]
 
 
 def _worker_fn(token: str, fn_bytes: bytes) -> Callable[[Any], Any]:
@@ -211,8 +193,10 @@ def _worker_fn(token: str, fn_bytes: bytes) -> Callable[[Any], Any]:
     return _WORKER_FN[token]
 
 
-def _run_in_process_worker(token: str, fn_bytes: bytes, job: Any) -> tuple:
-    return _outcome(_worker_fn(token, fn_bytes), job)
+def _run_in_process_worker(token: str, fn_bytes: bytes, job: Any, key: int = 0) -> tuple:
+    fn = _worker_fn(token, fn_bytes)
+    with _relay.job_scope(_PROGRESS_QUEUE[0] if _PROGRESS_QUEUE else None, key, _label(job)):
+        return _outcome(fn, job)
 
 
 class ProcessExecutor(_ExecutorBase):
@@ -222,15 +206,17 @@ class ProcessExecutor(_ExecutorBase):
     name = "process"
 
     def __init__(self, workers: int | None = None, threads_per_worker: int | None = None,
-                 start_method: str = "spawn", retry: bool = True, log: Callable[[str], None] | None = None):
+                 start_method: str = "spawn", progress: Progress | None = None, poll_s: float = 0.25):
         if workers is not None and workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {workers}", "--workers", "pass 1 or more")
         self.workers = workers
         self.threads_per_worker = threads_per_worker
         self.start_method = start_method
-        self.retry = retry  # rerun a job that raised in a worker once in this process (see `_retry_here`)
-        self.log = log
+        self.progress = progress  # where the workers' progress is relayed (None: not relayed)
+        self.poll_s = poll_s  # how often the relayed progress is polled while jobs run
         self._pool: Any = None
+        self._queue: Any = None
+        self._keys = 0
 
     @property
     def parallelism(self) -> int:
@@ -247,23 +233,33 @@ class ProcessExecutor(_ExecutorBase):
             # processes start on demand (a 1-job stage starts one); threads split the cores between all of them
             threads = self.threads_per_worker or max(1, available_cores() // self.parallelism)
             threads = min(threads, _thread_limit_of_environment() or threads)  # a lower OMP_NUM_THREADS stands
-            self._pool = ProcessPoolExecutor(self.parallelism, mp_context=multiprocessing.get_context(
-                self.start_method), initializer=_init_process_worker, initargs=(threads, os.getpid()))
+            context = multiprocessing.get_context(self.start_method)
+            self._queue = context.Queue() if _relay.relays(self.progress) else None
+            self._pool = ProcessPoolExecutor(self.parallelism, mp_context=context, initializer=_init_process_worker,
+                                             initargs=(threads, os.getpid(), self._queue))
         return self._pool
 
     def _kill_pool(self) -> None:
         """Stop every worker now (an error or an interrupt; finished results are stored)."""
         pool, self._pool = self._pool, None
+        self._drop_queue()  # a queue whose writers were terminated may be corrupt: the next pool gets a new one
         if pool is None:
             return
         pool.shutdown(wait=False, cancel_futures=True)
         for process in list((getattr(pool, "_processes", None) or {}).values()):
             process.terminate()
 
+    def _drop_queue(self) -> None:
+        q, self._queue = self._queue, None
+        if q is not None:
+            q.close()
+            q.cancel_join_thread()
+
     def close(self) -> None:
         pool, self._pool = self._pool, None
         if pool is not None:
             pool.shutdown(wait=True)
+        self._drop_queue()
 
     def __del__(self) -> None:
         pool = getattr(self, "_pool", None)
@@ -285,47 +281,78 @@ class ProcessExecutor(_ExecutorBase):
         pool = self._get_pool()
         token, fn_bytes = uuid.uuid4().hex, pickle.dumps(fn)
         where = f"a worker process of {self.parallelism}"
-        failed: list[tuple[Any, tuple]] = []
+        relay = _relay.ProgressRelay(self.progress) if self._queue is not None else None
         finished = False
         try:
-            pending = {pool.submit(_run_in_process_worker, token, fn_bytes, job): job for job in jobs}
+            pending = {}
+            for job in jobs:
+                self._keys += 1
+                pending[pool.submit(_run_in_process_worker, token, fn_bytes, job, self._keys)] = (job, self._keys)
             while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                done, _ = wait(pending, timeout=self.poll_s if relay else None, return_when=FIRST_COMPLETED)
+                if relay is not None:
+                    relay.drain(self._queue.get_nowait)
                 for future in done:
-                    job = pending.pop(future)
+                    job, key = pending.pop(future)
                     try:
                         outcome = future.result()
                     except BrokenProcessPool:
-                        running = ", ".join(_label(j) for j in [job, *pending.values()][:3])
+                        running = ", ".join(_label(j) for j in [job, *(j for j, _ in pending.values())][:3])
                         raise DriveposeError(f"a worker process died while running {running}",
                                              f"process pool of {self.parallelism}",
                                              "rerun to resume (finished results are stored); if it ran out of "
                                              "memory, pass fewer --workers") from None
-                    if self.retry and _retryable(outcome):
-                        failed.append((job, outcome))
-                        continue
+                    if relay is not None:
+                        relay.finish(key, lambda t: self._queue.get(timeout=t))
                     yield job, _unwrap(outcome, job, where)
             finished = True
         finally:
+            if relay is not None:
+                relay.close()
             if not finished:
                 self._kill_pool()
-        yield from _retry_here(fn, failed, where, self.log)
 
     def describe(self) -> dict[str, Any]:
         return {"executor": self.name, "parallelism": self.parallelism, "workers": self.workers or "auto"}
 
 
 # --- Ray -----------------------------------------------------------------------------------------------------
-def _run_in_ray_worker(token: str, fn_box: list, job: Any, threads: int) -> tuple:
+def _run_in_ray_worker(token: str, fn_box: list, job: Any, threads: int, progress_queue: Any = None,
+                       key: int = 0) -> tuple:
     """A Ray task: `fn_box` holds the ObjectRef of `fn` (in a list, so Ray does not fetch it for every task);
-    the worker fetches it once per `map` call."""
+    the worker fetches it once per `map` call. `progress_queue`: a `ray.util.queue.Queue` (or None)."""
     if token not in _WORKER_FN:
         import ray
 
         _WORKER_FN.clear()
         _WORKER_FN[token] = ray.get(fn_box[0])
     limit_threads(threads)
-    return _outcome(_WORKER_FN[token], job)
+    with _relay.job_scope(_RayPut(progress_queue) if progress_queue is not None else None, key, _label(job)):
+        return _outcome(_WORKER_FN[token], job)
+
+
+class _RayPut:
+    """`put` of a `ray.util.queue.Queue` that never blocks the job (progress is best effort)."""
+
+    def __init__(self, queue: Any):
+        self._queue = queue
+
+    def put(self, item: Any) -> None:
+        self._queue.put_nowait(item)
+
+
+def _ray_getter(queue: Any, block: bool = False) -> Callable[..., Any]:
+    """`get()` (or `get(timeout)` with `block`) of a `ray.util.queue.Queue` raising `queue.Empty` when empty."""
+    import queue as queue_module
+
+    def get(timeout: float | None = None) -> Any:
+        try:
+            return queue.get(block=True, timeout=timeout) if block else queue.get_nowait()
+        except Exception as e:  # ray.util.queue.Empty is its own class
+            if type(e).__name__ == "Empty":
+                raise queue_module.Empty from None
+            raise
+    return get
 
 
 def _import_ray() -> Any:
@@ -348,17 +375,18 @@ class RayExecutor(_ExecutorBase):
     name = "ray"
 
     def __init__(self, address: str | None = None, workers: int | None = None, cpus_per_job: int = 1,
-                 init_options: dict[str, Any] | None = None, retry: bool = True,
-                 log: Callable[[str], None] | None = None):
+                 init_options: dict[str, Any] | None = None, progress: Progress | None = None,
+                 poll_s: float = 0.5):
         if workers is not None and workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {workers}", "--workers", "pass 1 or more")
         self.address = address
         self.workers = workers
         self.cpus_per_job = max(1, int(cpus_per_job))
         self.init_options = dict(init_options or {})
-        self.retry = retry  # as ProcessExecutor.retry
-        self.log = log
+        self.progress = progress  # as ProcessExecutor.progress
+        self.poll_s = poll_s
         self._started = False
+        self._keys = 0
 
     @property
     def parallelism(self) -> int:
@@ -402,34 +430,49 @@ class RayExecutor(_ExecutorBase):
         limit = self.workers or len(jobs)  # tasks in flight; Ray queues the rest on its own anyway
         queue = list(jobs)
         pending: dict[Any, Any] = {}
-        failed: list[tuple[Any, tuple]] = []
+        progress_queue = relay = None
+        if _relay.relays(self.progress):
+            from ray.util.queue import Queue
+
+            progress_queue = Queue(actor_options={"num_cpus": 0})
+            relay = _relay.ProgressRelay(self.progress)
         finished = False
         try:
             while queue or pending:
                 while queue and len(pending) < limit:
                     job = queue.pop(0)
-                    pending[task.remote(token, fn_box, job, self.cpus_per_job)] = job
-                ready, _ = ray.wait(list(pending), num_returns=1)
-                job = pending.pop(ready[0])
+                    self._keys += 1
+                    ref = task.remote(token, fn_box, job, self.cpus_per_job, progress_queue, self._keys)
+                    pending[ref] = (job, self._keys)
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=self.poll_s if relay else None)
+                if relay is not None:
+                    relay.drain(_ray_getter(progress_queue))
+                if not ready:
+                    continue
+                job, key = pending.pop(ready[0])
                 try:
                     outcome = ray.get(ready[0])
                 except ray.exceptions.RayError as e:  # the worker died or the task could not run
                     raise DriveposeError(f"Ray could not run {_label(job)}: {type(e).__name__}: "
                                          f"{str(e).strip().splitlines()[0] if str(e) else ''}", "ray executor",
                                          "rerun to resume (finished results are stored)") from None
-                if self.retry and _retryable(outcome):
-                    failed.append((job, outcome))
-                    continue
+                if relay is not None:
+                    relay.finish(key, _ray_getter(progress_queue, block=True))
                 yield job, _unwrap(outcome, job, "a Ray worker")
             finished = True
         finally:
+            if relay is not None:
+                relay.close()
+                try:
+                    progress_queue.shutdown()
+                except Exception:  # noqa: BLE001 - the queue actor ends with the Ray instance anyway
+                    pass
             if not finished:
                 for ref in pending:
                     try:
                         ray.cancel(ref, force=True)
                     except Exception:  # noqa: BLE001 - best effort; the run is stopping anyway
                         pass
-        yield from _retry_here(fn, failed, "a Ray worker", self.log)
 
     def close(self) -> None:
         """Shut down the Ray instance this executor started (one it found running is left alone)."""
@@ -445,8 +488,9 @@ class RayExecutor(_ExecutorBase):
 
 
 def make_executor(name: str = "process", workers: int | None = None, address: str | None = None,
-                  log: Callable[[str], None] | None = None) -> Any:
-    """The executor of `--executor NAME [--workers N] [--address ADDR]`; `log` gets its messages (retries)."""
+                  progress: Progress | None = None) -> Any:
+    """The executor of `--executor NAME [--workers N] [--address ADDR]`; the workers' progress is relayed to
+    `progress` (the CLI's display)."""
     if name == "sequential":
         if workers not in (None, 1):
             raise ConfigError(f"--workers {workers} needs a parallel executor", "--executor sequential",
@@ -456,10 +500,10 @@ def make_executor(name: str = "process", workers: int | None = None, address: st
         raise ConfigError("--address is an option of the Ray executor", f"--executor {name}",
                           "add --executor ray")
     if name == "process":
-        return ProcessExecutor(workers, log=log)
+        return ProcessExecutor(workers, progress=progress)
     if name == "ray":
         _import_ray()  # fail before any work when ray is missing
-        return RayExecutor(address, workers, log=log)
+        return RayExecutor(address, workers, progress=progress)
     raise ConfigError(f"unknown executor {name!r}", "--executor", f"use one of {', '.join(EXECUTORS)}")
 
 

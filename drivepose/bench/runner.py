@@ -17,10 +17,14 @@ So an interrupted bench resumes and a rerun computes only what changed.
 
 Jobs are independent items handed to an `Executor` (`drivepose.bench.executors`; `SequentialExecutor` by default
 here, a process pool by default in the CLI): `map(fn, jobs)` yields `(job, result)` as jobs finish, in any order.
-`fn` is a module-level function bound to a picklable `JobContext` (it re-opens scenes and re-prepares metrics
-lazily in the process that runs it). A parallel executor gets only the metric jobs without a stored result (probed
-here), grouped into one `MetricBatch` per (scene, subsequence, pose set), each scene's first batch before its others
-(see `_metric_results`).
+`fn` is a module-level function bound to a picklable `JobContext`: it carries the metrics as prepared here
+(plugin class, config, config hash), so a worker never rebuilds them from the code or a config file on disk, and it
+re-opens scenes lazily in the process that runs it. Each `MetricJob` carries its cache key, computed here once
+(metric config hash, pose set content hash; the subsequence bounds come with the scene): a worker that would see
+another key (a pose set rewritten mid-run) stops with an error instead of storing a result under it. In a worker,
+`context.progress` reports to the parent's display (`drivepose.bench.relay`). A parallel executor gets only the
+metric jobs without a stored result (probed here), grouped into one `MetricBatch` per (scene, subsequence, pose
+set), all handed to the executor at once (see `_metric_results`).
 """
 from __future__ import annotations
 
@@ -62,6 +66,8 @@ class MetricJob:
     subsequence: str  # id, or 'all' for a scene without subsequences
     pose_set: str
     metric: str
+    config_hash: str = ""  # the metric's config hash as the bench computed it ("": not checked)
+    pose_set_hash: str = ""  # the pose set's content hash as the bench computed it ("": not checked)
 
     @property
     def label(self) -> str:
@@ -69,8 +75,9 @@ class MetricJob:
 
 
 class JobContext:
-    """What jobs need: metric selection and configs, force flag, progress. Picklable: opened scenes and prepared
-    metrics are caches rebuilt on first use in the process that runs a job."""
+    """What jobs need: metric selection and configs, force flag, progress. Picklable: the metrics prepared in this
+    process travel with it (without their instances), opened scenes are rebuilt on first use where a job runs, and
+    the progress becomes the relay of the job running there (`drivepose.bench.relay.WorkerProgress`)."""
 
     def __init__(self, metrics: Any, metric_config: Path | None, metric_overrides: Sequence[str], force: bool,
                  progress: Progress | None = None):
@@ -83,13 +90,20 @@ class JobContext:
         self._metrics: dict[str, Any] | None = None
 
     def __getstate__(self) -> dict[str, Any]:
+        import dataclasses
+
         state = dict(self.__dict__)
-        state.update(_scenes={}, _metrics=None, progress=None)
+        metrics = None
+        if self._metrics is not None:  # as prepared here: a worker must not re-read configs from disk
+            metrics = {n: dataclasses.replace(pm, _instance=None) for n, pm in self._metrics.items()}
+        state.update(_scenes={}, _metrics=metrics, progress=None)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
+        from .relay import WorkerProgress
+
         self.__dict__.update(state)
-        self.progress = NullProgress()
+        self.progress = WorkerProgress()
 
     @property
     def metrics(self) -> dict[str, Any]:
@@ -126,13 +140,28 @@ class _JobProgress:
         self._progress.log(message)
 
 
+def _job_metric(job: MetricJob, context: JobContext) -> Any:
+    """The prepared metric of `job`, checked against the config hash the bench planned the job with."""
+    pm = context.metrics[job.metric]
+    if job.config_hash and pm.config_hash != job.config_hash:
+        raise DriveposeError(f"metric {job.metric!r} has config hash {pm.config_hash} here but the bench planned "
+                             f"{job.config_hash}", f"job {job.label}",
+                             "prepare the metrics (JobContext.metrics) before the context is sent to workers")
+    return pm
+
+
+def _expected_hashes(job: MetricJob) -> dict[str, str] | None:
+    return {job.pose_set: job.pose_set_hash} if job.pose_set_hash else None
+
+
 def run_metric_job(job: MetricJob, context: JobContext) -> Any:
     """One metric on one (scene, subsequence, pose set): an `EvaluationResult` (stored or reused)."""
     scene = context.scene(job.scene_path)
-    pm = context.metrics[job.metric]
+    pm = _job_metric(job, context)
     subs = [job.subsequence] if job.subsequence != evaluation_runner.WHOLE_SCENE else "all"
     evaluation = evaluation_runner.run_evaluation(scene, [job.pose_set], [pm], subs,
-                                                  _JobProgress(context.progress, job), force=context.force)
+                                                  _JobProgress(context.progress, job), force=context.force,
+                                                  pose_set_hashes=_expected_hashes(job))
     return evaluation.results[0]
 
 
@@ -162,6 +191,24 @@ def run_metric_batch(batch: MetricBatch, context: JobContext) -> list[Any]:
     return [run_metric_job(job, context) for job in batch.jobs]
 
 
+def plan_metric_jobs(dataset: str, scene: Any, sub_ids: Sequence[str], pose_sets: Sequence[str],
+                     prepared: Sequence[Any]) -> list[MetricJob]:
+    """The metric jobs of one scene (metric-major order, as the bench runs them), each carrying its cache key:
+    the metric's config hash and the pose set's content hash, computed here once."""
+    pose_hashes = {pose: evaluation_runner.pose_set_hash(scene.pose_set(pose)) for pose in pose_sets}
+    path = str(Path(scene.path).resolve())
+    return [MetricJob(dataset, path, sub_id, pose, pm.name, pm.config_hash, pose_hashes[pose])
+            for pm in prepared for sub_id in sub_ids for pose in pose_sets]
+
+
+def metric_batches(jobs: Sequence[MetricJob]) -> list[MetricBatch]:
+    """One `MetricBatch` per (scene, subsequence, pose set), in the order the jobs name them."""
+    todo: dict[tuple[str, str, str], list[MetricJob]] = {}
+    for job in jobs:
+        todo.setdefault((job.scene_path, job.subsequence, job.pose_set), []).append(job)
+    return [MetricBatch(tuple(v)) for v in todo.values()]
+
+
 class _MustCompute(Exception):
     """Raised by the probe metric: the result is not stored yet."""
 
@@ -179,11 +226,11 @@ def probe_metric_job(job: MetricJob, context: JobContext) -> Any:
 
     if context.force:
         return None
-    pm = dataclasses.replace(context.metrics[job.metric], _instance=_Probe())
+    pm = dataclasses.replace(_job_metric(job, context), _instance=_Probe())
     subs = [job.subsequence] if job.subsequence != evaluation_runner.WHOLE_SCENE else "all"
     try:
         evaluation = evaluation_runner.run_evaluation(context.scene(job.scene_path), [job.pose_set], [pm], subs,
-                                                      NullProgress())
+                                                      NullProgress(), pose_set_hashes=_expected_hashes(job))
     except _MustCompute:
         return None
     return evaluation.results[0]
@@ -194,32 +241,26 @@ def _metric_results(executor: Executor, context: JobContext, jobs: Sequence[Metr
     """(job, result) for every metric job, as they finish.
 
     In-process executors get the jobs one by one. Parallel ones get only what is not stored yet (probed here, so
-    a rerun starts no worker), as `MetricBatch`es per (scene, subsequence, pose set); the first batch of each scene
-    runs before the scene's other batches, so that pose-independent caches (COLMAP features and matches of the
-    scene's images) are built once, not by several workers at the same time into the same folder."""
+    a rerun starts no worker), as `MetricBatch`es per (scene, subsequence, pose set), all at once: the caches
+    that batches of one scene share (COLMAP features and matches of the scene's images) are built under a file
+    lock by whichever worker asks first while the others wait for it (`drivepose_metrics._cache.exclusive`)."""
     if getattr(executor, "in_process", False):
         yield from executor.map(functools.partial(run_metric_job, context=context), jobs)
         return
-    todo: dict[tuple[str, str, str], list[MetricJob]] = {}
+    todo: list[MetricJob] = []
     for job in jobs:
         stored = probe_metric_job(job, context)
         if stored is not None:
             yield job, stored
         else:
-            todo.setdefault((job.scene_path, job.subsequence, job.pose_set), []).append(job)
-    batches = [MetricBatch(tuple(v)) for v in todo.values()]
-    first: dict[str, MetricBatch] = {}
-    for b in batches:
-        first.setdefault(b.jobs[0].scene_path, b)
-    seeds = list(first.values())
-    rest = [b for b in batches if all(b is not s for s in seeds)]
+            todo.append(job)
+    batches = metric_batches(todo)
     fn = functools.partial(run_metric_batch, context=context)
-    for stage in (seeds, rest):
-        for batch, results in executor.map(fn, stage):
-            for job, result in zip(batch.jobs, results):
-                if not result.cached:
-                    progress.log(f"computed {job.label} ({result.wall_time_s:.1f} s)")
-                yield job, result
+    for batch, results in executor.map(fn, batches):
+        for job, result in zip(batch.jobs, results):
+            if not result.cached:
+                progress.log(f"computed {job.label} ({result.wall_time_s:.1f} s)")
+            yield job, result
 
 
 # --- stages --------------------------------------------------------------------------------------------------
@@ -395,7 +436,7 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
     if jobs:
         parallel = not getattr(executor, "in_process", False)
         with progress.task("optimize", total=len(jobs)) as task:
-            if parallel:  # the workers' own progress stays in the workers
+            if parallel:  # the workers' progress is relayed here by executors given a progress
                 progress.log(f"optimizing {len(jobs)} pose set(s) with the {getattr(executor, 'name', '?')} executor: "
                              + ", ".join(j.label for j in jobs))
             for job, summary in executor.map(functools.partial(run_optimizer_job, context=context), jobs):
@@ -410,14 +451,12 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
     for plan in plans:
         plan.has_reference = spec.reference in plan.scene.pose_sets()
 
-    # 3. metric jobs: (scene, subsequence, pose set, metric), the reference too where present (for correlations)
+    # 3. metric jobs: (scene, subsequence, pose set, metric), the reference too where present (for correlations),
+    # each with its cache key computed here, once
     metric_jobs: list[MetricJob] = []
     for plan in plans:
         scored = list(columns) + ([spec.reference] if plan.has_reference and spec.reference not in columns else [])
-        for pm in prepared:
-            for sub_id in plan.sub_ids:
-                for pose in scored:
-                    metric_jobs.append(MetricJob(plan.dataset, str(plan.path), sub_id, pose, pm.name))
+        metric_jobs += plan_metric_jobs(plan.dataset, plan.scene, plan.sub_ids, scored, prepared)
     results: dict[tuple[str, str, str, str], Any] = {}
     computed = cached = 0
     seconds: dict[str, list[float]] = {}
@@ -683,4 +722,4 @@ def _write_outputs(doc: dict[str, Any], spec: BenchSpec, plans: Sequence[_SceneP
 
 __all__ = ["run_bench", "Executor", "SequentialExecutor", "ProcessExecutor", "RayExecutor", "JobContext",
            "MetricJob", "MetricBatch", "OptimizerJob", "run_metric_job", "run_metric_batch", "run_optimizer_job",
-           "probe_metric_job"]
+           "probe_metric_job", "plan_metric_jobs", "metric_batches"]

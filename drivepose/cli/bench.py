@@ -113,7 +113,7 @@ def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overri
     from drivepose.bench.executors import make_executor
 
     reporter = progress(as_json)
-    with make_executor(executor, workers, address, log=reporter.log) as jobs_executor:
+    with make_executor(executor, workers, address, progress=reporter) as jobs_executor:
         doc = run_bench(spec, reporter, executor=jobs_executor)
     if as_json:
         emit_json(doc)

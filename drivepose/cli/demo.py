@@ -111,6 +111,22 @@ def discover_optimizers(budget: str) -> tuple[list[Any], list[dict[str, str]]]:
     return entries, skipped
 
 
+# Optimizers that take longest with the demo configs start first (measured, benchmarks/demo_pieces.py), so the
+# shorter jobs (the other optimizers, then the metric batches of `original` and the ground truth) fill the other
+# workers around them; optimizers not named here follow in discovery order.
+RUN_FIRST = ("soac", "moisst", "nerfacto")
+
+
+def demo_job(job: Any, context: Any) -> Any:
+    """A job of the demo's first stage: an optimizer (`try_optimizer_job`) or a metric batch of a pose set that
+    exists from the start (`run_metric_batch`)."""
+    from drivepose.bench.runner import MetricBatch, run_metric_batch
+
+    if isinstance(job, MetricBatch):
+        return run_metric_batch(job, context)
+    return try_optimizer_job(job, context)
+
+
 def try_optimizer_job(job: Any, context: Any) -> dict[str, Any]:
     """`run_optimizer_job`, with an optimizer's own failure returned as a note: one broken optimizer (a plugin
     still being written, a diverged run) must not stop the demo of the others."""
@@ -130,8 +146,10 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     import functools
 
     from drivepose import open_scene
-    from drivepose.bench.runner import JobContext, OptimizerJob, run_bench
+    from drivepose.bench.runner import (JobContext, MetricBatch, OptimizerJob, metric_batches, plan_metric_jobs,
+                                        probe_metric_job, run_bench)
     from drivepose.bench.spec import BenchSpec, DatasetEntry
+    from drivepose.evaluation.runner import WHOLE_SCENE
     from drivepose.plugins import create_plugin
 
     started = time.perf_counter()
@@ -157,17 +175,35 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     existing = set(scene.pose_sets())
     # the test budget optimizes and scores the first subsequence only
     subsequences: Any = [scene.subsequences()[0].id] if budget == "test" and scene.subsequences() else "all"
-    todo = [OptimizerJob("synthetic", str(scene_path), e, subsequences) for e in entries if e.name not in existing]
+    order = {name: i for i, name in enumerate(RUN_FIRST)}
+    todo: list[Any] = sorted((OptimizerJob("synthetic", str(scene_path), e, subsequences) for e in entries
+                              if e.name not in existing), key=lambda j: order.get(j.entry.name, len(order)))
     optimized: dict[str, dict[str, Any]] = {e.name: {"method": e.method, "overrides": e.overrides,
                                                      "status": "reused" if e.name in existing else "run"}
                                             for e in entries}
+    metric_options = metric_overrides(budget)
+    context = JobContext("all", None, metric_options, False, progress)
+    # Beside the optimizers, the metric batches of the pose sets that exist from the start (original, ground truth:
+    # the same jobs, with the same cache keys, as the bench below plans; it then finds them stored), so that no
+    # worker idles until the slowest optimizer ends. Only with parallel executors: in-process it changes nothing.
+    prefetch: list[Any] = []
+    if todo and not getattr(executor, "in_process", False):
+        sub_ids = [s.id for s in scene.subsequences()] if subsequences == "all" else list(subsequences)
+        jobs = plan_metric_jobs("synthetic", scene, sub_ids or [WHOLE_SCENE],
+                                [p for p in ("original", "ground_truth") if p in existing],
+                                list(context.metrics.values()))
+        prefetch = metric_batches([j for j in jobs if probe_metric_job(j, context) is None])
     t0 = time.perf_counter()
     if todo:
-        context = JobContext("all", None, [], False, progress)
-        with progress.task("optimize", total=len(todo)) as task:
+        with progress.task("optimize" + (" + metrics of original, ground_truth" if prefetch else ""),
+                           total=len(todo) + len(prefetch)) as task:
             progress.log("optimizing: " + ", ".join(f"{j.entry.name} ({' '.join(j.entry.overrides) or 'defaults'})"
                                                     for j in todo))
-            for job, summary in executor.map(functools.partial(try_optimizer_job, context=context), todo):
+            for job, summary in executor.map(functools.partial(demo_job, context=context), todo + prefetch):
+                if isinstance(job, MetricBatch):
+                    progress.log(f"computed {job.label}")
+                    task.advance(1)
+                    continue
                 info = optimized[job.entry.name]
                 if "error" in summary:
                     info.update(status="failed", reason=summary["error"])
@@ -177,6 +213,7 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
                     progress.log(f"optimized {job.entry.name} in {summary['wall_time_s']:.0f} s")
                 task.advance(1)
     timings["optimize_s"] = round(time.perf_counter() - t0, 1)
+    timings["metric_batches_beside"] = len(prefetch)
     for name, info in optimized.items():
         if info["status"] == "failed":
             skipped.append({"optimizer": name, "reason": f"failed: {info['reason']}"})
@@ -184,7 +221,7 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     # 3. the bench: every available metric on every pose set, vote, selection, plots, ground truth
     spec = BenchSpec(f"demo-{budget}", [DatasetEntry("synthetic", [scene_path])], out,
                      ["original"] + [e.name for e in ran], ran, subsequences, "all",
-                     metric_overrides=metric_overrides(budget))
+                     metric_overrides=metric_options)
     t0 = time.perf_counter()
     doc = run_bench(spec, progress, executor=executor)
     timings["bench_s"] = round(time.perf_counter() - t0, 1)
@@ -235,8 +272,10 @@ def print_summary(doc: dict[str, Any]) -> None:
     for s in demo["skipped"]:
         plain.print(f"skipped optimizer {s['optimizer']}: {s['reason']}", highlight=False, markup=False)
     t = demo["timings"]
-    plain.print(f"time: {t['total_s']:.0f} s (scene {t['convert_s']:.0f} s, optimizers {t['optimize_s']:.0f} s, "
-                f"bench {t['bench_s']:.0f} s; {doc['stats']['computed']} metric results computed, "
+    beside = (f" with {t['metric_batches_beside']} metric batches of original and ground truth beside them"
+              if t.get("metric_batches_beside") else "")
+    plain.print(f"time: {t['total_s']:.0f} s (scene {t['convert_s']:.0f} s, optimizers {t['optimize_s']:.0f} s"
+                f"{beside}, bench {t['bench_s']:.0f} s; {doc['stats']['computed']} metric results computed, "
                 f"{doc['stats']['cached']} reused)", highlight=False)
     files = doc["files"]
     plain.print(f"scene: {demo['scene']}\nleaderboard: {files['leaderboard_md']} (also .csv, .json)\n"
@@ -268,7 +307,7 @@ def demo(quick, out, executor, workers, address, as_json):
         budget = hidden
     out = out or Path("demo-quick" if budget != "full" else "demo")
     reporter = make_progress(as_json)
-    with make_executor(executor, workers, address, log=reporter.log) as jobs_executor:
+    with make_executor(executor, workers, address, progress=reporter) as jobs_executor:
         doc = run_demo(out, budget, jobs_executor, reporter)
     if as_json:
         emit_json(doc)

@@ -171,7 +171,7 @@ def prepare_metrics(spec: str | Sequence[str] | None = "all", config_file: Path 
     `config_file` is YAML mapping metric name -> options; `overrides` are `metric.key=value`.
     An unknown name or a broken plugin raises `PluginError`; a missing optional dependency is recorded.
     """
-    from ..config import build_config, config_hash, config_to_dict, read_config_file
+    from ..config import build_config, config_hash, read_config_file, result_config_dict
     from ..plugins import check_requirements, find_plugin, load_plugin, plugin_names
 
     known = plugin_names("metric")
@@ -198,7 +198,8 @@ def prepare_metrics(spec: str | Sequence[str] | None = "all", config_file: Path 
                                            unavailable=e.one_line()))
             continue
         config = build_config(cls.Config, per_file.get(n, {}), per_set.get(n, []), config_file)
-        cfg_hash = config_hash({"metric": n, "config": config_to_dict(config)})
+        # the result's key: options that only change how it is computed (threads, logging) are left out
+        cfg_hash = config_hash({"metric": n, "config": result_config_dict(config)})
         pm = PreparedMetric(n, cls, config, cfg_hash, str(cls.unit), bool(cls.higher_is_better),
                             tuple(getattr(cls, "needs", ()) or ()), info.distribution, info.version)
         try:
@@ -328,10 +329,12 @@ def _missing_sensors(scene: Any, needs: Sequence[str]) -> str | None:
 
 def run_evaluation(scene: Any, pose_sets: str | Sequence[str] | None, metrics: Sequence[PreparedMetric],
                    subsequences: str | Sequence[str] | None = "all", progress: Progress | None = None,
-                   force: bool = False) -> Evaluation:
+                   force: bool = False, pose_set_hashes: dict[str, str] | None = None) -> Evaluation:
     """Score every (subsequence, pose set) with every metric; reuse stored results unless `force`.
 
     Results are written as soon as they are computed, so an interrupted evaluation resumes on rerun.
+    `pose_set_hashes`: content hashes the caller planned with (the bench); a pose set whose content differs now
+    is an error, so one run never stores results of one pose set under two keys.
     """
     from .. import __version__
 
@@ -340,6 +343,11 @@ def run_evaluation(scene: Any, pose_sets: str | Sequence[str] | None, metrics: S
     subs: list[Subsequence | None] = list(select_subsequences(scene, subsequences)) or [None]
     sub_ids = [s.id if s is not None else WHOLE_SCENE for s in subs]
     hashes = {n: pose_set_hash(scene.pose_set(n)) for n in names}
+    for n, expected in (pose_set_hashes or {}).items():
+        if n in hashes and hashes[n] != expected:
+            raise DriveposeError(f"pose set {n!r} changed during the run (content hash {hashes[n]}, planned with "
+                                 f"{expected})", str(Path(scene.path) / "pose_sets" / n),
+                                 "rerun: the bench plans every job's cache key once, when it starts")
     results: list[EvaluationResult] = []
     total = len(metrics) * len(subs) * len(names)
     done = 0

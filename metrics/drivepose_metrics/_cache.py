@@ -4,15 +4,20 @@ The evaluation runner gives each metric its own `workdir` (`SCENE/cache/metrics/
 `track-length`, `p2m` and `prec` share one computation, so when `workdir` has that layout the cache lives next to
 the metrics' folders, in `SCENE/cache/metrics/_geometry/`; any other `workdir` (a test's temporary folder, the
 conformance kit) keeps its own cache inside itself.
+
+Several processes (the bench's workers) may fill one cache at once: an entry that is expensive to build is built
+under `exclusive(lock)`, an inter-process file lock (the `filelock` package), and checked again once the lock is
+held, so it is built exactly once and nobody reads it while it is being replaced.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 from collections import Counter
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 SHARED_DIR = "_geometry"
 CACHE_VERSION = 1
@@ -42,3 +47,15 @@ def digest(*parts: Any, length: int = 16) -> str:
     """A stable hash of JSON-able parts."""
     text = json.dumps(parts, sort_keys=True, default=str, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+@contextlib.contextmanager
+def exclusive(lock_path: Path) -> Iterator[None]:
+    """Hold the inter-process lock `lock_path` (created if missing; never deleted: removing a lock file that
+    another process waits on would let two holders in)."""
+    from filelock import FileLock
+
+    lock_path = Path(lock_path)
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(lock_path)):
+        yield

@@ -5,8 +5,8 @@ The four metrics `reprojection`, `track-length`, `p2m` and `prec` share one comp
 subsequence): with the same feature/triangulation fields they share the cached features, matches and
 triangulation, and `p2m`/`prec` with the same mesh fields share the mesh.
 """
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Literal
 
 
 def _f(default: Any, help: str) -> Any:
@@ -31,7 +31,10 @@ class TriangulationConfig:
     filter_min_tri_angle_deg: float = _f(1.5, "COLMAP point filter: minimum triangulation angle")
     min_images: int = _f(3, "fewer images in the subsequence: the metric is unavailable")
     min_points: int = _f(10, "fewer triangulated points: the metric is unavailable")
-    num_threads: int = _f(-1, "COLMAP threads (-1: all cores)")
+    num_threads: int = _f(-1, "COLMAP threads (-1: all cores); not part of the results' cache key")
+
+    # how the result is computed, not what it is: left out of the cache keys (drivepose.config.execution_fields)
+    EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("num_threads",)
 
 
 @dataclass
@@ -77,7 +80,8 @@ class PrecConfig(MeshConfig):
     threshold_m: float = _f(0.15, "a LiDAR point within this distance (m) of the mesh is precise")
 
 
-TRIANGULATION_FIELDS = tuple(TriangulationConfig.__dataclass_fields__)
+TRIANGULATION_FIELDS = tuple(f.name for f in fields(TriangulationConfig)
+                             if f.name not in TriangulationConfig.EXECUTION_FIELDS)
 FEATURE_FIELDS = ("max_features", "pairing", "match_window", "cross_camera_window", "max_ratio", "min_num_inliers",
                   "ransac_max_error_px", "use_masks", "cameras")  # what the feature/match cache depends on
 MESH_FIELDS = ("labelling", "min_support", "quality_weight", "max_triangle_edge_m", "max_walk_steps")

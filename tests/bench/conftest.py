@@ -75,9 +75,6 @@ class Picky(GtDistance):
         _count(workdir, self.name)
         if os.environ.get("DP_BENCH_BOOM") == poses.name:  # a plain error, wherever it runs (executor tests)
             raise RuntimeError(f"boom on {poses.name}")
-        parent = os.environ.get("DP_BENCH_BOOM_OUTSIDE")
-        if parent and parent != str(os.getpid()) and poses.name == "near":  # fails in worker processes only
-            raise RuntimeError("only when run side by side")
         if poses.name.startswith("far"):
             raise MetricUnavailableError("too few points", "picky")
         return MetricValue(float(poses.trajectory.positions[:, 0].mean()))
@@ -101,7 +98,9 @@ class Shift:
         with open(Path(workdir).parent / "shift-runs", "a") as counter:
             counter.write("1\\n")
         ps = init.copy()
-        ps.trajectory.T_world_from_x[:, 0, 3] += self.config.dx_m
+        with progress.task("shifting", total=2) as task:
+            ps.trajectory.T_world_from_x[:, 0, 3] += self.config.dx_m
+            task.advance(2, dx_m=self.config.dx_m)
         return OptimizerResult(ps, {"dx_m": self.config.dx_m})
 
 

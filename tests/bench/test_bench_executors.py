@@ -62,30 +62,13 @@ def test_process_pool_matches_sequential_and_shares_the_cache(bench_plugins, sma
 def test_worker_errors_come_back_with_the_job(bench_plugins, small_scene, tmp_path, monkeypatch):
     # `picky` raises a plain error for this pose set (the environment reaches the spawned workers)
     monkeypatch.setenv("DP_BENCH_BOOM", "far")
-    with pytest.raises(RuntimeError, match="boom on far") as info:  # without retry: the worker's own exception
-        run_bench(spec_for(small_scene, tmp_path / "o"), executor=ProcessExecutor(workers=2, retry=False))
+    with pytest.raises(RuntimeError, match="boom on far") as info:  # the worker's own exception, not run again
+        run_bench(spec_for(small_scene, tmp_path / "o"), executor=ProcessExecutor(workers=2))
     assert any("raised by job" in n and "far" in n for n in info.value.__notes__)
     assert "Traceback" in str(info.value.__cause__)
-    logged = []
-    with pytest.raises(RuntimeError, match="boom on far") as info:  # with retry: fails again here, stops the run
-        run_bench(spec_for(small_scene, tmp_path / "o"), executor=ProcessExecutor(workers=2, log=logged.append))
-    assert any("also failed in a worker process" in n for n in info.value.__notes__)
-    assert any("running it again in this process" in m for m in logged)
     monkeypatch.delenv("DP_BENCH_BOOM")
     doc = run_bench(spec_for(small_scene, tmp_path / "o"), executor=ProcessExecutor(workers=2))
     assert doc["stats"]["cached"] > 0  # what finished before the error was stored
-
-
-def test_a_failure_only_in_workers_is_rerun_here(bench_plugins, small_scene, tmp_path, monkeypatch):
-    import os
-
-    monkeypatch.setenv("DP_BENCH_BOOM_OUTSIDE", str(os.getpid()))
-    logged = []
-    doc = run_bench(spec_for(small_scene, tmp_path / "o"), executor=ProcessExecutor(workers=2, log=logged.append))
-    # the batch (near, subsequence) failed at picky after storing gt_distance and closeness: the rerun reuses them
-    assert doc["stats"]["computed"] == 20 and doc["stats"]["cached"] == 4
-    assert doc["datasets"][0]["rows"][0]["values"]["picky"]["near"] is not None
-    assert sum("only when run side by side" in m for m in logged) == 2  # near on both subsequences
 
 
 def test_make_executor_options():
@@ -113,9 +96,15 @@ def test_ray_executor_on_a_local_instance(bench_plugins, small_scene, tmp_path, 
     shutil.rmtree(twin / "results")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        executor = RayExecutor()
+        from progress_recorder import Recorder
+
+        shown = Recorder()
+        executor = RayExecutor(progress=shown)
         doc = run_bench(spec_for(twin, tmp_path / "ray"), executor=executor)
         assert doc["stats"]["executor"]["executor"] == "ray" and doc["stats"]["computed"] == 24
+        # the running batches showed as rows of this process's display (relayed through a Ray queue actor)
+        rows = shown.described(" on twin/")
+        assert len(rows) == 8 and all(not r["open"] for r in rows)
         for key in ("rows", "mean", "improved", "vote", "ground_truth"):
             assert board(doc)[key] == board(seq)[key], key
         executor.close()  # an instance it did not start is left running
@@ -132,13 +121,11 @@ def _double_or_refuse(job):
     return job * 2
 
 
-def test_deliberate_errors_are_not_rerun_and_results_stream():
-    logged = []
-    pool = ProcessExecutor(workers=2, log=logged.append)
+def test_errors_name_the_job_and_results_stream():
+    pool = ProcessExecutor(workers=2)
     assert sorted(r for _, r in pool.map(_double_or_refuse, [1, 2, 3])) == [2, 4, 6]
     with pytest.raises(ConfigError, match="bad option") as info:
         list(pool.map(_double_or_refuse, [1, "bad", 3]))
-    assert not logged  # a DriveposeError is deliberate: raised as it is, not run again here
     assert any("raised by job bad" in n for n in info.value.__notes__)
     assert list(ProcessExecutor().map(_double_or_refuse, [5])) == [(5, 10)]  # auto + one job: in this process
 

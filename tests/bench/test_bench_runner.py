@@ -198,8 +198,50 @@ def test_jobs_and_context_are_picklable_for_other_executors(bench_plugins, small
     job = MetricJob("minimal", str(small_scene), "0000", "near", "gt_distance")
     assert ctx.metrics and ctx.scene(small_scene) is not None
     clone = pickle.loads(pickle.dumps(ctx))
-    assert clone._scenes == {} and clone._metrics is None
+    assert clone._scenes == {}
+    assert clone._metrics["gt_distance"]._instance is None  # the prepared metric travels, not its instance
     from drivepose.bench.runner import run_metric_job
 
     (done_job, result), = SequentialExecutor().map(lambda j: run_metric_job(j, clone), [job])
     assert done_job == job and result.value == pytest.approx(0.01)
+
+
+def test_workers_use_the_cache_key_the_bench_planned(bench_plugins, small_scene, tmp_path):
+    from drivepose.bench.runner import run_metric_job
+
+    config = tmp_path / "metrics.yaml"
+    config.write_text("gt_distance: {scale: 1.0}\n")
+    ctx = JobContext(["gt_distance"], config, [], False)
+    planned = ctx.metrics["gt_distance"].config_hash  # the parent prepares the metrics once
+    config.write_text("gt_distance: {scale: 2.0}\n")  # edited while the bench runs
+    worker = pickle.loads(pickle.dumps(ctx))  # what a worker receives
+    assert worker.metrics["gt_distance"].config_hash == planned
+    assert worker.metrics["gt_distance"].config.scale == 1.0
+    pose_hash = evaluation_runner.pose_set_hash(open_scene(small_scene).pose_set("near"))
+    job = MetricJob("minimal", str(small_scene), "0000", "near", "gt_distance", planned, pose_hash)
+    result = run_metric_job(job, worker)
+    assert result.value == pytest.approx(0.01) and result.path.name == f"near-{planned}.json"
+    # a worker whose metrics differ from the plan, or a pose set changed since, stops instead of storing
+    fresh = JobContext(["gt_distance"], config, [], False)
+    with pytest.raises(DriveposeError, match="config hash"):
+        run_metric_job(job, fresh)
+    stale = MetricJob("minimal", str(small_scene), "0000", "near", "gt_distance", planned, "0" * 16)
+    with pytest.raises(DriveposeError, match="changed during the run"):
+        run_metric_job(stale, worker)
+
+
+def test_bench_jobs_carry_their_cache_keys(bench_plugins, small_scene, tmp_path, monkeypatch):
+    import drivepose.bench.runner as runner
+
+    seen = []
+    real = runner.run_metric_job
+
+    def spy(job, context):
+        seen.append(job)
+        return real(job, context)
+
+    monkeypatch.setattr(runner, "run_metric_job", spy)
+    doc = run_bench(spec_for(small_scene, tmp_path, metrics="gt_distance"))
+    assert seen and all(j.config_hash == doc["metrics"]["gt_distance"]["config_hash"] for j in seen)
+    scene = open_scene(small_scene)
+    assert all(j.pose_set_hash == evaluation_runner.pose_set_hash(scene.pose_set(j.pose_set)) for j in seen)

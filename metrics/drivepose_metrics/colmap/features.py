@@ -2,7 +2,8 @@
 
 One database per scene and feature configuration, in `<cache>/features-<key>/database.db`, covering every frame
 of the selected cameras; every pose set and every subsequence reuses it (a subsequence triangulates only its own
-images). The key hashes the image names, sizes and modification times (images and masks), the COLMAP camera of
+images). It is built under the lock `<cache>/.features-<key>.lock`, so processes that ask for it at the same time
+(the bench's workers) wait for one build and then only read it; it is never replaced once complete. The key hashes the image names, sizes and modification times (images and masks), the COLMAP camera of
 each sensor, the feature/matching fields of the config and the pycolmap version.
 
 Image names in the database are paths relative to `SCENE/sensors/` (`cam_front/data/000012.png`), so the image
@@ -26,7 +27,7 @@ import numpy as np
 from drivepose.errors import MetricUnavailableError
 from drivepose.progress import Progress
 
-from .._cache import CACHE_VERSION, STATS, digest, subset
+from .._cache import CACHE_VERSION, STATS, digest, exclusive, subset
 from .._config import FEATURE_FIELDS, TriangulationConfig
 
 CHUNK_IMAGES = 24  # images per extraction call (progress granularity)
@@ -237,11 +238,8 @@ def _match(db_path: Path, pairs: list[tuple[str, str]], config: TriangulationCon
 
 
 def ensure_features(scene: Any, config: TriangulationConfig, cache: Path, progress: Progress) -> FeatureDatabase:
-    """The scene's feature database for `config`: reused when cached, else extracted and matched (atomically)."""
-    import json
-
-    from drivepose.atomic import atomic_directory, write_json
-
+    """The scene's feature database for `config`: reused when cached, else extracted and matched (atomically,
+    under a lock: processes asking at once get one database, built once)."""
     quiet_colmap()
     images = scene_images(scene, config)
     spaced = [im.name for im in images if any(c.isspace() for c in im.name)]
@@ -253,13 +251,35 @@ def ensure_features(scene: Any, config: TriangulationConfig, cache: Path, progre
     key = feature_key(scene, images, config)
     folder = Path(cache) / f"features-{key}"
     image_root = Path(scene.path) / "sensors"
+    found = _reuse(folder, key, image_root, progress)
+    if found is not None:
+        return found
+    # Built by one process at a time: another worker building the same database finishes it first and this one
+    # reuses it (building it twice would rename a second copy over the first while it is being read).
+    with exclusive(Path(cache) / f".features-{key}.lock"):
+        found = _reuse(folder, key, image_root, progress)
+        if found is not None:
+            return found
+        return _build(folder, key, image_root, images, scene, config, progress)
+
+
+def _reuse(folder: Path, key: str, image_root: Path, progress: Progress) -> FeatureDatabase | None:
+    import json
+
     done = folder / DONE_FILE
-    if done.is_file() and (folder / "database.db").is_file():
-        STATS["features.reused"] += 1
-        if key not in _ANNOUNCED:
-            _ANNOUNCED.add(key)
-            progress.log(f"SIFT features and matches: reusing {folder}")
-        return FeatureDatabase(folder / "database.db", image_root, key, True, json.loads(done.read_text()))
+    if not (done.is_file() and (folder / "database.db").is_file()):
+        return None
+    STATS["features.reused"] += 1
+    if key not in _ANNOUNCED:
+        _ANNOUNCED.add(key)
+        progress.log(f"SIFT features and matches: reusing {folder}")
+    return FeatureDatabase(folder / "database.db", image_root, key, True, json.loads(done.read_text()))
+
+
+def _build(folder: Path, key: str, image_root: Path, images: list[ImageEntry], scene: Any,
+           config: TriangulationConfig, progress: Progress) -> FeatureDatabase:
+    from drivepose.atomic import atomic_directory, write_json
+
     STATS["features.computed"] += 1
     _ANNOUNCED.add(key)
     t0 = time.perf_counter()

@@ -22,7 +22,7 @@ from drivepose.errors import MetricUnavailableError
 from drivepose.geometry import se3
 from drivepose.progress import Progress
 
-from .._cache import CACHE_VERSION, STATS, digest, subset
+from .._cache import CACHE_VERSION, STATS, digest, exclusive, subset
 from .._config import FEATURE_FIELDS, TRIANGULATION_FIELDS, TriangulationConfig
 from .features import FeatureDatabase, ImageEntry, colmap_step, ensure_features, quiet_colmap, scene_images
 
@@ -87,31 +87,61 @@ def triangulate(scene: Any, poses: Any, subsequence: Any, config: TriangulationC
         raise MetricUnavailableError(f"{len(images)} camera images in the subsequence; triangulation needs at least "
                                      f"{max(2, config.min_images)}", where)
     features = ensure_features(scene, config, cache, progress)
-    tri_fields = [f for f in TRIANGULATION_FIELDS if f not in FEATURE_FIELDS and f not in ("num_threads",)]
+    tri_fields = [f for f in TRIANGULATION_FIELDS if f not in FEATURE_FIELDS]
     key = digest(CACHE_VERSION, features.key, _pose_hash(poses), [im.name for im in images],
                  subset(config, tri_fields))
     folder = Path(cache) / "triangulation"
     summary_path, arrays_path = folder / f"{key}.json", folder / f"{key}.npz"
-    if summary_path.is_file() and arrays_path.is_file():
-        STATS["triangulation.reused"] += 1
-        return Triangulation(key, True, json.loads(summary_path.read_text()), arrays_path, features)
-    STATS["triangulation.computed"] += 1
-    with progress.task(f"COLMAP triangulation ({poses.name})", total=None):
-        summary, arrays = _run(scene, poses, images, features, config, folder / f".{key}-work", where)
-    write_npz(arrays_path, **arrays)
-    write_json(summary_path, summary)
+
+    def stored() -> Triangulation | None:
+        if summary_path.is_file() and arrays_path.is_file():
+            STATS["triangulation.reused"] += 1
+            return Triangulation(key, True, json.loads(summary_path.read_text()), arrays_path, features)
+        return None
+
+    found = stored()
+    if found is not None:
+        return found
+    # one process per key at a time (two pose sets of the same content give the same key): the second reuses
+    with exclusive(folder / f".{key}.lock"):
+        found = stored()
+        if found is not None:
+            return found
+        STATS["triangulation.computed"] += 1
+        with progress.task(f"COLMAP triangulation ({poses.name})", total=None):
+            summary, arrays = _run(scene, poses, images, features, config, folder, where)
+        write_npz(arrays_path, **arrays)
+        write_json(summary_path, summary)  # last: an entry without it is not complete
     return Triangulation(key, False, summary, arrays_path, features, arrays)
 
 
 def _run(scene: Any, poses: Any, images: list[ImageEntry], features: FeatureDatabase, config: TriangulationConfig,
-         work: Path, where: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+         folder: Path, where: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """COLMAP's triangulation in a fresh temporary folder inside `folder`, on this call's own copy of the feature
+    database: COLMAP opens a database with statements that need SQLite's write lock, so two processes opening the
+    shared one at the same moment fail ("database is locked" -> "No registered database factory succeeded"). The
+    shared file is complete and never modified once built (`ensure_features`), so copying it is safe."""
     import shutil
+    import tempfile
 
+    folder.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=".work-", dir=folder))
+    try:
+        database = work / "database.db"
+        shutil.copyfile(features.path, database)
+        (work / "model").mkdir()
+        return _triangulate(poses, images, features, database, config, work / "model", where)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _triangulate(poses: Any, images: list[ImageEntry], features: FeatureDatabase, database: Path,
+                 config: TriangulationConfig, work: Path, where: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     import pycolmap
 
     quiet_colmap()
     t0 = time.perf_counter()
-    with pycolmap.Database.open(features.path) as db:
+    with pycolmap.Database.open(database) as db:
         db_images = {im.name: im for im in db.read_all_images()}
         cameras = {c.camera_id: c for c in db.read_all_cameras()}
         frames = {f.frame_id: f for f in db.read_all_frames()}
@@ -151,14 +181,9 @@ def _run(scene: Any, poses: Any, images: list[ImageEntry], features: FeatureData
     options.random_seed = 0
     options.mapper.filter_max_reproj_error = float(config.filter_max_reproj_error_px)
     options.mapper.filter_min_tri_angle = float(config.filter_min_tri_angle_deg)
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
-    try:
-        with colmap_step("triangulation", where):
-            out = pycolmap.triangulate_points(rec, features.path, features.image_root, work, clear_points=True,
-                                              options=options, refine_intrinsics=False)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+    with colmap_step("triangulation", where):
+        out = pycolmap.triangulate_points(rec, database, features.image_root, work, clear_points=True,
+                                          options=options, refine_intrinsics=False)
     seconds = time.perf_counter() - t0
 
     # poses held fixed: check that COLMAP returned them unchanged

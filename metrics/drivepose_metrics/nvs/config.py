@@ -9,7 +9,7 @@ pose-correction fields are ignored (the protocol freezes the evaluated poses: th
 """
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Literal, Tuple
+from typing import Any, ClassVar, Literal, Tuple
 
 from drivepose.nerf.config import NerfConfig
 
@@ -46,6 +46,10 @@ class NvsConfig(NerfConfig):
     trajectory_lr: float = _f(0.0, "ignored: the evaluated poses are frozen")
     trajectory_residual_lr: float = _f(0.0, "ignored: the evaluated poses are frozen")
     stage: Literal["calibration", "trajectory", "both"] = _f("calibration", "ignored (one fit, no pose stages)")
+
+    # how the fit runs, not what it gives: left out of the fit's and the results' cache keys
+    # (drivepose.config.execution_fields)
+    EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("device", "log_every", "checkpoint_every")
 
 
 @dataclass
@@ -89,7 +93,7 @@ def validate(config: NvsConfig) -> NvsConfig:
     return config
 
 
-NON_FIT_FIELDS = ("device", "log_every", "checkpoint_every")
+NON_FIT_FIELDS = NvsConfig.EXECUTION_FIELDS
 FIT_FIELDS = tuple(f.name for f in dataclasses.fields(NvsConfig) if f.name not in NON_FIT_FIELDS)
 
 # The optimizers' pose fields that the fit forces to zero (frozen poses), whatever the config says.
