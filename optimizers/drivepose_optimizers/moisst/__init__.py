@@ -5,27 +5,22 @@ neural-field machinery are imported when `run` is called. See docs/moisst.md for
 """
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any, ClassVar, Sequence
-
-from .config import Config
+from .._rendering import RenderingOptimizer
+from .config import Config, validate
 
 
-class MoisstOptimizer:
-    name: ClassVar[str] = "moisst"
-    requires: ClassVar[dict[str, str]] = {"torch": "nerf"}
-    Config: ClassVar[type] = Config
+class MoisstOptimizer(RenderingOptimizer):
+    """MOISST: one shared neural field; extrinsics (stage 1), then the trajectory (stage 2)."""
 
-    def __init__(self, config: Config | None = None):
-        from .config import validate
+    name = "moisst"
+    Config = Config
+    validate = staticmethod(validate)
 
-        self.config = validate(config or Config())
-
-    def run(self, scene: Any, init: Any, subsequences: Sequence[Any], workdir: Path | None, progress: Any):
-        """Refine `init` on `subsequences` of `scene`; checkpoints go to `workdir` (a rerun resumes)."""
+    @staticmethod
+    def runner():
         from .optimizer import run_moisst
 
-        return run_moisst(self.config, scene, init, list(subsequences), workdir, progress)
+        return run_moisst
 
 
 __all__ = ["MoisstOptimizer", "Config"]

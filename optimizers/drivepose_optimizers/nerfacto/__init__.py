@@ -9,27 +9,22 @@ neural-field machinery are imported when `run` is called.
 """
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any, ClassVar, Sequence
-
-from .config import Config
+from .._rendering import RenderingOptimizer
+from .config import Config, validate
 
 
-class NerfactoOptimizer:
-    name: ClassVar[str] = "nerfacto"
-    requires: ClassVar[dict[str, str]] = {"torch": "nerf"}
-    Config: ClassVar[type] = Config
+class NerfactoOptimizer(RenderingOptimizer):
+    """Nerfacto-style baseline: one pose correction per image, cameras only, no rig."""
 
-    def __init__(self, config: Config | None = None):
-        from .config import validate
+    name = "nerfacto"
+    Config = Config
+    validate = staticmethod(validate)
 
-        self.config = validate(config or Config())
-
-    def run(self, scene: Any, init: Any, subsequences: Sequence[Any], workdir: Path | None, progress: Any):
-        """Refine every image pose of `init` on `subsequences` of `scene`; checkpoints go to `workdir`."""
+    @staticmethod
+    def runner():
         from .optimizer import run_nerfacto
 
-        return run_nerfacto(self.config, scene, init, list(subsequences), workdir, progress)
+        return run_nerfacto
 
 
 __all__ = ["NerfactoOptimizer", "Config"]

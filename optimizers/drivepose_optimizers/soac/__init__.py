@@ -6,27 +6,22 @@ neural-field machinery are imported when `run` is called. See docs/optimizers.md
 """
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Any, ClassVar, Sequence
-
-from .config import Config
+from .._rendering import RenderingOptimizer
+from .config import Config, validate
 
 
-class SoacOptimizer:
-    name: ClassVar[str] = "soac"
-    requires: ClassVar[dict[str, str]] = {"torch": "nerf"}
-    Config: ClassVar[type] = Config
+class SoacOptimizer(RenderingOptimizer):
+    """SOAC: one neural field per camera, other sensors registered where their views overlap."""
 
-    def __init__(self, config: Config | None = None):
-        from .config import validate
+    name = "soac"
+    Config = Config
+    validate = staticmethod(validate)
 
-        self.config = validate(config or Config())
-
-    def run(self, scene: Any, init: Any, subsequences: Sequence[Any], workdir: Path | None, progress: Any):
-        """Refine `init` on `subsequences` of `scene`; checkpoints go to `workdir` (a rerun resumes)."""
+    @staticmethod
+    def runner():
         from .optimizer import run_soac
 
-        return run_soac(self.config, scene, init, list(subsequences), workdir, progress)
+        return run_soac
 
 
 __all__ = ["SoacOptimizer", "Config"]
