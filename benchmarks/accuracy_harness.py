@@ -1,10 +1,19 @@
-"""Shared harness of the accuracy benchmarks: cached synthetic scenes, errors against ground truth, table rows.
+"""Shared harness of the accuracy benchmarks: cached synthetic scenes, errors against ground truth, table rows, and
+independent, resumable runs.
 
 ```python
-from accuracy_harness import synthetic_scene, pose_errors, format_row, HEADER
+from accuracy_harness import synthetic_scene, pose_errors, format_row, HEADER, ResultsFile, guarded_run
 path = synthetic_scene(Path("/tmp/drivepose-bench-scenes"), "tiny", seed=0, overrides=["extrinsic_rotation_deg=5"])
 errors = pose_errors(scene, pose_set, scene.pose_set("ground_truth"))
+results = ResultsFile(out / "optimizers_tiny.json", key=("method", "level", "seed"))  # reads a previous run's file
+outcome = guarded_run(lambda progress: optimizer.run(scene, init, subs, None, progress), progress)
+results.add({"method": ..., **outcome.entry()})  # atomic rewrite of the whole file after every run
 ```
+A run that raises does not stop the benchmark: `guarded_run` records the error (type, the one-line message and
+its what / where / fix parts) and where the optimizer was (the innermost progress task open when it raised and how
+far it had advanced, e.g. `moisst calibration (120/300 done)`); `format_failure_row` prints it as a table row
+("diverged in ..."). `DriveposeError`s (a diverged optimizer, a missing input) are outcomes; any other exception
+is recorded with its traceback and flagged `unexpected` (a bug to look at).
 Every error is computed the same way for every optimizer, whether it keeps the rig (MOISST, SOAC, KISS-ICP) or
 breaks it with per-image poses (nerfacto), so the numbers are comparable side by side:
 - `extrinsic`: per non-reference sensor, the error of the pose set's `T_rig_from_sensor` (for a per-image method,
@@ -18,10 +27,14 @@ Ground truth is read here only; optimizers never see it.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import time
+import traceback
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -94,3 +107,140 @@ def format_row(method: str, level: str, seed: int, before: dict, after: dict, wa
             f"({a['ext_trans_max']:.1f}) | {b['image_rot_mean']:.2f} → {a['image_rot_mean']:.2f} | "
             f"{b['image_trans_mean']:.1f} → {a['image_trans_mean']:.1f} | {before['ate_cm']:.1f} → "
             f"{after['ate_cm']:.1f} | {a['spread_rot_max']:.2f} / {a['spread_trans_max']:.1f} | {wall_s:.0f} |")
+
+
+# --- independent, resumable runs --------------------------------------------------------------------------------
+class TrackingProgress:
+    """A progress sink that forwards to `inner` and remembers, for the last exception that left a task's block, the
+    tasks open where it was raised and how far each had advanced: where a failed run was."""
+
+    def __init__(self, inner: Any):
+        self.inner = inner
+        self.open: list[dict[str, Any]] = []
+        self.failed_in: list[dict[str, Any]] | None = None
+        self.failed_in_exception: BaseException | None = None
+
+    @contextlib.contextmanager
+    def task(self, description: str, total: float | None = None):
+        state = {"task": description, "done": 0.0, "total": total}
+        self.open.append(state)
+        try:
+            with self.inner.task(description, total) as inner_task:
+                yield _TrackedTask(inner_task, state)
+        except BaseException as e:
+            if e is not self.failed_in_exception:  # the innermost task sees it first; the outer ones keep that
+                self.failed_in, self.failed_in_exception = [dict(s) for s in self.open], e
+            raise
+        finally:
+            self.open = [s for s in self.open if s is not state]
+
+    def log(self, message: str) -> None:
+        self.inner.log(message)
+
+
+class _TrackedTask:
+    def __init__(self, inner: Any, state: dict[str, Any]):
+        self.inner, self.state = inner, state
+
+    def advance(self, n: float = 1, **fields: Any) -> None:
+        self.state["done"] += n
+        self.inner.advance(n, **fields)
+
+    def update(self, **fields: Any) -> None:
+        self.inner.update(**fields)
+
+
+def _at(tasks: Sequence[dict[str, Any]] | None) -> str | None:
+    """`moisst calibration (120/300 done)` for the innermost task (None outside any task); optimizers advance
+    their progress every `log_every` iterations, so the failing iteration is at most that much later."""
+    if not tasks:
+        return None
+    t = tasks[-1]
+    done = f"{t['done']:g}" + (f"/{t['total']:g}" if t["total"] is not None else "")
+    return f"{t['task']} ({done} done)"
+
+
+@dataclass
+class Outcome:
+    """What `guarded_run` returns: the result, or the failure; and the wall time either way."""
+
+    wall_s: float
+    result: Any = None
+    failure: dict[str, Any] | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.failure is None
+
+    def entry(self) -> dict[str, Any]:
+        return {"status": "ok" if self.ok else "failed", "wall_s": self.wall_s,
+                **({} if self.ok else {"failure": self.failure})}
+
+
+def guarded_run(fn: Callable[[Any], Any], progress: Any) -> Outcome:
+    """`fn(progress)` with a tracking progress; an exception (not KeyboardInterrupt) becomes `Outcome.failure`."""
+    from drivepose.errors import DriveposeError
+
+    tracking = TrackingProgress(progress)
+    t0 = time.perf_counter()
+    try:
+        result = fn(tracking)
+    except Exception as e:  # noqa: BLE001  (every failure is recorded; the benchmark goes on)
+        tasks = tracking.failed_in if tracking.failed_in_exception is e else None  # None: raised outside any task
+        failure: dict[str, Any] = {"type": type(e).__name__, "message": str(e), "at": _at(tasks),
+                                   "tasks": tasks or []}
+        if isinstance(e, DriveposeError):
+            failure.update(what=e.what, where=e.where, fix=e.fix)
+        else:
+            failure.update(unexpected=True, traceback=traceback.format_exc())
+        return Outcome(time.perf_counter() - t0, failure=failure)
+    return Outcome(time.perf_counter() - t0, result=result)
+
+
+@dataclass
+class ResultsFile:
+    """A JSON list of run entries, rewritten atomically after every `add`; entries with equal `key` fields are one
+    run (a rerun replaces it). A previous run's file is read at creation, so a benchmark can skip what is done."""
+
+    path: Path
+    key: tuple[str, ...]
+    entries: list[dict[str, Any]] = field(default_factory=list)
+
+    def __post_init__(self):
+        from drivepose.errors import DriveposeError
+
+        self.path = Path(self.path)
+        if self.path.exists():
+            try:
+                data = json.loads(self.path.read_text())
+            except json.JSONDecodeError as e:
+                raise DriveposeError(f"cannot read the previous results ({e})", str(self.path),
+                                     "delete the file or choose another --tag / --out") from None
+            if not isinstance(data, list):
+                raise DriveposeError("previous results are not a JSON list of runs", str(self.path),
+                                     "delete the file or choose another --tag / --out")
+            self.entries = data
+
+    def _key_of(self, entry: dict[str, Any]) -> str:
+        return json.dumps([entry.get(k) for k in self.key], default=str)
+
+    def get(self, **key: Any) -> dict[str, Any] | None:
+        k = self._key_of(key)
+        return next((e for e in self.entries if self._key_of(e) == k), None)
+
+    def add(self, entry: dict[str, Any]) -> None:
+        from drivepose.atomic import write_text
+
+        k = self._key_of(entry)
+        self.entries = [e for e in self.entries if self._key_of(e) != k] + [entry]
+        write_text(self.path, json.dumps(self.entries, indent=2, default=str))
+
+
+def format_failure_row(method: str, level: str, seed: int, before: dict, failure: dict, wall_s: float) -> str:
+    """A table row for a failed run: what it was, where it stopped (the message itself goes below the table)."""
+    verb = "diverged" if failure["type"] == "OptimizerDivergedError" else f"failed ({failure['type']})"
+    at = f" in {failure['at']}" if failure.get("at") else ""
+    b = before["summary"]
+    return (f"| {method} | {level} | {seed} | {b['ext_rot_median']:.2f} → **{verb}{at}** | "
+            f"{b['ext_trans_median']:.1f} → — | {b['image_rot_mean']:.2f} → — | {b['image_trans_mean']:.1f} → — | "
+            f"{before['ate_cm']:.1f} → — | — | {wall_s:.0f} |")
