@@ -1,20 +1,9 @@
 """The plugin class shared by the neural-rendering optimizers (`moisst`, `soac`, `nerfacto`).
 
-Each plugin states only what differs: its `name`, `Config`, `validate` and `runner` (which imports and returns
-the run function, so torch and the neural-field machinery load when `run` is called, not at discovery):
-
-```python
-class MoisstOptimizer(RenderingOptimizer):
-    name = "moisst"
-    Config = Config
-    validate = staticmethod(validate)
-
-    @staticmethod
-    def runner():
-        from .optimizer import run_moisst
-        return run_moisst
-```
-Not a plugin itself (no entry point); importing it is cheap.
+Each plugin states only what differs: its `name`, `Config`, `validate` (as a staticmethod) and a staticmethod
+`runner()` that imports and returns its run function, so torch and the neural-field machinery load when `run` is
+called, not at discovery (`moisst/__init__.py` is the shortest example). Not a plugin itself (no entry point);
+importing it is cheap.
 """
 from __future__ import annotations
 
