@@ -63,6 +63,13 @@ class NerfConfig:
     trajectory_layers: int = 2
     trajectory_residuals: bool = True  # per-sample residuals of T_cor at the rig timestamps (frame jitter)
     calibration_trajectory_from_cameras: bool = False  # stage 1: camera rays also move T_cor (else LiDAR only)
+    # --- stage 0: LiDAR-anchored photometric alignment of the camera extrinsics (no field; drivepose/nerf/photometric.py)
+    photometric_init: bool = False  # run it before stage 1 (calibration)
+    photometric_solver: Literal["lbfgs", "adam"] = "lbfgs"
+    photometric_iterations: int = 400  # solver iterations over all pyramid levels
+    photometric_blur_px: List[float] = field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])  # pyramid, coarse to fine
+    photometric_points: int = 30000  # LiDAR points per subsequence
+    photometric_lr: float = 0.1  # Adam learning rate of E_cor (units)
     # --- calibration rounds
     calibration_rounds: int = 1  # stage 1 in rounds; each later round re-initialises the fields, keeps the poses
     first_round_fraction: float = 0.4  # share of stage 1's iterations in the first round (the rest split evenly)

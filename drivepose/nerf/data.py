@@ -51,6 +51,24 @@ def _points_in_boxes(points_world: np.ndarray, boxes, margin: float) -> np.ndarr
     return inside
 
 
+def blur_images(images: torch.Tensor, valid: torch.Tensor, sigma_px: float) -> torch.Tensor:
+    """Gaussian blur of (n, C, H, W) float images, leaving out pixels where `valid` (n, 1, H, W) is 0
+    (normalised convolution: dynamic objects do not bleed into their static neighbours). Separable, replicate
+    padding."""
+    import torch.nn.functional as F
+
+    r = max(1, int(math.ceil(3.0 * sigma_px)))
+    k = torch.exp(-0.5 * (torch.arange(-r, r + 1, dtype=images.dtype, device=images.device) / sigma_px) ** 2)
+    k = k / k.sum()
+
+    def blur(t):
+        c = t.shape[1]
+        t = F.conv2d(F.pad(t, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+        return F.conv2d(F.pad(t, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+
+    return blur(images * valid) / blur(valid).clamp(min=1e-3)
+
+
 class SubsequenceData:
     """Images, masks, LiDAR rays and base poses of one subsequence, as tensors on `device`."""
 
@@ -79,6 +97,7 @@ class SubsequenceData:
         images, masks_valid, base, sensor_of, tau, ts_img, frame_of = [], [], [], [], [], [], []
         self.camera_dirs: list[torch.Tensor] = []  # per camera sensor: (H*W, 3) unit directions, camera frame
         self.camera_size: list[tuple[int, int]] = []
+        self.camera_models = [scene.sensors[cam].camera for cam in self.cameras]  # intrinsics (projection)
         for ci, cam in enumerate(self.cameras):
             sensor = scene.sensors[cam]
             model = sensor.camera
@@ -205,26 +224,14 @@ class SubsequenceData:
         field cannot represent yet, and the basin of the pose is as wide as the blur. Dynamic pixels are left out
         of the blur (normalised convolution) so moving objects do not bleed into their static neighbours.
         """
-        import torch.nn.functional as F
-
         valid = torch.from_numpy(self._valid_image).float()[:, None]  # (n, 1, H, W)
         img = self.images.view(self.n_images, self.H, self.W, 3).permute(0, 3, 1, 2).float().cpu()
         for sigma in sorted({float(x) for x in sigmas_px if float(x) > 0}):
             if sigma in self.blurred:
                 continue
-            r = max(1, int(math.ceil(3.0 * sigma)))
-            k = torch.exp(-0.5 * (torch.arange(-r, r + 1, dtype=torch.float32) / sigma) ** 2)
-            k = k / k.sum()
             out = torch.empty(self.n_images, self.H, self.W, 3, dtype=torch.uint8)
             for a in range(0, self.n_images, 16):  # chunks: bounded memory on long subsequences
-                x, m = img[a:a + 16] * valid[a:a + 16], valid[a:a + 16]
-                def blur(t):
-                    c = t.shape[1]
-                    t = F.conv2d(F.pad(t, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).expand(c, 1, 1, -1),
-                                 groups=c)
-                    return F.conv2d(F.pad(t, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).expand(c, 1, -1, 1),
-                                    groups=c)
-                b = blur(x) / blur(m).clamp(min=1e-3)
+                b = blur_images(img[a:a + 16], valid[a:a + 16], sigma)
                 out[a:a + 16] = b.clamp(0, 255).round().to(torch.uint8).permute(0, 2, 3, 1)
             self.blurred[sigma] = out.reshape(-1, 3).to(self.device)
 

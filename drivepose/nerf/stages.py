@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from drivepose.errors import DriveposeError
+from drivepose.errors import DriveposeError, OptimizerDivergedError
 from drivepose.model import PoseSet, Subsequence
 from drivepose.plugin_api import OptimizerResult
 
@@ -144,6 +144,32 @@ class NerfRun:
                 n: t.detach().cpu() for n, t in m.trajectory.state_dict().items()}
         self.save()
 
+    def photometric_stage(self) -> None:
+        """Stage 0 (`photometric_init`): camera extrinsics aligned to the LiDAR points' colours, no field."""
+        from .photometric import PhotometricProblem, PhotometricSettings, align_extrinsics
+
+        c = self.cfg
+        if not c.photometric_init or "photometric" in self.completed or not self.cameras:
+            return
+        subs = pick_evenly(self.subsequences, c.calibration_subsequences)
+        settings = PhotometricSettings(solver=c.photometric_solver, iterations=c.photometric_iterations,
+                                       blur_px=tuple(c.photometric_blur_px),
+                                       lr=c.photometric_lr, max_points=c.photometric_points)
+        start = time.perf_counter()
+        problems = [PhotometricProblem(self.model(s).data, self.model(s).occupancy, settings, seed=c.seed + i)
+                    for i, s in enumerate(subs)]
+        with self.progress.task(f"{self.method} photometric alignment", total=settings.iterations) as task:
+            log = align_extrinsics(problems, [self.group_of[s.id] for s in subs], self.extrinsic, self.cameras,
+                                   settings, task)
+        if not bool(torch.isfinite(self.extrinsic.params).all()):
+            raise OptimizerDivergedError(f"{self.method}: the photometric alignment gave non-finite extrinsics",
+                                         "stage photometric", "run without photometric_init=true")
+        self.completed.append("photometric")
+        self.records["photometric"] = {"iterations": settings.iterations,
+                                       "wall_s": round(time.perf_counter() - start, 2),
+                                       "subsequences": [s.id for s in subs], "log": log}
+        self.save()
+
     def calibration_stage(self) -> None:
         c = self.cfg
         subs = pick_evenly(self.subsequences, c.calibration_subsequences)
@@ -259,6 +285,7 @@ def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subse
     run = run_class(config, scene, init, subsequences, workdir, progress)
     with run_session(run, config):
         if config.stage in ("calibration", "both"):
+            run.photometric_stage()
             run.calibration_stage()
         if config.stage in ("trajectory", "both"):
             for sub in run.subsequences:

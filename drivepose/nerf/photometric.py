@@ -1,0 +1,263 @@
+"""LiDAR-anchored photometric alignment of the camera extrinsics: the stage before the neural-field stages.
+
+Why it exists (docs/moisst.md, "Session 3"): started 2 deg / 20 cm off, the neural field paints the images with
+the wrong extrinsics long before the poses have moved (co-adaptation), and the joint optimisation plateaus at
+~0.6-0.8 deg. This stage fits no field, so nothing can co-adapt: the geometry is the LiDAR's own (the scans
+accumulated with the initial trajectory: the reference LiDAR fixes the gauge, as in the field stages) and each
+camera's `E_cor` is moved so that every LiDAR point has the same colour in every image that sees it (multi-view
+photometric consistency, within a camera over time and across cameras where they overlap), coarse to fine over a
+Gaussian image pyramid so the basin is as wide as the blur. The neural-field stages then start from there.
+
+Hand-written because no maintained library does targetless LiDAR-camera photometric calibration on a rig in
+torch; the pieces it uses are drivepose's own (occupancy ray march for visibility, torch SE(3), `grid_sample`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from drivepose.geometry import se3_torch
+
+from .data import SubsequenceData, blur_images
+from .occupancy import OccupancyGrid
+from .pose import ExtrinsicCorrection
+
+
+@dataclass
+class PhotometricSettings:
+    solver: str = "lbfgs"  # lbfgs | adam
+    iterations: int = 400  # solver iterations in all, split evenly over the pyramid levels
+    blur_px: tuple[float, ...] = (4.0, 2.0, 1.0, 0.5)  # Gaussian sigma of each level, coarse to fine
+    lr: float = 0.1  # Adam learning rate of E_cor (units), cosine-decayed to lr / 10 within each level
+    max_points: int = 30000  # LiDAR points per subsequence (voxel-downsampled, then a random subset)
+    voxel_m: float = 0.1  # one point per voxel of this size: even spatial coverage
+    min_depth_m: float = 1.0
+    max_depth_m: float = 40.0  # far points move < 0.1 px for a few cm of translation: little signal, more noise
+    border_px: float = 2.0  # projections this close to the image border are not used
+    visibility_tol_m: float = 0.3  # a point is visible where it lies in the occupied run the camera ray meets first
+    robust_scale: float = 0.1  # Cauchy scale of the colour residuals (colours in 0..1): occlusion errors, edges
+    min_observations: int = 3  # points seen by fewer images are dropped
+    time_window_s: float = 1.0  # a point is compared across the images within this time of its scan
+
+
+def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None) -> torch.Tensor:
+    """Camera-frame points (N, 3) -> pixels (N, 2), OpenCV pinhole + radial-tangential (k1, k2, p1, p2, k3)."""
+    z = points_camera[:, 2:3].clamp(min=1e-6)
+    xy = points_camera[:, :2] / z
+    if coeffs is not None:
+        k1, k2, p1, p2, k3 = coeffs
+        x, y = xy[:, 0], xy[:, 1]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xy = torch.stack([x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                          y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y], dim=1)
+    return torch.stack([K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2], K[1, 1] * xy[:, 1] + K[1, 2]], dim=1)
+
+
+class PhotometricProblem:
+    """The LiDAR points, image pyramid and visibility of one subsequence."""
+
+    def __init__(self, data: SubsequenceData, occupancy: OccupancyGrid, settings: PhotometricSettings, seed: int):
+        self.data, self.occupancy, self.s = data, occupancy, settings
+        dev = data.device
+        # Each point keeps the time of the scan it came from and is only compared across images within
+        # `time_window_s` of it: the initial trajectory's drift then moves a point and the cameras that see it
+        # together (a point from the earliest scan seen by a much later image would carry the drift in between
+        # into the colour comparison and bias the extrinsic).
+        scan_time_s = (data.scan_timestamps_ns[data.lidar_scan.cpu().numpy()] - data.t0_ns) * 1e-9
+        pick = _spread_points(data.points_local, scan_time_s, settings.voxel_m, settings.time_window_s,
+                              settings.max_points, seed)
+        self.points = torch.as_tensor(data.points_local[pick], dtype=torch.float32, device=dev)
+        self.point_time_s = torch.as_tensor(scan_time_s[pick], dtype=torch.float32, device=dev)
+        self.image_time_s = torch.as_tensor((data.image_timestamps_ns - data.t0_ns) * 1e-9, dtype=torch.float32,
+                                            device=dev)
+        self.K = [torch.as_tensor(m.K, dtype=torch.float32, device=dev) for m in data.camera_models]
+        self.coeffs = [torch.as_tensor(m.coeffs, dtype=torch.float32, device=dev) if m.is_distorted else None
+                       for m in data.camera_models]
+        # One atlas per pyramid level: every image stacked vertically, so one grid_sample call reads any pixel of any
+        # image (bilinear, differentiable in the pixel position). Projections never come near an image's border.
+        n, H, W = data.n_images, data.H, data.W
+        img = data.images.view(n, H, W, 3).permute(0, 3, 1, 2).float().cpu() / 255.0
+        valid = torch.from_numpy(data._valid_image).float()[:, None]
+        self.atlas: dict[float, torch.Tensor] = {}
+        for sigma in sorted({float(x) for x in settings.blur_px}):
+            level = img if sigma <= 0 else torch.cat([blur_images(img[a:a + 16], valid[a:a + 16], sigma)
+                                                     for a in range(0, n, 16)])
+            self.atlas[sigma] = level.permute(1, 0, 2, 3).reshape(1, 3, n * H, W).contiguous().to(dev)
+        self.valid_atlas = valid.permute(1, 0, 2, 3).reshape(1, 1, n * H, W).to(dev)
+        self.pairs = torch.zeros(0, 2, dtype=torch.int64, device=dev)  # (point, image) observations
+
+    def camera_poses(self, extrinsic: ExtrinsicCorrection, group: int) -> torch.Tensor:
+        """(n_images, 4, 4) T_local_from_camera with the current E_cor (the trajectory as given)."""
+        d = self.data
+        E_cor = extrinsic.T_sensor_from_corrected(d.cameras, group)[d.image_sensor]
+        return d.image_T_local_from_rig @ d.T_rig_from_camera[d.image_sensor] @ E_cor
+
+    def _project_pairs(self, T_local_from_camera: torch.Tensor, point: torch.Tensor, image: torch.Tensor):
+        """Pixels (N, 2), depth (N,) and in-image mask (N,) of point `point` in image `image`."""
+        d = self.data
+        T = se3_torch.inverse(T_local_from_camera)[image]
+        p = (T[:, :3, :3] @ self.points[point][:, :, None])[:, :, 0] + T[:, :3, 3]
+        sensor = d.image_sensor[image]
+        uv = torch.empty(len(point), 2, device=p.device, dtype=p.dtype)
+        inside = torch.zeros(len(point), dtype=torch.bool, device=p.device)
+        b = self.s.border_px
+        for ci in range(len(d.cameras)):
+            m = sensor == ci
+            if bool(m.any()):
+                uv_c = project(p[m], self.K[ci], self.coeffs[ci])
+                uv = uv.index_put((m.nonzero(as_tuple=True)[0],), uv_c)
+                h, w = d.camera_size[ci]
+                inside[m] = (uv_c[:, 0] >= b) & (uv_c[:, 0] <= w - 1 - b) & (uv_c[:, 1] >= b) & \
+                            (uv_c[:, 1] <= h - 1 - b)
+        z = p[:, 2]
+        inside &= (z >= self.s.min_depth_m) & (z <= self.s.max_depth_m)
+        return uv, z, inside
+
+    @torch.no_grad()
+    def update_visibility(self, extrinsic: ExtrinsicCorrection, group: int) -> int:
+        """Observations (point, image) at the current poses: in the image, not dynamic, not occluded."""
+        d, s = self.data, self.s
+        T = self.camera_poses(extrinsic, group)
+        n_pts = len(self.points)
+        pairs = []
+        all_points = torch.arange(n_pts, device=self.points.device)
+        for k in range(d.n_images):
+            image = torch.full((n_pts,), k, dtype=torch.int64, device=self.points.device)
+            uv, z, inside = self._project_pairs(T, all_points, image)
+            inside &= (self.point_time_s - self.image_time_s[k]).abs() <= s.time_window_s
+            j = inside.nonzero(as_tuple=True)[0]
+            if len(j) == 0:
+                continue
+            # not dynamic: the validity mask at the nearest pixel
+            ok = self._sample(self.valid_atlas, uv[j], image[j], mode="nearest")[:, 0] > 0.5
+            j = j[ok]
+            # not occluded: the point lies in the first run of occupied voxels along the ray from the camera
+            origin = T[k, :3, 3].expand(len(j), 3)
+            ray = self.points[j] - origin
+            dist = torch.linalg.vector_norm(ray, dim=1)
+            t_hit, t_end, hit = self.occupancy.first_hit(origin, ray / dist[:, None], 0.1, s.max_depth_m * 1.5)
+            seen = hit & (dist >= t_hit - s.visibility_tol_m) & (dist <= t_end + s.visibility_tol_m)
+            j = j[seen]
+            pairs.append(torch.stack([j, image[: len(j)]], dim=1))
+        pairs = torch.cat(pairs) if pairs else torch.zeros(0, 2, dtype=torch.int64, device=self.points.device)
+        count = torch.bincount(pairs[:, 0], minlength=n_pts)
+        self.pairs = pairs[count[pairs[:, 0]] >= s.min_observations]
+        return len(self.pairs)
+
+    def _sample(self, atlas: torch.Tensor, uv: torch.Tensor, image: torch.Tensor, mode: str = "bilinear"):
+        """Values (N, C) of the atlas at pixel `uv` of image `image` (pixel centres at integers, OpenCV)."""
+        n, H, W = self.data.n_images, self.data.H, self.data.W
+        gx = (uv[:, 0] + 0.5) / W * 2.0 - 1.0
+        gy = (uv[:, 1] + image.to(uv.dtype) * H + 0.5) / (n * H) * 2.0 - 1.0
+        grid = torch.stack([gx, gy], dim=1).view(1, 1, -1, 2)
+        out = F.grid_sample(atlas, grid, mode=mode, padding_mode="border", align_corners=False)
+        return out[0, :, 0].T
+
+    def loss(self, extrinsic: ExtrinsicCorrection, group: int, sigma: float, gain: torch.Tensor,
+             bias: torch.Tensor) -> tuple[torch.Tensor, int]:
+        """Robust colour spread of every point over the images that see it (per-camera gain and bias applied)."""
+        if len(self.pairs) == 0:
+            return torch.zeros((), device=self.points.device), 0
+        point, image = self.pairs[:, 0], self.pairs[:, 1]
+        uv, _, inside = self._project_pairs(self.camera_poses(extrinsic, group), point, image)
+        point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
+        sensor = self.data.image_sensor[image]
+        colour = self._sample(self.atlas[sigma], uv, image) * gain[sensor] + bias[sensor]
+        n_pts = len(self.points)
+        count = torch.bincount(point, minlength=n_pts).clamp(min=1).to(colour.dtype)
+        mean = torch.zeros(n_pts, 3, device=colour.device).index_add(0, point, colour) / count[:, None]
+        r = colour - mean[point]
+        c2 = self.s.robust_scale ** 2
+        return torch.log1p((r * r).sum(1) / c2).mean(), len(point)  # Cauchy
+
+
+def _spread_points(points: np.ndarray, time_s: np.ndarray, voxel_m: float, window_s: float, max_points: int,
+                   seed: int) -> np.ndarray:
+    """Indices of one point per (`voxel_m` voxel, `window_s` time bucket), then a random subset of `max_points`."""
+    key = np.concatenate([np.floor(points / voxel_m), np.floor(time_s / max(window_s, 1e-3))[:, None]], axis=1)
+    _, first = np.unique(key.astype(np.int64), axis=0, return_index=True)
+    pick = np.sort(first)
+    if len(pick) > max_points:
+        pick = np.sort(np.random.default_rng(seed).choice(pick, max_points, replace=False))
+    return pick
+
+
+def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extrinsic: ExtrinsicCorrection,
+                     cameras: list[str], settings: PhotometricSettings, task=None) -> list[dict]:
+    """Move the cameras' E_cor (in place) to minimise the colour spread; returns a log per level.
+
+    `groups[i]` is the E_cor group of `problems[i]` (one shared group unless calibrating per subsequence). Only
+    the cameras' corrections move; other sensors' (a second LiDAR) stay as they are.
+    """
+    device = extrinsic.params.device
+    n_cam = len(cameras)
+    # Only the cameras' rows move (Adam never moves a parameter whose gradient is always zero).
+    moving = torch.zeros(extrinsic.params.shape[1], 1, device=device)
+    for c in cameras:
+        if c in extrinsic.index:
+            moving[extrinsic.index[c]] = 1.0
+    # Per-camera colour gain / bias (exposure, white balance); the first camera is the colour reference.
+    log_gain = torch.zeros(n_cam, 3, device=device, requires_grad=True)
+    bias = torch.zeros(n_cam, 3, device=device, requires_grad=True)
+    free = torch.ones(n_cam, 1, device=device)
+    free[0] = 0.0
+    levels = list(settings.blur_px)
+    per_level = max(1, settings.iterations // max(1, len(levels)))
+    log = []
+    for sigma in levels:
+        n_obs = sum(pb.update_visibility(extrinsic, g) for pb, g in zip(problems, groups))
+
+        def objective() -> torch.Tensor:
+            gain = torch.exp(log_gain * free)
+            total, loss = 0, torch.zeros((), device=device)
+            for pb, g in zip(problems, groups):
+                part, m = pb.loss(extrinsic, g, sigma, gain, bias * free)
+                loss = loss + part * m
+                total += m
+            return loss / max(total, 1)
+
+        if settings.solver == "lbfgs":
+            # Deterministic full-batch objective of ~40 parameters: quasi-Newton steps with a line search converge
+            # in tens of evaluations where Adam's normalised steps need hundreds.
+            opt = torch.optim.LBFGS([extrinsic.params, log_gain, bias], lr=1.0, max_iter=per_level,
+                                    history_size=20, line_search_fn="strong_wolfe", tolerance_grad=1e-9,
+                                    tolerance_change=1e-12)
+
+            def closure():
+                opt.zero_grad(set_to_none=True)
+                loss = objective()
+                loss.backward()
+                extrinsic.params.grad.mul_(moving)
+                if task is not None:
+                    task.advance(0, loss=float(loss.detach()), blur_px=sigma)
+                return loss
+
+            opt.step(closure)
+            with torch.no_grad():
+                loss = objective()
+            if task is not None:
+                task.advance(per_level)
+        else:
+            opt = torch.optim.Adam([{"params": [extrinsic.params], "lr": settings.lr},
+                                    {"params": [log_gain, bias], "lr": 0.01}])
+            base_lrs = [settings.lr, 0.01]
+            for it in range(per_level):
+                f = 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * it / per_level))
+                for gr, lr in zip(opt.param_groups, base_lrs):
+                    gr["lr"] = lr * f
+                loss = objective()
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                extrinsic.params.grad.mul_(moving)
+                opt.step()
+                if task is not None:
+                    task.advance(1, loss=float(loss.detach()), blur_px=sigma)
+        log.append({"blur_px": sigma, "observations": int(n_obs), "loss": float(loss),
+                    "corrections": extrinsic.magnitudes()})
+    extrinsic.params.grad = None
+    return log
