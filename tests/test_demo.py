@@ -102,10 +102,10 @@ def test_demo_budget_variable_is_checked(monkeypatch, tmp_path, capsys):
     assert "unknown demo budget 'huge'" in capsys.readouterr().err
 
 
-def test_demo_overrides_follow_each_plugins_config():
+def test_demo_overrides_follow_each_plugins_config(monkeypatch):
     from dataclasses import dataclass
 
-    from drivepose.cli.demo import FIELD_BUDGETS, demo_overrides
+    from drivepose.cli.demo import FIELD_BUDGETS, PLUGIN_BUDGETS, demo_overrides
 
     @dataclass
     class Cfg:
@@ -122,3 +122,7 @@ def test_demo_overrides_follow_each_plugins_config():
     assert demo_overrides("x", Plain, "full", FIELD_BUDGETS) == [full]  # only the fields it has
     assert demo_overrides("x", Own, "test", FIELD_BUDGETS) == ["iterations=3"]  # its own; test falls back to quick
     assert demo_overrides("x", Own, "full", FIELD_BUDGETS) == [full]
+    # a plugin's own budget options (PLUGIN_BUDGETS) go over the table's, for that plugin and budget only
+    monkeypatch.setitem(PLUGIN_BUDGETS, "full", {"x": {"iterations": 9}})
+    assert demo_overrides("x", Plain, "full", FIELD_BUDGETS) == ["iterations=9"]
+    assert demo_overrides("y", Plain, "full", FIELD_BUDGETS) == [full]

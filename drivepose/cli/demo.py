@@ -28,12 +28,11 @@ BUDGETS = ("full", "quick", "test")
 SCENE_PRESET = {"full": "default", "quick": "tiny", "test": "tiny"}
 SEED = 0
 # Neural-field options per budget, for optimizers and metrics alike (applied where the plugin's Config has them).
-# `full`: MOISST's default is 1500 + 300 iterations per subsequence (~20 min alone on the 2-core CPU), nerfacto's
-# 1500 per subsequence, the NVS metrics' field fit 600 per (pose set, subsequence); the demo uses a fourth to a
-# fifth of them.
+# `full`: MOISST's default is 1500 + 300 iterations per subsequence, nerfacto's 1500 per subsequence; the demo
+# uses about a fourth (MOISST, 3 min alone on one core of the 2-core CPU) and a seventh (nerfacto) of them.
 FIELD_BUDGETS: dict[str, dict[str, Any]] = {
     "full": {"calibration_iterations": 400, "trajectory_iterations": 80, "trajectory_iterations_cold": 400,
-             "iterations": 300},
+             "iterations": 200},
     "quick": {"calibration_iterations": 60, "trajectory_iterations": 15, "trajectory_iterations_cold": 60,
               "iterations": 60, "camera_rays": 1024, "lidar_rays": 512, "trajectory_camera_rays": 512,
               "trajectory_lidar_rays": 1024, "checkpoint_every": 30},
@@ -42,10 +41,11 @@ FIELD_BUDGETS: dict[str, dict[str, Any]] = {
              "trajectory_lidar_rays": 256, "camera_samples": 8, "lidar_surface_samples": 6, "lidar_free_samples": 2,
              "cell_sizes_m": [1.6, 0.4], "plane_channels": 4, "hidden": 16, "checkpoint_every": 0, "log_every": 4},
 }
-# The NVS metrics fit a field per (pose set, subsequence): fewer iterations than the optimizers, whose fields also
-# have to move the poses.
+# The NVS metrics fit a field per (pose set, subsequence) and render every held-out image: fewer iterations than
+# the optimizers (whose fields also have to move the poses), and in `full` one image in four held out instead of
+# the protocol's one in two (rendering the held-out images of the default scene cost more than the fit).
 METRIC_BUDGETS: dict[str, dict[str, Any]] = {
-    "full": {"iterations": 150},
+    "full": {"iterations": 120, "holdout_every": 4},
     "quick": {"iterations": 30, "camera_rays": 1024, "lidar_rays": 512},
     "test": {"iterations": 8, "camera_rays": 256, "lidar_rays": 128, "camera_samples": 8, "cell_sizes_m": [1.6, 0.4],
              "plane_channels": 4, "hidden": 16},
@@ -53,6 +53,14 @@ METRIC_BUDGETS: dict[str, dict[str, Any]] = {
 # Plugin-specific demo options (every budget): kiss-icp with the anchor that improves `original` here
 # (benchmarks/README.md, KISS-ICP).
 PLUGIN_OPTIONS: dict[str, dict[str, Any]] = {"kiss-icp": {"anchor": "smooth", "anchor_window_s": 0.2}}
+# Plugin-specific options per budget, over the two tables above (chosen with benchmarks/demo_pieces.py,
+# benchmarks/README.md "Demo"): the demo must show MOISST improving the true error, so it gets the iterations that
+# does it, the others what fits the time aim.
+PLUGIN_BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
+    "full": {"soac": {"calibration_iterations": 300, "trajectory_iterations": 60, "trajectory_iterations_cold": 300}},
+    "quick": {"moisst": {"calibration_iterations": 300, "trajectory_iterations": 15}},
+    "test": {},
+}
 
 
 def _override(key: str, value: Any) -> str:
@@ -65,14 +73,16 @@ def _override(key: str, value: Any) -> str:
 
 def demo_overrides(name: str, cls: type, budget: str, table: dict[str, dict[str, Any]]) -> list[str]:
     """`key=value` options of plugin `name` for the demo budget: the plugin's own `demo_overrides[budget]` (`test`
-    falls back to `quick`), else the options of `table[budget]` its Config has, plus `PLUGIN_OPTIONS[name]`."""
+    falls back to `quick`), else the options of `table[budget]` its Config has, then `PLUGIN_OPTIONS[name]` and
+    `PLUGIN_BUDGETS[budget][name]` over them."""
     own = getattr(cls, "demo_overrides", None)
     if isinstance(own, dict):
         key = budget if budget in own else "quick" if budget == "test" and "quick" in own else None
         if key is not None:
             return [str(o) for o in own[key]]
     fields = {f.name for f in dataclasses.fields(cls.Config)}
-    options = {**{k: v for k, v in table[budget].items() if k in fields}, **PLUGIN_OPTIONS.get(name, {})}
+    options = {**{k: v for k, v in table[budget].items() if k in fields}, **PLUGIN_OPTIONS.get(name, {}),
+               **PLUGIN_BUDGETS.get(budget, {}).get(name, {})}
     return [_override(k, v) for k, v in options.items()]
 
 
