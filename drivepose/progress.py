@@ -42,10 +42,13 @@ class NullProgress:
 
 
 def _format_fields(fields: dict[str, Any]) -> str:
+    """`k=v ...` as rich text (escaped: a value is never read as markup)."""
+    from rich.markup import escape
+
     parts = []
     for k, v in fields.items():
         parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
-    return " ".join(parts)
+    return escape(" ".join(parts))
 
 
 class _RichTask:
@@ -92,7 +95,10 @@ class RichProgress:
         bar = self._bar
         nested = self._depth > 0
         self._depth += 1
-        task_id = bar.add_task(("  " if nested else "") + description, total=total, info="")
+        from rich.markup import escape
+
+        # descriptions are plain text: "[w1] moisst ..." (relayed worker rows) must not be read as rich markup
+        task_id = bar.add_task(("  " if nested else "") + escape(description), total=total, info="")
         try:
             yield _RichTask(bar, task_id)
         finally:
