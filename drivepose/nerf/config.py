@@ -70,6 +70,9 @@ class NerfConfig:
     photometric_blur_px: List[float] = field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])  # pyramid, coarse to fine
     photometric_points: int = 30000  # LiDAR points per subsequence
     photometric_lr: float = 0.1  # Adam learning rate of E_cor (units)
+    photometric_refine: bool = False  # after stage 2: the same alignment again, with the refined trajectory
+    photometric_refine_blur_px: List[float] = field(default_factory=lambda: [1.0, 0.5])  # near the optimum: fine levels
+    photometric_refine_lr_scale: float = 0.3  # ... and smaller steps
     # --- calibration rounds
     calibration_rounds: int = 1  # stage 1 in rounds; each later round re-initialises the fields, keeps the poses
     first_round_fraction: float = 0.4  # share of stage 1's iterations in the first round (the rest split evenly)

@@ -42,6 +42,7 @@ class PhotometricSettings:
     robust_scale: float = 0.1  # Cauchy scale of the colour residuals (colours in 0..1): occlusion errors, edges
     min_observations: int = 3  # points seen by fewer images are dropped
     time_window_s: float = 1.0  # a point is compared across the images within this time of its scan
+    visibility_every: int = 2  # pyramid levels between two visibility (occlusion) updates
 
 
 def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None) -> torch.Tensor:
@@ -61,17 +62,34 @@ def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor |
 class PhotometricProblem:
     """The LiDAR points, image pyramid and visibility of one subsequence."""
 
-    def __init__(self, data: SubsequenceData, occupancy: OccupancyGrid, settings: PhotometricSettings, seed: int):
-        self.data, self.occupancy, self.s = data, occupancy, settings
+    def __init__(self, data: SubsequenceData, occupancy: OccupancyGrid, settings: PhotometricSettings, seed: int,
+                 trajectory=None):
+        """`trajectory`: a `TrajectoryCorrection` (T_cor) to apply to the cameras and to the scans the LiDAR points
+        come from (the refinement after stage 2); None = the initial trajectory."""
+        self.data, self.s = data, settings
         dev = data.device
+        self.image_T_cor = None
+        points_local = data.points_local
+        if trajectory is not None:
+            with torch.no_grad():
+                self.image_T_cor = trajectory.T_rig_from_corrected(data.image_tau)
+                T_scan = data.scan_T_local_from_rig @ trajectory.T_rig_from_corrected(data.scan_tau) @ \
+                    data.T_rig_from_lidar[data.scan_sensor]
+                T = T_scan[data.lidar_scan]
+                p = (data.lidar_dirs * data.lidar_ranges[:, None])
+                points_local = ((T[:, :3, :3] @ p[:, :, None])[:, :, 0] + T[:, :3, 3]).double().cpu().numpy()
+            occupancy = OccupancyGrid(points_local, occupancy.bbox_min.cpu().numpy(),
+                                      (occupancy.bbox_min + occupancy._extent).cpu().numpy(), occupancy.voxel_size,
+                                      1, device=dev)
+        self.occupancy = occupancy
         # Each point keeps the time of the scan it came from and is only compared across images within
         # `time_window_s` of it: the initial trajectory's drift then moves a point and the cameras that see it
         # together (a point from the earliest scan seen by a much later image would carry the drift in between
         # into the colour comparison and bias the extrinsic).
         scan_time_s = (data.scan_timestamps_ns[data.lidar_scan.cpu().numpy()] - data.t0_ns) * 1e-9
-        pick = _spread_points(data.points_local, scan_time_s, settings.voxel_m, settings.time_window_s,
+        pick = _spread_points(points_local, scan_time_s, settings.voxel_m, settings.time_window_s,
                               settings.max_points, seed)
-        self.points = torch.as_tensor(data.points_local[pick], dtype=torch.float32, device=dev)
+        self.points = torch.as_tensor(points_local[pick], dtype=torch.float32, device=dev)
         self.point_time_s = torch.as_tensor(scan_time_s[pick], dtype=torch.float32, device=dev)
         self.image_time_s = torch.as_tensor((data.image_timestamps_ns - data.t0_ns) * 1e-9, dtype=torch.float32,
                                             device=dev)
@@ -92,10 +110,11 @@ class PhotometricProblem:
         self.pairs = torch.zeros(0, 2, dtype=torch.int64, device=dev)  # (point, image) observations
 
     def camera_poses(self, extrinsic: ExtrinsicCorrection, group: int) -> torch.Tensor:
-        """(n_images, 4, 4) T_local_from_camera with the current E_cor (the trajectory as given)."""
+        """(n_images, 4, 4) T_local_from_camera with the current E_cor (and T_cor, if given)."""
         d = self.data
         E_cor = extrinsic.T_sensor_from_corrected(d.cameras, group)[d.image_sensor]
-        return d.image_T_local_from_rig @ d.T_rig_from_camera[d.image_sensor] @ E_cor
+        T_rig = d.image_T_local_from_rig if self.image_T_cor is None else d.image_T_local_from_rig @ self.image_T_cor
+        return T_rig @ d.T_rig_from_camera[d.image_sensor] @ E_cor
 
     def _project_pairs(self, T_local_from_camera: torch.Tensor, point: torch.Tensor, image: torch.Tensor):
         """Pixels (N, 2), depth (N,) and in-image mask (N,) of point `point` in image `image`."""
@@ -209,8 +228,11 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
     levels = list(settings.blur_px)
     per_level = max(1, settings.iterations // max(1, len(levels)))
     log = []
-    for sigma in levels:
-        n_obs = sum(pb.update_visibility(extrinsic, g) for pb, g in zip(problems, groups))
+    for level, sigma in enumerate(levels):
+        # Occlusion barely changes with a pose change of a few degrees (leaving the image is checked at every step):
+        # the ray march is the costly part, so visibility is refreshed every `visibility_every` levels.
+        if level % max(1, settings.visibility_every) == 0:
+            n_obs = sum(pb.update_visibility(extrinsic, g) for pb, g in zip(problems, groups))
 
         def objective() -> torch.Tensor:
             gain = torch.exp(log_gain * free)
@@ -234,7 +256,7 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
                 loss.backward()
                 extrinsic.params.grad.mul_(moving)
                 if task is not None:
-                    task.advance(0, loss=float(loss.detach()), blur_px=sigma)
+                    task.update(loss=float(loss.detach()), blur_px=sigma)
                 return loss
 
             opt.step(closure)
@@ -257,7 +279,10 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
                 opt.step()
                 if task is not None:
                     task.advance(1, loss=float(loss.detach()), blur_px=sigma)
+        twists = (extrinsic.params.detach() * extrinsic.units).cpu().double()
         log.append({"blur_px": sigma, "observations": int(n_obs), "loss": float(loss),
-                    "corrections": extrinsic.magnitudes()})
+                    "corrections": extrinsic.magnitudes(),
+                    "twists_m_rad": {c: [float(x) for x in twists[:, i].median(dim=0).values]
+                                     for c, i in extrinsic.index.items()}})
     extrinsic.params.grad = None
     return log

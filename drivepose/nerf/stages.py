@@ -144,30 +144,46 @@ class NerfRun:
                 n: t.detach().cpu() for n, t in m.trajectory.state_dict().items()}
         self.save()
 
-    def photometric_stage(self) -> None:
-        """Stage 0 (`photometric_init`): camera extrinsics aligned to the LiDAR points' colours, no field."""
+    def photometric_stage(self, name: str = "photometric") -> None:
+        """Camera extrinsics aligned to the LiDAR points' colours, no field (drivepose/nerf/photometric.py).
+
+        `photometric` (stage 0, `photometric_init`): with the initial trajectory, before stage 1.
+        `photometric_refine` (`photometric_refine`): after stage 2, with every subsequence's refined T_cor applied
+        to its cameras and scans: the drift and jitter of the initial trajectory bias stage 0's colour comparison.
+        """
         from .photometric import PhotometricProblem, PhotometricSettings, align_extrinsics
 
         c = self.cfg
-        if not c.photometric_init or "photometric" in self.completed or not self.cameras:
+        refine = name == "photometric_refine"
+        flag = "photometric_refine" if refine else "photometric_init"
+        if not getattr(c, flag) or name in self.completed or not self.cameras:
             return
         subs = pick_evenly(self.subsequences, c.calibration_subsequences)
+        if refine:
+            subs = [s for s in subs if s.id in self.final_trajectories]
         settings = PhotometricSettings(solver=c.photometric_solver, iterations=c.photometric_iterations,
-                                       blur_px=tuple(c.photometric_blur_px),
-                                       lr=c.photometric_lr, max_points=c.photometric_points)
+                                       blur_px=tuple(c.photometric_refine_blur_px if refine
+                                                     else c.photometric_blur_px),
+                                       lr=c.photometric_lr * (c.photometric_refine_lr_scale if refine else 1.0),
+                                       max_points=c.photometric_points)
         start = time.perf_counter()
-        problems = [PhotometricProblem(self.model(s).data, self.model(s).occupancy, settings, seed=c.seed + i)
-                    for i, s in enumerate(subs)]
-        with self.progress.task(f"{self.method} photometric alignment", total=settings.iterations) as task:
+        problems = []
+        for i, s in enumerate(subs):
+            model = self.model(s)
+            trajectory = _trajectory_module(self.final_trajectories[s.id], c).to(self.device) if refine else None
+            problems.append(PhotometricProblem(model.data, model.occupancy, settings, seed=c.seed + i,
+                                               trajectory=trajectory))
+            if refine:  # only its data was needed: keep memory bounded on long scenes
+                del self.models[s.id]
+        with self.progress.task(f"{self.method} {name.replace('_', ' ')}", total=settings.iterations) as task:
             log = align_extrinsics(problems, [self.group_of[s.id] for s in subs], self.extrinsic, self.cameras,
                                    settings, task)
         if not bool(torch.isfinite(self.extrinsic.params).all()):
             raise OptimizerDivergedError(f"{self.method}: the photometric alignment gave non-finite extrinsics",
-                                         "stage photometric", "run without photometric_init=true")
-        self.completed.append("photometric")
-        self.records["photometric"] = {"iterations": settings.iterations,
-                                       "wall_s": round(time.perf_counter() - start, 2),
-                                       "subsequences": [s.id for s in subs], "log": log}
+                                         f"stage {name}", f"set {flag}=false")
+        self.completed.append(name)
+        self.records[name] = {"iterations": settings.iterations, "wall_s": round(time.perf_counter() - start, 2),
+                              "subsequences": [s.id for s in subs], "log": log}
         self.save()
 
     def calibration_stage(self) -> None:
@@ -290,4 +306,5 @@ def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subse
         if config.stage in ("trajectory", "both"):
             for sub in run.subsequences:
                 run.trajectory_stage(sub)
+            run.photometric_stage("photometric_refine")
         return run.result(time.perf_counter() - start)

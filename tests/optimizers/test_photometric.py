@@ -1,0 +1,81 @@
+"""Stage 0 / final refinement of the neural-field optimizers: LiDAR-anchored photometric alignment of the camera
+extrinsics (drivepose/nerf/photometric.py). Accuracy on the default preset: benchmarks/moisst_accuracy.py."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from drivepose.format.v1 import open_scene  # noqa: E402
+from drivepose.geometry import se3  # noqa: E402
+from drivepose.geometry.camera import CameraModel  # noqa: E402
+from drivepose.nerf.photometric import project  # noqa: E402
+from drivepose.progress import NullProgress  # noqa: E402
+from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scene(tiny_scene_master):
+    return open_scene(tiny_scene_master)
+
+
+@pytest.mark.parametrize("distortion", [None, {"k1": -0.3, "k2": 0.1, "p1": 0.001, "p2": -0.002, "k3": 0.01}])
+def test_projection_matches_the_camera_model(distortion):
+    K = np.array([[200.0, 0.5, 61.0], [0.0, 190.0, 40.0], [0.0, 0.0, 1.0]])
+    model = CameraModel(120, 80, K, "opencv" if distortion else "pinhole", distortion)
+    p = np.random.default_rng(0).uniform([-2, -1.5, 2], [2, 1.5, 9], (50, 3))
+    uv_ref, _ = model.project(p)
+    coeffs = torch.tensor(model.coeffs, dtype=torch.float64) if model.is_distorted else None
+    uv = project(torch.as_tensor(p), torch.as_tensor(K), coeffs).numpy()
+    assert np.allclose(uv, uv_ref, atol=1e-9)
+
+
+def _errors(scene, pose_set):
+    gt = scene.pose_set("ground_truth")
+    return np.array([se3.relative_error(pose_set.extrinsics[c], gt.extrinsics[c]) for c in scene.cameras()])
+
+
+def _run(scene, init, **overrides):
+    from drivepose.nerf.stages import NerfRun
+
+    cfg = MoisstOptimizer.Config(**{"device": "cpu", "photometric_init": True, "photometric_solver": "adam",
+                                    "photometric_iterations": 240, "photometric_blur_px": [4.0, 2.0, 1.0],
+                                    "photometric_points": 15000, **overrides})
+    run = NerfRun(cfg, scene, init, scene.subsequences(), None, NullProgress())
+    torch.manual_seed(0)
+    run.photometric_stage()
+    return run
+
+
+@pytest.mark.slow
+def test_alignment_halves_the_rotation_error_and_moves_only_the_cameras(scene):
+    init = scene.pose_set("original")
+    run = _run(scene, init)
+    result = run.result(1.0)
+    before, after = _errors(scene, init), _errors(scene, result.pose_set)
+    assert np.median(after[:, 0]) <= 0.5 * np.median(before[:, 0]), (before, after)
+    assert (after[:, 0] < before[:, 0]).all()  # every camera's rotation better
+    assert np.median(after[:, 1]) < np.median(before[:, 1])
+    lidar = init.reference_sensor
+    assert np.array_equal(result.pose_set.extrinsics[lidar], init.extrinsics[lidar])
+    log = run.records["photometric"]["log"]
+    assert [lvl["blur_px"] for lvl in log] == [4.0, 2.0, 1.0] and all(lvl["observations"] > 1000 for lvl in log)
+
+
+def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp_path):
+    fast = dict(camera_rays=128, lidar_rays=64, trajectory_camera_rays=64, trajectory_lidar_rays=128,
+                camera_samples=6, lidar_surface_samples=4, lidar_free_samples=2, cell_sizes_m=[1.6], plane_channels=4,
+                hidden=16, calibration_iterations=6, trajectory_iterations=4, trajectory_iterations_cold=4,
+                log_every=2, device="cpu", photometric_init=True, photometric_refine=True, photometric_iterations=4,
+                photometric_blur_px=[2.0], photometric_refine_blur_px=[1.0], photometric_points=3000)
+    init = scene.pose_set("original")
+    first = MoisstOptimizer(MoisstOptimizer.Config(**fast)).run(scene, init, scene.subsequences(), tmp_path,
+                                                               NullProgress())
+    stages = list(first.record["stages"])
+    assert stages.index("photometric") < stages.index("calibration") < stages.index("photometric_refine")
+    assert all(np.isfinite(T).all() for T in first.pose_set.extrinsics.values())
+    again = MoisstOptimizer(MoisstOptimizer.Config(**fast)).run(scene, init, scene.subsequences(), tmp_path,
+                                                               NullProgress())  # finished: from the checkpoint
+    for s in init.extrinsics:
+        assert np.array_equal(again.pose_set.extrinsics[s], first.pose_set.extrinsics[s])
