@@ -32,14 +32,17 @@ SEED = 0
 # uses about a fourth (MOISST, 3 min alone on one core of the 2-core CPU) and a seventh (nerfacto) of them.
 FIELD_BUDGETS: dict[str, dict[str, Any]] = {
     "full": {"calibration_iterations": 400, "trajectory_iterations": 80, "trajectory_iterations_cold": 400,
-             "iterations": 200},
+             "iterations": 200, "photometric_iterations": 200},
     "quick": {"calibration_iterations": 60, "trajectory_iterations": 15, "trajectory_iterations_cold": 60,
               "iterations": 60, "camera_rays": 1024, "lidar_rays": 512, "trajectory_camera_rays": 512,
-              "trajectory_lidar_rays": 1024, "checkpoint_every": 30},
+              "trajectory_lidar_rays": 1024, "checkpoint_every": 30, "photometric_iterations": 80,
+              "photometric_points": 10000},
     "test": {"calibration_iterations": 12, "trajectory_iterations": 4, "trajectory_iterations_cold": 12,
              "iterations": 12, "camera_rays": 256, "lidar_rays": 128, "trajectory_camera_rays": 128,
              "trajectory_lidar_rays": 256, "camera_samples": 8, "lidar_surface_samples": 6, "lidar_free_samples": 2,
-             "cell_sizes_m": [1.6, 0.4], "plane_channels": 4, "hidden": 16, "checkpoint_every": 0, "log_every": 4},
+             "cell_sizes_m": [1.6, 0.4], "plane_channels": 4, "hidden": 16, "checkpoint_every": 0, "log_every": 4,
+             "photometric_iterations": 4, "photometric_points": 2000, "photometric_blur_px": [2.0],
+             "photometric_refine_blur_px": [1.0]},
 }
 # The NVS metrics fit a field per (pose set, subsequence) and render every held-out image: fewer iterations than
 # the optimizers (whose fields also have to move the poses), and in `full` one image in four held out instead of

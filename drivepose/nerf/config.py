@@ -65,7 +65,7 @@ class NerfConfig:
     calibration_trajectory_from_cameras: bool = False  # stage 1: camera rays also move T_cor (else LiDAR only)
     # --- stage 0: LiDAR-anchored photometric alignment of the camera extrinsics (no field; drivepose/nerf/photometric.py)
     photometric_init: bool = False  # run it before stage 1 (calibration)
-    photometric_solver: Literal["lbfgs", "adam"] = "lbfgs"
+    photometric_solver: Literal["adam", "lbfgs"] = "adam"  # L-BFGS measured worse (docs/moisst.md, Session 3)
     photometric_iterations: int = 400  # solver iterations over all pyramid levels
     photometric_blur_px: List[float] = field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])  # pyramid, coarse to fine
     photometric_points: int = 30000  # LiDAR points per subsequence

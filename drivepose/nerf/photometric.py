@@ -14,6 +14,7 @@ torch; the pieces it uses are drivepose's own (occupancy ray march for visibilit
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +30,7 @@ from .pose import ExtrinsicCorrection
 
 @dataclass
 class PhotometricSettings:
-    solver: str = "lbfgs"  # lbfgs | adam
+    solver: str = "adam"  # adam | lbfgs
     iterations: int = 400  # solver iterations in all, split evenly over the pyramid levels
     blur_px: tuple[float, ...] = (4.0, 2.0, 1.0, 0.5)  # Gaussian sigma of each level, coarse to fine
     lr: float = 0.1  # Adam learning rate of E_cor (units), cosine-decayed to lr / 10 within each level
@@ -225,6 +226,7 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
     bias = torch.zeros(n_cam, 3, device=device, requires_grad=True)
     free = torch.ones(n_cam, 1, device=device)
     free[0] = 0.0
+    start = time.perf_counter()
     levels = list(settings.blur_px)
     per_level = max(1, settings.iterations // max(1, len(levels)))
     log = []
@@ -280,9 +282,10 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
                 if task is not None:
                     task.advance(1, loss=float(loss.detach()), blur_px=sigma)
         twists = (extrinsic.params.detach() * extrinsic.units).cpu().double()
-        log.append({"blur_px": sigma, "observations": int(n_obs), "loss": float(loss),
+        log.append({"blur_px": sigma, "observations": int(n_obs), "loss": float(loss.detach()),
                     "corrections": extrinsic.magnitudes(),
-                    "twists_m_rad": {c: [float(x) for x in twists[:, i].median(dim=0).values]
-                                     for c, i in extrinsic.index.items()}})
+                    "time_s": round(time.perf_counter() - start, 2),  # as the field stages' logs
+                    "twists": {c: [float(x) for x in twists[:, i].median(dim=0).values]
+                               for c, i in extrinsic.index.items()}})
     extrinsic.params.grad = None
     return log
