@@ -135,7 +135,7 @@ def main(argv=None) -> int:
         else:
             raise SystemExit(f"{piece!r} is neither an optimizer ({sorted(optimizers)}) nor a metric "
                              f"({sorted(metrics)})")
-        r["load_average_before"] = [round(x, 2) for x in os.getloadavg()]
+        r["load_average_after"] = [round(x, 2) for x in os.getloadavg()]
         results.append(r)
         print(json.dumps(r), file=sys.stderr, flush=True)
     doc = {"budget": args.budget, "scene": str(scene_path), "tag": args.tag, "date": time.strftime("%Y-%m-%d %H:%M %Z"),
