@@ -28,8 +28,9 @@ BUDGETS = ("full", "quick", "test")
 SCENE_PRESET = {"full": "default", "quick": "tiny", "test": "tiny"}
 SEED = 0
 # Neural-field options per budget, for optimizers and metrics alike (applied where the plugin's Config has them).
-# `full`: MOISST's default is 1500 + 300 iterations per subsequence, nerfacto's 1500 per subsequence; the demo
-# uses about a fourth (MOISST, 3 min alone on one core of the 2-core CPU) and a seventh (nerfacto) of them.
+# `full`: the field optimizers' default is 1500 + 300 iterations per subsequence, nerfacto's 1500 per subsequence;
+# the demo uses about a fourth and a seventh of them (MOISST, whose extrinsics come from the photometric alignment,
+# less: PLUGIN_BUDGETS).
 FIELD_BUDGETS: dict[str, dict[str, Any]] = {
     "full": {"calibration_iterations": 400, "trajectory_iterations": 80, "trajectory_iterations_cold": 400,
              "iterations": 200, "photometric_iterations": 200},
@@ -57,11 +58,13 @@ METRIC_BUDGETS: dict[str, dict[str, Any]] = {
 # (benchmarks/README.md, KISS-ICP).
 PLUGIN_OPTIONS: dict[str, dict[str, Any]] = {"kiss-icp": {"anchor": "smooth", "anchor_window_s": 0.2}}
 # Plugin-specific options per budget, over the two tables above (chosen with benchmarks/demo_pieces.py,
-# benchmarks/README.md "Demo"): the demo must show MOISST improving the true error, so it gets the iterations that
-# does it, the others what fits the time aim.
+# benchmarks/README.md "Demo"): what fits the time aim while MOISST still improves the true error. MOISST's field
+# stage does not move its extrinsics (the photometric alignment does), so 200 + 40 iterations give it the same true
+# error on the default scene as 400 + 80 (0.067 vs 0.068 m) in three quarters of the time.
 PLUGIN_BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
-    "full": {"soac": {"calibration_iterations": 300, "trajectory_iterations": 60, "trajectory_iterations_cold": 300}},
-    "quick": {"moisst": {"calibration_iterations": 300, "trajectory_iterations": 15}},
+    "full": {"soac": {"calibration_iterations": 300, "trajectory_iterations": 60, "trajectory_iterations_cold": 300},
+             "moisst": {"calibration_iterations": 200, "trajectory_iterations": 40, "trajectory_iterations_cold": 200}},
+    "quick": {},
     "test": {},
 }
 
