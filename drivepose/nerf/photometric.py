@@ -25,7 +25,7 @@ from drivepose.geometry import se3_torch
 
 from .data import SubsequenceData, blur_images
 from .occupancy import OccupancyGrid
-from .pose import ExtrinsicCorrection
+from .pose import ExtrinsicCorrection, compose_sensor_poses
 
 
 @dataclass
@@ -69,7 +69,7 @@ class PhotometricProblem:
         come from (the refinement after stage 2); None = the initial trajectory."""
         self.data, self.s = data, settings
         dev = data.device
-        self.image_T_cor = None
+        self.image_T_cor = torch.eye(4, device=dev).expand(data.n_images, 4, 4)  # T_cor = identity unless given
         points_local = data.points_local
         if trajectory is not None:
             with torch.no_grad():
@@ -114,8 +114,8 @@ class PhotometricProblem:
         """(n_images, 4, 4) T_local_from_camera with the current E_cor (and T_cor, if given)."""
         d = self.data
         E_cor = extrinsic.T_sensor_from_corrected(d.cameras, group)[d.image_sensor]
-        T_rig = d.image_T_local_from_rig if self.image_T_cor is None else d.image_T_local_from_rig @ self.image_T_cor
-        return T_rig @ d.T_rig_from_camera[d.image_sensor] @ E_cor
+        return compose_sensor_poses(d.image_T_local_from_rig, self.image_T_cor, d.T_rig_from_camera[d.image_sensor],
+                                    E_cor)
 
     def _project_pairs(self, T_local_from_camera: torch.Tensor, point: torch.Tensor, image: torch.Tensor):
         """Pixels (N, 2), depth (N,) and in-image mask (N,) of point `point` in image `image`."""
