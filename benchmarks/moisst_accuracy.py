@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from drivepose.geometry import se3
 
@@ -121,6 +122,8 @@ def main(argv=None) -> int:
     ap.add_argument("--init", default="original", help="pose set to start from (original | ground_truth)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="moisst config key=value")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--scene-set", dest="scene_overrides", action="append", default=[],
+                    help="synthetic adapter option key=value (e.g. width=480 height=320)")
     args = ap.parse_args(argv)
 
     from drivepose.config import build_config
@@ -133,10 +136,12 @@ def main(argv=None) -> int:
     rows, results = [], []
     progress = RichProgress() if sys.stderr.isatty() else NullProgress()
     for seed in args.seeds:
-        path = args.scenes / f"{args.preset}-seed{seed}"
+        scene_options = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in args.scene_overrides)}
+        suffix = "".join(f"-{k}{v}" for k, v in sorted(scene_options.items()))
+        path = args.scenes / f"{args.preset}-seed{seed}{suffix}"
         if not (path / "scene.json").exists():
-            SyntheticAdapter(SyntheticAdapter.Config(preset=args.preset, seed=seed)).convert(None, None, path,
-                                                                                             NullProgress())
+            SyntheticAdapter(SyntheticAdapter.Config(preset=args.preset, seed=seed, **scene_options)).convert(
+                None, None, path, NullProgress())
         scene = open_scene(path)
         gt, init = scene.pose_set("ground_truth"), scene.pose_set(args.init)
         config = build_config(MoisstOptimizer.Config, {"seed": seed, "device": args.device}, args.overrides)
@@ -146,7 +151,8 @@ def main(argv=None) -> int:
         before, after = compare(scene, init, gt), compare(scene, result.pose_set, gt)
         summary = summarise(before, after)
         curve = curve_points(result.record, scene, init, gt)
-        results.append({"seed": seed, "preset": args.preset, "init": args.init, "wall_s": wall,
+        results.append({"seed": seed, "preset": args.preset, "scene_overrides": args.scene_overrides,
+                        "init": args.init, "wall_s": wall,
                         "summary": summary, "before": before, "after": after, "curve": curve,
                         "peak_memory_mb": result.record["peak_memory_mb"], "device": result.record["device"],
                         "overrides": args.overrides, "config": result.record["config"],
@@ -162,7 +168,8 @@ def main(argv=None) -> int:
               "all better | wall s")
     print(header)
     print("\n".join(rows))
-    tag = f"moisst_{args.preset}" + ("" if args.init == "original" else f"_{args.init}") + \
+    tag = f"moisst_{args.preset}" + "".join(f"_{kv.replace('=', '')}" for kv in args.scene_overrides) + \
+        ("" if args.init == "original" else f"_{args.init}") + \
         (f"_seed{args.seeds[0]}" if len(args.seeds) == 1 else "")
     (args.out / f"{tag}.json").write_text(json.dumps(results, indent=2))
     try:
