@@ -27,6 +27,13 @@ class SamplingSettings:
     far_m: float = 60.0
 
 
+def occupancy_of(data: SubsequenceData, config) -> OccupancyGrid:
+    """The LiDAR occupancy grid of a subsequence, over its bounding box (the field's box)."""
+    lo, hi = data.bounding_box(margin_m=1.0, max_distance_m=config.far_m)
+    return OccupancyGrid(data.points_local, lo, hi, config.occupancy_voxel_m, config.occupancy_dilation,
+                         device=data.device)
+
+
 class SubsequenceModel(nn.Module):
     """Field + sky + trajectory correction of one subsequence; `data` and `occupancy` are rebuilt, not saved."""
 
@@ -34,8 +41,7 @@ class SubsequenceModel(nn.Module):
         super().__init__()
         self.data = data
         lo, hi = data.bounding_box(margin_m=1.0, max_distance_m=config.far_m)
-        self.occupancy = OccupancyGrid(data.points_local, lo, hi, config.occupancy_voxel_m,
-                                       config.occupancy_dilation, device=data.device)
+        self.occupancy = occupancy_of(data, config)
         n_app = max(1, len(data.cameras))
 
         def make_field(field_seed: int) -> TriplaneField:

@@ -17,7 +17,9 @@ class OccupancyGrid:
     def __init__(self, points_local: np.ndarray, bbox_min: Sequence[float], bbox_max: Sequence[float],
                  voxel_size: float = 0.2, dilation: int = 1, device: torch.device | str = "cpu"):
         self.voxel_size = float(voxel_size)
+        self.dilation = int(dilation)
         self.bbox_min = torch.tensor(list(bbox_min), dtype=torch.float32, device=device)
+        self.bbox_max = torch.tensor(list(bbox_max), dtype=torch.float32, device=device)
         extent = np.asarray(bbox_max, dtype=np.float64) - np.asarray(bbox_min, dtype=np.float64)
         self.shape = tuple(int(s) for s in np.maximum(np.ceil(extent / voxel_size), 1).astype(int))
         idx = np.floor((np.asarray(points_local, dtype=np.float64) - np.asarray(bbox_min)) / voxel_size).astype(np.int64)
@@ -38,6 +40,11 @@ class OccupancyGrid:
         self._coarse_voxel = 4 * self.voxel_size
         self._coarse_volume = coarse.permute(2, 1, 0)[None, None].contiguous().to(device)
         self._coarse_extent = torch.tensor(coarse.shape, dtype=torch.float32, device=device) * self._coarse_voxel
+
+    def rebuilt(self, points_local: np.ndarray) -> "OccupancyGrid":
+        """The same box, voxels and dilation over other points (e.g. the scans moved by a refined trajectory)."""
+        return OccupancyGrid(points_local, self.bbox_min.cpu().numpy(), self.bbox_max.cpu().numpy(), self.voxel_size,
+                             self.dilation, device=self.bbox_min.device)
 
     @property
     def fraction_occupied(self) -> float:

@@ -79,9 +79,7 @@ class PhotometricProblem:
                 T = T_scan[data.lidar_scan]
                 p = (data.lidar_dirs * data.lidar_ranges[:, None])
                 points_local = ((T[:, :3, :3] @ p[:, :, None])[:, :, 0] + T[:, :3, 3]).double().cpu().numpy()
-            occupancy = OccupancyGrid(points_local, occupancy.bbox_min.cpu().numpy(),
-                                      (occupancy.bbox_min + occupancy._extent).cpu().numpy(), occupancy.voxel_size,
-                                      1, device=dev)
+            occupancy = occupancy.rebuilt(points_local)
         self.occupancy = occupancy
         # Each point keeps the time of the scan it came from and is only compared across images within
         # `time_window_s` of it: the initial trajectory's drift then moves a point and the cameras that see it

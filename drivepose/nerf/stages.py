@@ -28,7 +28,7 @@ from drivepose.plugin_api import OptimizerResult
 from .checkpoint import Checkpointer, run_key
 from .data import LidarFilter, SubsequenceData
 from .device import resolve_device
-from .model import SubsequenceModel
+from .model import SubsequenceModel, occupancy_of
 from .output import SubsequenceCorrection, build_pose_set
 from .pose import ExtrinsicCorrection
 from .session import peak_memory_mb, run_session, whole_scene_subsequence
@@ -79,14 +79,20 @@ class NerfRun:
         self.current: dict[str, Any] | None = None
 
     # --- models --------------------------------------------------------------------------------------------
+    def data(self, sub: Subsequence) -> SubsequenceData:
+        """Images, masks, LiDAR and initial poses of one subsequence (what its model is built on)."""
+        c = self.cfg
+        index = [s.id for s in self.subsequences].index(sub.id)
+        return SubsequenceData(self.scene, self.init, sub, self.cameras, self.lidars, self.device,
+                               LidarFilter(dynamic_margin_m=c.dynamic_margin_m,
+                                           max_points_per_scan=c.lidar_max_points_per_scan or None),
+                               seed=c.seed + index)
+
     def model(self, sub: Subsequence) -> SubsequenceModel:
         if sub.id not in self.models:
             c = self.cfg
             index = [s.id for s in self.subsequences].index(sub.id)
-            data = SubsequenceData(self.scene, self.init, sub, self.cameras, self.lidars, self.device,
-                                   LidarFilter(dynamic_margin_m=c.dynamic_margin_m,
-                                               max_points_per_scan=c.lidar_max_points_per_scan or None),
-                                   seed=c.seed + index)
+            data = self.data(sub)
             torch.manual_seed(c.seed * 1000 + index)  # MLP initialisations
             m = self.make_model(data, seed=c.seed * 1000 + index).to(self.device)
             if sub.id in self.saved_models:
@@ -169,12 +175,15 @@ class NerfRun:
         start = time.perf_counter()
         problems = []
         for i, s in enumerate(subs):
-            model = self.model(s)
-            trajectory = _trajectory_module(self.final_trajectories[s.id], c).to(self.device) if refine else None
-            problems.append(PhotometricProblem(model.data, model.occupancy, settings, seed=c.seed + i,
-                                               trajectory=trajectory))
-            if refine:  # only its data was needed: keep memory bounded on long scenes
-                del self.models[s.id]
+            if refine:  # the fields are done with: only the data and its occupancy are needed
+                self.models.pop(s.id, None)
+                data = self.data(s)
+                occupancy = occupancy_of(data, c)
+                trajectory = _trajectory_module(self.final_trajectories[s.id], c).to(self.device)
+            else:  # stage 1 builds on the same models
+                model = self.model(s)
+                data, occupancy, trajectory = model.data, model.occupancy, None
+            problems.append(PhotometricProblem(data, occupancy, settings, seed=c.seed + i, trajectory=trajectory))
         with self.progress.task(f"{self.method} {name.replace('_', ' ')}", total=settings.iterations) as task:
             log = align_extrinsics(problems, [self.group_of[s.id] for s in subs], self.extrinsic, self.cameras,
                                    settings, task)

@@ -20,6 +20,20 @@ def scene(tiny_scene_master):
     return open_scene(tiny_scene_master)
 
 
+def test_occupancy_rebuilt_over_moved_points_keeps_box_voxels_and_dilation():
+    from drivepose.nerf.occupancy import OccupancyGrid
+
+    # points at voxel centres (no rounding at voxel faces), well inside the box
+    cells = np.random.default_rng(1).integers([4, 4, 4], [16, 12, 8], (300, 3))
+    points = -1.0 + (cells + 0.5) * 0.25
+    grid = OccupancyGrid(points, [-1, -1, -1], [5, 4, 3], voxel_size=0.25, dilation=1)
+    moved = grid.rebuilt(points + [0.5, 0.0, 0.0])  # two voxels along x
+    assert moved.shape == grid.shape and moved.voxel_size == grid.voxel_size and moved.dilation == 1
+    assert torch.equal(moved.bbox_min, grid.bbox_min) and torch.equal(moved.bbox_max, grid.bbox_max)
+    assert torch.equal(moved.occupied[2:], grid.occupied[:-2])
+    assert not torch.equal(moved.occupied, grid.occupied)
+
+
 @pytest.mark.parametrize("distortion", [None, {"k1": -0.3, "k2": 0.1, "p1": 0.001, "p2": -0.002, "k3": 0.01}])
 def test_projection_matches_the_camera_model(distortion):
     K = np.array([[200.0, 0.5, 61.0], [0.0, 190.0, 40.0], [0.0, 0.0, 1.0]])
