@@ -6,7 +6,8 @@
 ```
 Reads both layouts: `optimizers_accuracy.py` (one record per method, level and seed) and `moisst_accuracy.py` (one
 record per seed, method `moisst`, level taken from the starting error). A (method, level, seed) found in several files
-keeps the last file's record. Prints one markdown row per run, then per (method, level) the mean over the seeds of
+keeps the last file's record. A run whose overrides switch MOISST's photometric stage 0 off is shown as
+"moisst (field only)" (the paper's schedule), SOAC with it on as "soac + stage 0". Prints one markdown row per run, then per (method, level) the mean over the seeds of
 the median extrinsic errors, the worst camera, the whole-trajectory ATE (rigid alignment) and the wall time.
 """
 from __future__ import annotations
@@ -17,10 +18,21 @@ from collections import defaultdict
 from pathlib import Path
 
 
+def label(method: str, overrides: list[str]) -> str:
+    """The method's name, marked where its schedule is not its default one (the photometric stage 0 on or off)."""
+    flags = {o.split(":", 1)[-1] for o in overrides}
+    if "photometric_init=false" in flags:
+        return f"{method} (field only)"
+    if "photometric_init=true" in flags and method != "moisst":
+        return f"{method} + stage 0"
+    return method
+
+
 def rows_of(path: Path) -> list[dict]:
     out = []
     for r in json.loads(path.read_text()):
         if "method" in r:  # optimizers_accuracy.py
+            r = {**r, "method": label(r["method"], r.get("overrides", []))}
             if r.get("status", "ok") != "ok":
                 out.append({"method": r["method"], "level": r["level"], "seed": r["seed"], "failed": r.get("error", "")})
                 continue
@@ -33,7 +45,7 @@ def rows_of(path: Path) -> list[dict]:
         else:  # moisst_accuracy.py
             s = r["summary"]
             level = f"{s['median_rot_deg'][0]:g}:{s['median_trans_cm'][0] / 100:g}"
-            out.append({"method": "moisst", "level": level, "seed": r["seed"],
+            out.append({"method": label("moisst", r.get("overrides", [])), "level": level, "seed": r["seed"],
                         "rot": (s["median_rot_deg"][0], s["median_rot_deg"][1], s["max_rot_deg"][1]),
                         "trans": (s["median_trans_cm"][0], s["median_trans_cm"][1], s["max_trans_cm"][1]),
                         "ate": tuple(s["ate_all_cm"]), "spread": 0.0, "wall": r["wall_s"], "file": path.name})
@@ -48,7 +60,7 @@ def main() -> None:
     for f in a.files:
         for r in rows_of(f):
             runs[(r["method"], r["level"], r["seed"])] = r
-    order = {"moisst": 0, "soac": 1, "nerfacto": 2, "kiss-icp": 3}
+    order = {"moisst": 0, "moisst (field only)": 1, "soac": 2, "soac + stage 0": 3, "nerfacto": 4, "kiss-icp": 5}
     keys = sorted(runs, key=lambda k: (k[1], order.get(k[0], 9), k[0], k[2]))
     print("| method | level | seed | ext. rot deg median (max) | ext. trans cm median (max) | ATE cm (whole) | "
           "rig spread deg | wall s | file |")
