@@ -135,9 +135,9 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     rows, results = [], []
     progress = RichProgress() if sys.stderr.isatty() else NullProgress()
+    scene_options = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in args.scene_overrides)}
+    suffix = "".join(f"-{k}{v}" for k, v in sorted(scene_options.items()))
     for seed in args.seeds:
-        scene_options = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in args.scene_overrides)}
-        suffix = "".join(f"-{k}{v}" for k, v in sorted(scene_options.items()))
         path = args.scenes / f"{args.preset}-seed{seed}{suffix}"
         if not (path / "scene.json").exists():
             SyntheticAdapter(SyntheticAdapter.Config(preset=args.preset, seed=seed, **scene_options)).convert(

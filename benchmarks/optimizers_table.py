@@ -52,6 +52,10 @@ def rows_of(path: Path) -> list[dict]:
     return out
 
 
+def mean(xs: list[float]) -> float:
+    return sum(xs) / len(xs)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("files", nargs="+", type=Path)
@@ -80,9 +84,7 @@ def main() -> None:
           "(worst) | ATE cm, mean | wall s, mean |")
     print("|---|---|---|---|---|---|---|")
     for (method, level), rs in sorted(groups.items(), key=lambda kv: (kv[0][1], order.get(kv[0][0], 9))):
-        n = len(rs)
-        mean = lambda xs: sum(xs) / len(xs)  # noqa: E731
-        print(f"| {method} | {level} | {n} | {mean([r['rot'][1] for r in rs]):.3f} ({max(r['rot'][2] for r in rs):.3f}) | "
+        print(f"| {method} | {level} | {len(rs)} | {mean([r['rot'][1] for r in rs]):.3f} ({max(r['rot'][2] for r in rs):.3f}) | "
               f"{mean([r['trans'][1] for r in rs]):.2f} ({max(r['trans'][2] for r in rs):.2f}) | "
               f"{mean([r['ate'][0] for r in rs]):.2f} → {mean([r['ate'][1] for r in rs]):.2f} | "
               f"{mean([r['wall'] for r in rs]):.0f} |")

@@ -66,8 +66,10 @@ def main() -> None:
         import drivepose.nerf.photometric as photometric
 
         base_cls, extra = photometric.PhotometricSettings, dict(kv.split("=", 1) for kv in a.ps)
-        fields = {f.name: f.type for f in dataclasses.fields(base_cls)}
-        extra = {k: type(getattr(base_cls(), k))(v) for k, v in extra.items() if k in fields}
+        unknown = sorted(set(extra) - {f.name for f in dataclasses.fields(base_cls)})
+        if unknown:
+            ap.error(f"--ps: no PhotometricSettings field {', '.join(unknown)} (drivepose/nerf/photometric.py)")
+        extra = {k: type(getattr(base_cls(), k))(v) for k, v in extra.items()}
 
         def patched(**kw):
             return base_cls(**{**kw, **extra})
@@ -91,11 +93,14 @@ def main() -> None:
                           "levels": [{k: v for k, v in lv.items() if k != "corrections"}
                                      for lv in run.records["photometric"]["log"]]}))
         return
+    from drivepose.nerf.model import occupancy_of
     from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings
 
     settings = PhotometricSettings(max_points=cfg.photometric_points)
-    problems = [PhotometricProblem(run.model(s).data, run.model(s).occupancy, settings, seed=cfg.seed + i)
-                for i, s in enumerate(subs)]
+    problems = []
+    for i, s in enumerate(subs):  # data and occupancy only: no field is needed
+        data = run.data(s)
+        problems.append(PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=cfg.seed + i))
     ext = run.extrinsic
     for pb in problems:
         pb.update_visibility(ext, 0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -27,9 +28,14 @@ class SamplingSettings:
     far_m: float = 60.0
 
 
-def occupancy_of(data: SubsequenceData, config) -> OccupancyGrid:
-    """The LiDAR occupancy grid of a subsequence, over its bounding box (the field's box)."""
-    lo, hi = data.bounding_box(margin_m=1.0, max_distance_m=config.far_m)
+def field_box(data: SubsequenceData, config) -> tuple[np.ndarray, np.ndarray]:
+    """The local box of a subsequence's field and occupancy grid."""
+    return data.bounding_box(margin_m=1.0, max_distance_m=config.far_m)
+
+
+def occupancy_of(data: SubsequenceData, config, box: tuple[np.ndarray, np.ndarray] | None = None) -> OccupancyGrid:
+    """The LiDAR occupancy grid of a subsequence over `box` (default: `field_box`)."""
+    lo, hi = box if box is not None else field_box(data, config)
     return OccupancyGrid(data.points_local, lo, hi, config.occupancy_voxel_m, config.occupancy_dilation,
                          device=data.device)
 
@@ -40,8 +46,8 @@ class SubsequenceModel(nn.Module):
     def __init__(self, data: SubsequenceData, config, seed: int):
         super().__init__()
         self.data = data
-        lo, hi = data.bounding_box(margin_m=1.0, max_distance_m=config.far_m)
-        self.occupancy = occupancy_of(data, config)
+        lo, hi = field_box(data, config)
+        self.occupancy = occupancy_of(data, config, (lo, hi))
         n_app = max(1, len(data.cameras))
 
         def make_field(field_seed: int) -> TriplaneField:

@@ -175,8 +175,7 @@ class NerfRun:
         start = time.perf_counter()
         problems = []
         for i, s in enumerate(subs):
-            if refine:  # the fields are done with: only the data and its occupancy are needed
-                self.models.pop(s.id, None)
+            if refine:  # stage 2 dropped the models: only the data and its occupancy are needed, not the fields
                 data = self.data(s)
                 occupancy = occupancy_of(data, c)
                 trajectory = _trajectory_module(self.final_trajectories[s.id], c).to(self.device)
