@@ -44,11 +44,7 @@ class PhotometricSettings:
     min_observations: int = 3  # points seen by fewer images are dropped
     time_window_s: float = 1.0  # a point is compared across the images within this time of its scan
     visibility_every: int = 2  # pyramid levels between two visibility (occlusion) updates
-    # Multi-view stereo's view selection by scale (Goesele et al. 2007): a point's colour is only compared across
-    # views whose distances to it lie within this ratio, where the surface footprints of their pixels are alike
-    # (0: compare all). Observations are grouped in log-distance bins of this width, twice, offset by half a bin.
-    scale_ratio: float = 0.0
-    rotation_only: bool = False  # probe knob: the translations stay where they start
+    rotation_only: bool = False  # probe knob (benchmarks/photometric_probe.py): the translations stay at the start
 
 
 def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None) -> torch.Tensor:
@@ -112,8 +108,6 @@ class PhotometricProblem:
             self.atlas[sigma] = level.permute(1, 0, 2, 3).reshape(1, 3, n * H, W).contiguous().to(dev)
         self.valid_atlas = valid.permute(1, 0, 2, 3).reshape(1, 1, n * H, W).to(dev)
         self.pairs = torch.zeros(0, 2, dtype=torch.int64, device=dev)  # (point, image) observations
-        self.group = torch.zeros(0, dtype=torch.int64, device=dev)  # which colour mean each pair is compared to
-        self.n_groups = 0
 
     def camera_poses(self, extrinsic: ExtrinsicCorrection, group: int) -> torch.Tensor:
         """(n_images, 4, 4) T_local_from_camera with the current E_cor (and T_cor, if given)."""
@@ -149,7 +143,7 @@ class PhotometricProblem:
         d, s = self.data, self.s
         T = self.camera_poses(extrinsic, group)
         n_pts = len(self.points)
-        pairs, distances = [], []
+        pairs = []
         all_points = torch.arange(n_pts, device=self.points.device)
         for k in range(d.n_images):
             image = torch.full((n_pts,), k, dtype=torch.int64, device=self.points.device)
@@ -167,34 +161,11 @@ class PhotometricProblem:
             dist = torch.linalg.vector_norm(ray, dim=1)
             t_hit, t_end, hit = self.occupancy.first_hit(origin, ray / dist[:, None], 0.1, s.max_depth_m * 1.5)
             seen = hit & (dist >= t_hit - s.visibility_tol_m) & (dist <= t_end + s.visibility_tol_m)
-            j, dist = j[seen], dist[seen]
+            j = j[seen]
             pairs.append(torch.stack([j, image[: len(j)]], dim=1))
-            distances.append(dist)
-        dev = self.points.device
-        pairs = torch.cat(pairs) if pairs else torch.zeros(0, 2, dtype=torch.int64, device=dev)
-        distances = torch.cat(distances) if distances else torch.zeros(0, device=dev)
+        pairs = torch.cat(pairs) if pairs else torch.zeros(0, 2, dtype=torch.int64, device=self.points.device)
         count = torch.bincount(pairs[:, 0], minlength=n_pts)
-        keep = count[pairs[:, 0]] >= s.min_observations
-        pairs, distances = pairs[keep], distances[keep]
-        if s.scale_ratio > 1.0:
-            # Two binnings of log-distance offset by half a bin, so two views at nearly the same distance always
-            # share a bin; bins with a single observation carry no comparison and are dropped.
-            width = math.log(s.scale_ratio)
-            groups, members = [], []
-            for offset in (0.0, 0.5):
-                key = pairs[:, 0] * 4096 + torch.floor(torch.log(distances) / width + offset).long() + 2048
-                _, g = torch.unique(key, return_inverse=True)
-                groups.append(g + sum(len(x) for x in members))
-                members.append(torch.arange(len(pairs), device=dev))
-            member, group = torch.cat(members), torch.cat(groups)
-            size = torch.bincount(group)
-            ok = size[group] >= 2
-            member, group = member[ok], group[ok]
-            _, group = torch.unique(group, return_inverse=True)
-            self.pairs, self.group = pairs[member], group
-        else:
-            self.pairs, self.group = pairs, pairs[:, 0]
-        self.n_groups = int(self.group.max()) + 1 if len(self.group) else 0
+        self.pairs = pairs[count[pairs[:, 0]] >= s.min_observations]
         return len(self.pairs)
 
     def _sample(self, atlas: torch.Tensor, uv: torch.Tensor, image: torch.Tensor, mode: str = "bilinear"):
@@ -213,14 +184,15 @@ class PhotometricProblem:
             return torch.zeros((), device=self.points.device), 0
         point, image = self.pairs[:, 0], self.pairs[:, 1]
         uv, _, inside = self._project_pairs(self.camera_poses(extrinsic, group), point, image)
-        mean_of, image, uv = self.group[inside], image[inside], uv[inside]  # a pose step can push a point out of view
+        point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
         sensor = self.data.image_sensor[image]
         colour = self._sample(self.atlas[sigma], uv, image) * gain[sensor] + bias[sensor]
-        count = torch.bincount(mean_of, minlength=self.n_groups).clamp(min=1).to(colour.dtype)
-        mean = torch.zeros(self.n_groups, 3, device=colour.device).index_add(0, mean_of, colour) / count[:, None]
-        r = colour - mean[mean_of]
+        n_pts = len(self.points)
+        count = torch.bincount(point, minlength=n_pts).clamp(min=1).to(colour.dtype)
+        mean = torch.zeros(n_pts, 3, device=colour.device).index_add(0, point, colour) / count[:, None]
+        r = colour - mean[point]
         c2 = self.s.robust_scale ** 2
-        return torch.log1p((r * r).sum(1) / c2).mean(), len(mean_of)  # Cauchy
+        return torch.log1p((r * r).sum(1) / c2).mean(), len(point)  # Cauchy
 
 
 def _spread_points(points: np.ndarray, time_s: np.ndarray, voxel_m: float, window_s: float, max_points: int,
