@@ -93,3 +93,19 @@ def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp
                                                                NullProgress())  # finished: from the checkpoint
     for s in init.extrinsics:
         assert np.array_equal(again.pose_set.extrinsics[s], first.pose_set.extrinsics[s])
+
+
+def test_rotation_only_keeps_the_translations_at_the_start(scene):
+    from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings, align_extrinsics
+    from drivepose.nerf.stages import NerfRun
+
+    cfg = MoisstOptimizer.Config(device="cpu")
+    run = NerfRun(cfg, scene, scene.pose_set("original"), scene.subsequences()[:1], None, NullProgress())
+    model = run.model(run.subsequences[0])
+    settings = PhotometricSettings(iterations=6, blur_px=(2.0,), max_points=3000, rotation_only=True)
+    problem = PhotometricProblem(model.data, model.occupancy, settings, seed=0)
+    align_extrinsics([problem], [0], run.extrinsic, run.cameras, settings)
+    params = run.extrinsic.params.detach()[0]
+    cams = [run.extrinsic.index[c] for c in run.cameras]
+    assert torch.count_nonzero(params[cams, :3]) == 0
+    assert torch.count_nonzero(params[cams, 3:]) > 0
