@@ -44,6 +44,7 @@ class PhotometricSettings:
     min_observations: int = 3  # points seen by fewer images are dropped
     time_window_s: float = 1.0  # a point is compared across the images within this time of its scan
     visibility_every: int = 2  # pyramid levels between two visibility (occlusion) updates
+    interpolation: str = "bilinear"  # probe knob: grid_sample mode of the colour reads (bilinear | bicubic)
     rotation_only: bool = False  # probe knob (benchmarks/photometric_probe.py): the translations stay at the start
 
 
@@ -186,7 +187,7 @@ class PhotometricProblem:
         uv, _, inside = self._project_pairs(self.camera_poses(extrinsic, group), point, image)
         point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
         sensor = self.data.image_sensor[image]
-        colour = self._sample(self.atlas[sigma], uv, image) * gain[sensor] + bias[sensor]
+        colour = self._sample(self.atlas[sigma], uv, image, mode=self.s.interpolation) * gain[sensor] + bias[sensor]
         n_pts = len(self.points)
         count = torch.bincount(point, minlength=n_pts).clamp(min=1).to(colour.dtype)
         mean = torch.zeros(n_pts, 3, device=colour.device).index_add(0, point, colour) / count[:, None]
