@@ -73,6 +73,7 @@ class NerfConfig:
     photometric_refine: bool = False  # after stage 2: the same alignment again, with the refined trajectory
     photometric_refine_blur_px: List[float] = field(default_factory=lambda: [1.0, 0.5])  # near the optimum: fine levels
     photometric_refine_lr_scale: float = 0.3  # ... and smaller steps
+    photometric_refine_points: int = 0  # LiDAR points per subsequence in the refinement (0: photometric_points)
     # --- calibration rounds
     calibration_rounds: int = 1  # stage 1 in rounds; each later round re-initialises the fields, keeps the poses
     first_round_fraction: float = 0.4  # share of stage 1's iterations in the first round (the rest split evenly)
@@ -135,6 +136,10 @@ def validate(config: NerfConfig) -> NerfConfig:
     for name in ("geometry_warmup", "pose_warmup", "trajectory_start", "coarse_to_fine_start", "coarse_to_fine_end", "frequency_start",
                  "frequency_end"):
         check(0.0 <= getattr(config, name) <= 1.0, name, f"{name} = {getattr(config, name)}", "use a fraction 0..1")
+    check(config.photometric_points >= 1, "photometric_points", f"photometric_points = {config.photometric_points}",
+          "use at least 1")
+    check(config.photometric_refine_points >= 0, "photometric_refine_points",
+          f"photometric_refine_points = {config.photometric_refine_points}", "use 0 (= photometric_points) or more")
     check(config.near_m < config.far_m, "near_m", "near_m is not below far_m", "lower near_m or raise far_m")
     return config
 

@@ -171,7 +171,8 @@ class NerfRun:
                                        blur_px=tuple(c.photometric_refine_blur_px if refine
                                                      else c.photometric_blur_px),
                                        lr=c.photometric_lr * (c.photometric_refine_lr_scale if refine else 1.0),
-                                       max_points=c.photometric_points)
+                                       max_points=(c.photometric_refine_points or c.photometric_points) if refine
+                                       else c.photometric_points)
         start = time.perf_counter()
         problems = []
         for i, s in enumerate(subs):

@@ -265,6 +265,8 @@ def test_non_finite_loss_is_divergence(scene, monkeypatch):
 def test_config_is_validated():
     with pytest.raises(ConfigError):
         MoisstOptimizer(MoisstOptimizer.Config(stage="everything"))
+    with pytest.raises(ConfigError, match="photometric_refine_points"):
+        MoisstOptimizer(MoisstOptimizer.Config(photometric_refine_points=-1))
     if not torch.cuda.is_available():
         from drivepose.nerf.device import resolve_device
 
