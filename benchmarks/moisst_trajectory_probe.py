@@ -56,8 +56,9 @@ def main() -> None:
     ap.add_argument("--workdir", required=True, type=Path)
     ap.add_argument("--set", action="append", default=[], help="an override of every run (stages 0 and 1 too)")
     a = ap.parse_args()
-    for v in a.variants:
-        for kv in (v.split(",") if "=" in v else []):
+    variants = {v: v.split(",") if "=" in v else [] for v in a.variants}  # name -> its overrides
+    for v, overrides in variants.items():
+        for kv in overrides:
             if not _stage2_only(kv.split("=", 1)[0]):
                 ap.error(f"variant {v!r}: {kv!r} changes stage 0 or 1; use --set for those")
     stages.run_key = _stage1_key  # the probe's key ignores stage-2 settings (see STAGE2_ONLY)
@@ -71,8 +72,7 @@ def main() -> None:
     cfg = build_config(MoisstOptimizer.Config, None, [*a.set, "stage=calibration"])
     MoisstOptimizer(cfg).run(scene, init, subs, base_dir, PrintProgress())
     print(json.dumps({"stage1_wall_s": round(time.time() - t0, 1)}), flush=True)
-    for v in a.variants:
-        overrides = v.split(",") if "=" in v else []
+    for v, overrides in variants.items():
         work = a.workdir / v.replace("=", "_").replace(",", "+")
         work.mkdir(parents=True, exist_ok=True)
         for f in base_dir.glob("*_checkpoint.pt"):

@@ -96,14 +96,15 @@ def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp
 
 
 def test_rotation_only_keeps_the_translations_at_the_start(scene):
+    from drivepose.nerf.model import occupancy_of
     from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings, align_extrinsics
     from drivepose.nerf.stages import NerfRun
 
     cfg = MoisstOptimizer.Config(device="cpu")
     run = NerfRun(cfg, scene, scene.pose_set("original"), scene.subsequences()[:1], None, NullProgress())
-    model = run.model(run.subsequences[0])
+    data = run.data(run.subsequences[0])  # no field: the alignment needs only the data and its occupancy
     settings = PhotometricSettings(iterations=6, blur_px=(2.0,), max_points=3000, rotation_only=True)
-    problem = PhotometricProblem(model.data, model.occupancy, settings, seed=0)
+    problem = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=0)
     align_extrinsics([problem], [0], run.extrinsic, run.cameras, settings)
     params = run.extrinsic.params.detach()[0]
     cams = [run.extrinsic.index[c] for c in run.cameras]
