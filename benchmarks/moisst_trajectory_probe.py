@@ -11,8 +11,9 @@ ATE, extrinsic errors) as one JSON line per variant.
     base trajectory_iterations=600 "trajectory_lidar_rays=8192"
 ```
 A variant is `name` (no override) or one or more `key=value` joined by `,`. Only settings that stage 0 and 1 do not
-read may differ between variants (stage 2's, the refinement's); the probe refuses others. Ground truth is read
-here only.
+read may differ between variants (stage 2's, the refinement's); the probe refuses others. A variant that changes
+only the refinement (`photometric_refine*` keys) starts from a shared stage-2 checkpoint (`--workdir`/stage2, run
+once with the default stage 2) and costs only the refinement (~2 min). Ground truth is read here only.
 """
 from __future__ import annotations
 
@@ -41,6 +42,10 @@ STAGE2_ONLY = {"stage", "warm_start_trajectory", "trajectory_iterations", "traje
 
 def _stage2_only(key: str) -> bool:
     return key in STAGE2_ONLY or key.startswith("photometric_refine")
+
+
+def _refine_only(overrides: list[str]) -> bool:
+    return bool(overrides) and all(kv.split("=", 1)[0].startswith("photometric_refine") for kv in overrides)
 
 
 def _stage1_key(config_dict, init, subsequences, scene_name):
@@ -72,10 +77,18 @@ def main() -> None:
     cfg = build_config(MoisstOptimizer.Config, None, [*a.set, "stage=calibration"])
     MoisstOptimizer(cfg).run(scene, init, subs, base_dir, PrintProgress())
     print(json.dumps({"stage1_wall_s": round(time.time() - t0, 1)}), flush=True)
+    stage2_dir = a.workdir / "stage2"
+    if any(_refine_only(o) for o in variants.values()):  # stage 2 once, without the refinement
+        stage2_dir.mkdir(parents=True, exist_ok=True)
+        for f in base_dir.glob("*_checkpoint.pt"):
+            if not (stage2_dir / f.name).exists():
+                shutil.copy(f, stage2_dir / f.name)
+        cfg = build_config(MoisstOptimizer.Config, None, [*a.set, "photometric_refine=false", "stage=both"])
+        MoisstOptimizer(cfg).run(scene, init, subs, stage2_dir, PrintProgress())
     for v, overrides in variants.items():
         work = a.workdir / v.replace("=", "_").replace(",", "+")
         work.mkdir(parents=True, exist_ok=True)
-        for f in base_dir.glob("*_checkpoint.pt"):
+        for f in (stage2_dir if _refine_only(overrides) else base_dir).glob("*_checkpoint.pt"):
             shutil.copy(f, work / f.name)
         t1 = time.time()
         cfg = build_config(MoisstOptimizer.Config, None, [*a.set, *overrides, "stage=both"])

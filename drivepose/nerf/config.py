@@ -74,6 +74,11 @@ class NerfConfig:
     photometric_refine_blur_px: List[float] = field(default_factory=lambda: [1.0, 0.5])  # near the optimum: fine levels
     photometric_refine_lr_scale: float = 0.3  # ... and smaller steps
     photometric_refine_points: int = 0  # LiDAR points per subsequence in the refinement (0: photometric_points)
+    # Adam rate (units) of T_cor's per-sample residuals in the refinement: the trajectory moves with E_cor (cameras
+    # and scans together: a photometric bundle adjustment on the LiDAR points); 0 keeps stage 2's trajectory
+    photometric_refine_trajectory_lr: float = 0.0
+    photometric_refine_trajectory_prior: float = 1e-3  # L2 pull of the translation residuals to stage 2's (gauge)
+    photometric_refine_trajectory_rotation_prior: float = 1e-3  # ... of the rotation residuals
     # --- calibration rounds
     calibration_rounds: int = 1  # stage 1 in rounds; each later round re-initialises the fields, keeps the poses
     first_round_fraction: float = 0.4  # share of stage 1's iterations in the first round (the rest split evenly)
@@ -138,6 +143,11 @@ def validate(config: NerfConfig) -> NerfConfig:
         check(0.0 <= getattr(config, name) <= 1.0, name, f"{name} = {getattr(config, name)}", "use a fraction 0..1")
     check(config.photometric_points >= 1, "photometric_points", f"photometric_points = {config.photometric_points}",
           "use at least 1")
+    check(min(config.photometric_refine_trajectory_lr, config.photometric_refine_trajectory_prior,
+              config.photometric_refine_trajectory_rotation_prior) >= 0,
+          "photometric_refine_trajectory_lr", f"photometric_refine_trajectory_lr = "
+          f"{config.photometric_refine_trajectory_lr}, priors {config.photometric_refine_trajectory_prior} / "
+          f"{config.photometric_refine_trajectory_rotation_prior}", "use 0 (trajectory fixed) or a positive rate, and priors >= 0")
     check(config.photometric_refine_points >= 0, "photometric_refine_points",
           f"photometric_refine_points = {config.photometric_refine_points}", "use 0 (= photometric_points) or more")
     check(config.near_m < config.far_m, "near_m", "near_m is not below far_m", "lower near_m or raise far_m")

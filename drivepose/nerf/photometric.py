@@ -46,6 +46,13 @@ class PhotometricSettings:
     visibility_every: int = 2  # pyramid levels between two visibility (occlusion) updates
     interpolation: str = "bilinear"  # probe knob: grid_sample mode of the colour reads (bilinear | bicubic)
     rotation_only: bool = False  # probe knob (benchmarks/photometric_probe.py): the translations stay at the start
+    # The refinement only (a `trajectory` given): Adam rate (units) of T_cor's per-sample residuals, which then move
+    # the cameras *and* the scans the points come from (a photometric bundle adjustment on the LiDAR points); 0 keeps
+    # the trajectory fixed. `trajectory_prior` weighs the L2 pull of the residuals back to where they start (the
+    # colour spread cannot see a rigid motion of everything: the gauge).
+    trajectory_lr: float = 0.0
+    trajectory_prior: float = 1e-3  # on the translation residuals
+    trajectory_rotation_prior: float = 1e-3  # on the rotation residuals
 
 
 def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None) -> torch.Tensor:
@@ -73,14 +80,14 @@ class PhotometricProblem:
         dev = data.device
         self.image_T_cor = torch.eye(4, device=dev).expand(data.n_images, 4, 4)  # T_cor = identity unless given
         points_local = data.points_local
+        # The trajectory moves in this problem only where its residuals are trained (`trajectory_lr` > 0).
+        self.trajectory = trajectory if (trajectory is not None and settings.trajectory_lr > 0
+                                         and trajectory.residuals is not None) else None
         if trajectory is not None:
             with torch.no_grad():
                 self.image_T_cor = trajectory.T_rig_from_corrected(data.image_tau)
-                T_scan = data.scan_T_local_from_rig @ trajectory.T_rig_from_corrected(data.scan_tau) @ \
-                    data.T_rig_from_lidar[data.scan_sensor]
-                T = T_scan[data.lidar_scan]
-                p = (data.lidar_dirs * data.lidar_ranges[:, None])
-                points_local = ((T[:, :3, :3] @ p[:, :, None])[:, :, 0] + T[:, :3, 3]).double().cpu().numpy()
+                points_local = self._scan_points(trajectory, data.lidar_scan, data.lidar_dirs * data.lidar_ranges[:, None])
+                points_local = points_local.double().cpu().numpy()
             occupancy = occupancy.rebuilt(points_local)
         self.occupancy = occupancy
         # Each point keeps the time of the scan it came from and is only compared across images within
@@ -91,6 +98,12 @@ class PhotometricProblem:
         pick = _spread_points(points_local, scan_time_s, settings.voxel_m, settings.time_window_s,
                               settings.max_points, seed)
         self.points = torch.as_tensor(points_local[pick], dtype=torch.float32, device=dev)
+        pick_t = torch.as_tensor(pick, device=dev)
+        self.point_scan = data.lidar_scan[pick_t]  # for a moving trajectory: each point's scan and ray (LiDAR frame)
+        self.point_ray = (data.lidar_dirs * data.lidar_ranges[:, None])[pick_t]
+        if self.trajectory is not None:
+            self.residuals_start = self.trajectory.residuals.detach().clone()
+            self.trajectory.mlp.requires_grad_(False)  # only the per-sample residuals move
         self.point_time_s = torch.as_tensor(scan_time_s[pick], dtype=torch.float32, device=dev)
         self.image_time_s = torch.as_tensor((data.image_timestamps_ns - data.t0_ns) * 1e-9, dtype=torch.float32,
                                             device=dev)
@@ -110,18 +123,43 @@ class PhotometricProblem:
         self.valid_atlas = valid.permute(1, 0, 2, 3).reshape(1, 1, n * H, W).to(dev)
         self.pairs = torch.zeros(0, 2, dtype=torch.int64, device=dev)  # (point, image) observations
 
+    def _scan_points(self, trajectory, scan: torch.Tensor, ray: torch.Tensor) -> torch.Tensor:
+        """Local-frame positions (N, 3) of LiDAR rays `ray` (N, 3, LiDAR frame) of scans `scan` under `trajectory`."""
+        d = self.data
+        T_scan = d.scan_T_local_from_rig @ trajectory.T_rig_from_corrected(d.scan_tau) @ \
+            d.T_rig_from_lidar[d.scan_sensor]
+        T = T_scan[scan]
+        return (T[:, :3, :3] @ ray[:, :, None])[:, :, 0] + T[:, :3, 3]
+
+    def current_points(self) -> torch.Tensor:
+        """(N, 3) the points at the current trajectory (fixed unless the trajectory is trained)."""
+        if self.trajectory is None:
+            return self.points
+        return self._scan_points(self.trajectory, self.point_scan, self.point_ray)
+
+    def trajectory_prior(self) -> torch.Tensor:
+        """Weighted mean squared change (units) of the trained residuals: pins the gauge the colours cannot see."""
+        if self.trajectory is None:
+            return torch.zeros((), device=self.points.device)
+        weight = torch.tensor([self.s.trajectory_prior] * 3 + [self.s.trajectory_rotation_prior] * 3,
+                              device=self.points.device)
+        return (weight * (self.trajectory.residuals - self.residuals_start) ** 2).mean()
+
     def camera_poses(self, extrinsic: ExtrinsicCorrection, group: int) -> torch.Tensor:
         """(n_images, 4, 4) T_local_from_camera with the current E_cor (and T_cor, if given)."""
         d = self.data
         E_cor = extrinsic.T_sensor_from_corrected(d.cameras, group)[d.image_sensor]
-        return compose_sensor_poses(d.image_T_local_from_rig, self.image_T_cor, d.T_rig_from_camera[d.image_sensor],
-                                    E_cor)
+        T_cor = self.image_T_cor if self.trajectory is None else self.trajectory.T_rig_from_corrected(d.image_tau)
+        return compose_sensor_poses(d.image_T_local_from_rig, T_cor, d.T_rig_from_camera[d.image_sensor], E_cor)
 
-    def _project_pairs(self, T_local_from_camera: torch.Tensor, point: torch.Tensor, image: torch.Tensor):
-        """Pixels (N, 2), depth (N,) and in-image mask (N,) of point `point` in image `image`."""
+    def _project_pairs(self, T_local_from_camera: torch.Tensor, point: torch.Tensor, image: torch.Tensor,
+                       points: torch.Tensor | None = None):
+        """Pixels (N, 2), depth (N,) and in-image mask (N,) of point `point` (of `points`, default the fixed
+        ones) in image `image`."""
         d = self.data
+        points = self.points if points is None else points
         T = se3_torch.inverse(T_local_from_camera)[image]
-        p = (T[:, :3, :3] @ self.points[point][:, :, None])[:, :, 0] + T[:, :3, 3]
+        p = (T[:, :3, :3] @ points[point][:, :, None])[:, :, 0] + T[:, :3, 3]
         sensor = d.image_sensor[image]
         uv = torch.empty(len(point), 2, device=p.device, dtype=p.dtype)
         inside = torch.zeros(len(point), dtype=torch.bool, device=p.device)
@@ -143,12 +181,13 @@ class PhotometricProblem:
         """Observations (point, image) at the current poses: in the image, not dynamic, not occluded."""
         d, s = self.data, self.s
         T = self.camera_poses(extrinsic, group)
-        n_pts = len(self.points)
+        points = self.current_points()
+        n_pts = len(points)
         pairs = []
         all_points = torch.arange(n_pts, device=self.points.device)
         for k in range(d.n_images):
             image = torch.full((n_pts,), k, dtype=torch.int64, device=self.points.device)
-            uv, z, inside = self._project_pairs(T, all_points, image)
+            uv, z, inside = self._project_pairs(T, all_points, image, points)
             inside &= (self.point_time_s - self.image_time_s[k]).abs() <= s.time_window_s
             j = inside.nonzero(as_tuple=True)[0]
             if len(j) == 0:
@@ -158,7 +197,7 @@ class PhotometricProblem:
             j = j[ok]
             # not occluded: the point lies in the first run of occupied voxels along the ray from the camera
             origin = T[k, :3, 3].expand(len(j), 3)
-            ray = self.points[j] - origin
+            ray = points[j] - origin
             dist = torch.linalg.vector_norm(ray, dim=1)
             t_hit, t_end, hit = self.occupancy.first_hit(origin, ray / dist[:, None], 0.1, s.max_depth_m * 1.5)
             seen = hit & (dist >= t_hit - s.visibility_tol_m) & (dist <= t_end + s.visibility_tol_m)
@@ -184,7 +223,7 @@ class PhotometricProblem:
         if len(self.pairs) == 0:
             return torch.zeros((), device=self.points.device), 0
         point, image = self.pairs[:, 0], self.pairs[:, 1]
-        uv, _, inside = self._project_pairs(self.camera_poses(extrinsic, group), point, image)
+        uv, _, inside = self._project_pairs(self.camera_poses(extrinsic, group), point, image, self.current_points())
         point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
         sensor = self.data.image_sensor[image]
         colour = self._sample(self.atlas[sigma], uv, image, mode=self.s.interpolation) * gain[sensor] + bias[sensor]
@@ -226,6 +265,9 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
     # Per-camera colour gain / bias (exposure, white balance); the first camera is the colour reference.
     log_gain = torch.zeros(n_cam, 3, device=device, requires_grad=True)
     bias = torch.zeros(n_cam, 3, device=device, requires_grad=True)
+    residuals = [pb.trajectory.residuals for pb in problems if pb.trajectory is not None]
+    if residuals and settings.solver != "adam":
+        raise ValueError("photometric: a trained trajectory needs solver adam")
     free = torch.ones(n_cam, 1, device=device)
     free[0] = 0.0
     start = time.perf_counter()
@@ -245,7 +287,8 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
                 part, m = pb.loss(extrinsic, g, sigma, gain, bias * free)
                 loss = loss + part * m
                 total += m
-            return loss / max(total, 1)
+            prior = sum((pb.trajectory_prior() for pb in problems), torch.zeros((), device=device))
+            return loss / max(total, 1) + prior
 
         if settings.solver == "lbfgs":
             # Deterministic full-batch objective of ~40 parameters: quasi-Newton steps with a line search converge
@@ -269,9 +312,11 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
             if task is not None:
                 task.advance(per_level)
         else:
-            opt = torch.optim.Adam([{"params": [extrinsic.params], "lr": settings.lr},
-                                    {"params": [log_gain, bias], "lr": 0.01}])
-            base_lrs = [settings.lr, 0.01]
+            groups_ = [{"params": [extrinsic.params], "lr": settings.lr}, {"params": [log_gain, bias], "lr": 0.01}]
+            if residuals:
+                groups_.append({"params": residuals, "lr": settings.trajectory_lr})
+            opt = torch.optim.Adam(groups_)
+            base_lrs = [g["lr"] for g in groups_]
             for it in range(per_level):
                 f = 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * it / per_level))
                 for gr, lr in zip(opt.param_groups, base_lrs):
@@ -284,10 +329,15 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
                 if task is not None:
                     task.advance(1, loss=float(loss.detach()), blur_px=sigma)
         twists = (extrinsic.params.detach() * extrinsic.units).cpu().double()
+        moved = [float(((pb.trajectory.residuals - pb.residuals_start).detach() * pb.trajectory.units).norm(dim=1)
+                       .max()) for pb in problems if pb.trajectory is not None]
         log.append({"blur_px": sigma, "observations": int(n_obs), "loss": float(loss.detach()),
+                    **({"trajectory_max_change_m_rad": max(moved)} if moved else {}),
                     "corrections": extrinsic.magnitudes(),
                     "time_s": round(time.perf_counter() - start, 2),  # as the field stages' logs
                     "twists": {c: [float(x) for x in twists[:, i].median(dim=0).values]
                                for c, i in extrinsic.index.items()}})
     extrinsic.params.grad = None
+    for r in residuals:
+        r.grad = None
     return log

@@ -172,7 +172,10 @@ class NerfRun:
                                                      else c.photometric_blur_px),
                                        lr=c.photometric_lr * (c.photometric_refine_lr_scale if refine else 1.0),
                                        max_points=(c.photometric_refine_points or c.photometric_points) if refine
-                                       else c.photometric_points)
+                                       else c.photometric_points,
+                                       trajectory_lr=c.photometric_refine_trajectory_lr if refine else 0.0,
+                                       trajectory_prior=c.photometric_refine_trajectory_prior,
+                                       trajectory_rotation_prior=c.photometric_refine_trajectory_rotation_prior)
         start = time.perf_counter()
         problems = []
         for i, s in enumerate(subs):
@@ -190,6 +193,13 @@ class NerfRun:
         if not bool(torch.isfinite(self.extrinsic.params).all()):
             raise OptimizerDivergedError(f"{self.method}: the photometric alignment gave non-finite extrinsics",
                                          f"stage {name}", f"set {flag}=false")
+        for s, pb in zip(subs, problems):  # a trajectory the refinement moved replaces stage 2's
+            if pb.trajectory is not None:
+                if not bool(torch.isfinite(pb.trajectory.residuals).all()):
+                    raise OptimizerDivergedError(f"{self.method}: the photometric refinement gave a non-finite "
+                                                 f"trajectory for subsequence {s.id}", f"stage {name}",
+                                                 "set photometric_refine_trajectory_lr=0")
+                self.final_trajectories[s.id] = {n: t.detach().cpu() for n, t in pb.trajectory.state_dict().items()}
         self.completed.append(name)
         self.records[name] = {"iterations": settings.iterations, "wall_s": round(time.perf_counter() - start, 2),
                               "subsequences": [s.id for s in subs], "log": log}

@@ -110,3 +110,35 @@ def test_rotation_only_keeps_the_translations_at_the_start(scene):
     cams = [run.extrinsic.index[c] for c in run.cameras]
     assert torch.count_nonzero(params[cams, :3]) == 0
     assert torch.count_nonzero(params[cams, 3:]) > 0
+
+
+def test_refinement_with_a_trained_trajectory_pulls_a_displaced_sample_back(scene):
+    """From exact poses with one rig sample of T_cor pushed 4 cm sideways, the photometric bundle adjustment
+    (trajectory residuals trained with the cameras and scans they move) brings it back; with the trajectory fixed
+    (`trajectory_lr` 0) nothing of the trajectory moves."""
+    from drivepose.nerf.model import occupancy_of
+    from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings, align_extrinsics
+    from drivepose.nerf.pose import TrajectoryCorrection
+    from drivepose.nerf.stages import NerfRun
+
+    cfg = MoisstOptimizer.Config(device="cpu")
+    gt = scene.pose_set("ground_truth")
+    run = NerfRun(cfg, scene, gt, scene.subsequences()[:1], None, NullProgress())
+    data = run.data(run.subsequences[0])
+    k = len(data.knot_tau) // 2
+    for lr in (0.0, 0.02):
+        trajectory = TrajectoryCorrection(data.knot_tau, n_frequencies=0)
+        with torch.no_grad():
+            trajectory.residuals[k, 1] = 0.04 / trajectory.units[1]  # 4 cm along the rig's y
+        start = trajectory.residuals.detach().clone()
+        settings = PhotometricSettings(iterations=120, blur_px=(2.0, 1.0), max_points=8000, lr=0.0,
+                                       trajectory_lr=lr)
+        problem = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=0, trajectory=trajectory)
+        align_extrinsics([problem], [0], run.extrinsic, run.cameras, settings)
+        moved = trajectory.residuals.detach()
+        if lr == 0.0:
+            assert torch.equal(moved, start)
+        else:
+            offset_m = float(moved[k, 1] * trajectory.units[1])
+            assert abs(offset_m) < 0.02, offset_m  # at least halved
+            assert torch.isfinite(moved).all()
