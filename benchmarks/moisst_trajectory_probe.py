@@ -40,12 +40,16 @@ STAGE2_ONLY = {"stage", "warm_start_trajectory", "trajectory_iterations", "traje
                "trajectory_camera_rays", "trajectory_lidar_rays"}
 
 
+def _refinement_key(key: str) -> bool:
+    return key.startswith("photometric_refine")
+
+
 def _stage2_only(key: str) -> bool:
-    return key in STAGE2_ONLY or key.startswith("photometric_refine")
+    return key in STAGE2_ONLY or _refinement_key(key)
 
 
 def _refine_only(overrides: list[str]) -> bool:
-    return bool(overrides) and all(kv.split("=", 1)[0].startswith("photometric_refine") for kv in overrides)
+    return bool(overrides) and all(_refinement_key(kv.split("=", 1)[0]) for kv in overrides)
 
 
 def _stage1_key(config_dict, init, subsequences, scene_name):

@@ -148,6 +148,9 @@ def validate(config: NerfConfig) -> NerfConfig:
           "photometric_refine_trajectory_lr", f"photometric_refine_trajectory_lr = "
           f"{config.photometric_refine_trajectory_lr}, priors {config.photometric_refine_trajectory_prior} / "
           f"{config.photometric_refine_trajectory_rotation_prior}", "use 0 (trajectory fixed) or a positive rate, and priors >= 0")
+    check(config.photometric_refine_trajectory_lr == 0 or config.photometric_solver == "adam",
+          "photometric_refine_trajectory_lr", "a trained trajectory (photometric_refine_trajectory_lr > 0) with "
+          f"photometric_solver = {config.photometric_solver}", "set photometric_solver=adam or the rate to 0")
     check(config.photometric_refine_points >= 0, "photometric_refine_points",
           f"photometric_refine_points = {config.photometric_refine_points}", "use 0 (= photometric_points) or more")
     check(config.near_m < config.far_m, "near_m", "near_m is not below far_m", "lower near_m or raise far_m")

@@ -80,14 +80,14 @@ class PhotometricProblem:
         dev = data.device
         self.image_T_cor = torch.eye(4, device=dev).expand(data.n_images, 4, 4)  # T_cor = identity unless given
         points_local = data.points_local
+        rays_lidar = data.lidar_dirs * data.lidar_ranges[:, None]  # every LiDAR return in its LiDAR's frame
         # The trajectory moves in this problem only where its residuals are trained (`trajectory_lr` > 0).
         self.trajectory = trajectory if (trajectory is not None and settings.trajectory_lr > 0
                                          and trajectory.residuals is not None) else None
         if trajectory is not None:
             with torch.no_grad():
                 self.image_T_cor = trajectory.T_rig_from_corrected(data.image_tau)
-                points_local = self._scan_points(trajectory, data.lidar_scan, data.lidar_dirs * data.lidar_ranges[:, None])
-                points_local = points_local.double().cpu().numpy()
+                points_local = self._scan_points(trajectory, data.lidar_scan, rays_lidar).double().cpu().numpy()
             occupancy = occupancy.rebuilt(points_local)
         self.occupancy = occupancy
         # Each point keeps the time of the scan it came from and is only compared across images within
@@ -98,11 +98,12 @@ class PhotometricProblem:
         pick = _spread_points(points_local, scan_time_s, settings.voxel_m, settings.time_window_s,
                               settings.max_points, seed)
         self.points = torch.as_tensor(points_local[pick], dtype=torch.float32, device=dev)
-        pick_t = torch.as_tensor(pick, device=dev)
-        self.point_scan = data.lidar_scan[pick_t]  # for a moving trajectory: each point's scan and ray (LiDAR frame)
-        self.point_ray = (data.lidar_dirs * data.lidar_ranges[:, None])[pick_t]
-        if self.trajectory is not None:
+        if self.trajectory is not None:  # a moving trajectory moves each point with its scan
+            pick_t = torch.as_tensor(pick, device=dev)
+            self.point_scan, self.point_ray = data.lidar_scan[pick_t], rays_lidar[pick_t]
             self.residuals_start = self.trajectory.residuals.detach().clone()
+            self.prior_weight = torch.tensor([settings.trajectory_prior] * 3 + [settings.trajectory_rotation_prior] * 3,
+                                             device=dev)
             self.trajectory.mlp.requires_grad_(False)  # only the per-sample residuals move
         self.point_time_s = torch.as_tensor(scan_time_s[pick], dtype=torch.float32, device=dev)
         self.image_time_s = torch.as_tensor((data.image_timestamps_ns - data.t0_ns) * 1e-9, dtype=torch.float32,
@@ -141,9 +142,7 @@ class PhotometricProblem:
         """Weighted mean squared change (units) of the trained residuals: pins the gauge the colours cannot see."""
         if self.trajectory is None:
             return torch.zeros((), device=self.points.device)
-        weight = torch.tensor([self.s.trajectory_prior] * 3 + [self.s.trajectory_rotation_prior] * 3,
-                              device=self.points.device)
-        return (weight * (self.trajectory.residuals - self.residuals_start) ** 2).mean()
+        return (self.prior_weight * (self.trajectory.residuals - self.residuals_start) ** 2).mean()
 
     def camera_poses(self, extrinsic: ExtrinsicCorrection, group: int) -> torch.Tensor:
         """(n_images, 4, 4) T_local_from_camera with the current E_cor (and T_cor, if given)."""
@@ -329,10 +328,13 @@ def align_extrinsics(problems: list[PhotometricProblem], groups: list[int], extr
                 if task is not None:
                     task.advance(1, loss=float(loss.detach()), blur_px=sigma)
         twists = (extrinsic.params.detach() * extrinsic.units).cpu().double()
-        moved = [float(((pb.trajectory.residuals - pb.residuals_start).detach() * pb.trajectory.units).norm(dim=1)
-                       .max()) for pb in problems if pb.trajectory is not None]
-        log.append({"blur_px": sigma, "observations": int(n_obs), "loss": float(loss.detach()),
-                    **({"trajectory_max_change_m_rad": max(moved)} if moved else {}),
+        # metres and radians apart: one norm over both would mix units
+        moved = [((pb.trajectory.residuals - pb.residuals_start).detach() * pb.trajectory.units).cpu()
+                 for pb in problems if pb.trajectory is not None]
+        moved_log = {"trajectory_max_change_cm": 100 * max(float(m[:, :3].norm(dim=1).max()) for m in moved),
+                     "trajectory_max_change_deg": math.degrees(max(float(m[:, 3:].norm(dim=1).max()) for m in moved))
+                     } if moved else {}
+        log.append({"blur_px": sigma, "observations": int(n_obs), "loss": float(loss.detach()), **moved_log,
                     "corrections": extrinsic.magnitudes(),
                     "time_s": round(time.perf_counter() - start, 2),  # as the field stages' logs
                     "twists": {c: [float(x) for x in twists[:, i].median(dim=0).values]

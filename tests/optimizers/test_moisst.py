@@ -267,7 +267,8 @@ def test_config_is_validated():
         MoisstOptimizer(MoisstOptimizer.Config(stage="everything"))
     with pytest.raises(ConfigError, match="photometric_refine_points"):
         MoisstOptimizer(MoisstOptimizer.Config(photometric_refine_points=-1))
-    for bad in ({"photometric_refine_trajectory_lr": -0.1}, {"photometric_refine_trajectory_rotation_prior": -1.0}):
+    for bad in ({"photometric_refine_trajectory_lr": -0.1}, {"photometric_refine_trajectory_rotation_prior": -1.0},
+                {"photometric_refine_trajectory_lr": 0.05, "photometric_solver": "lbfgs"}):
         with pytest.raises(ConfigError, match="photometric_refine_trajectory_lr"):
             MoisstOptimizer(MoisstOptimizer.Config(**bad))
     if not torch.cuda.is_available():
