@@ -44,8 +44,8 @@ def _refinement_key(key: str) -> bool:
     return key.startswith("photometric_refine")
 
 
-def _stage2_only(key: str) -> bool:
-    return key in STAGE2_ONLY or _refinement_key(key)
+def _stage2_only(key: str) -> bool:  # the acceptance test runs after everything
+    return key in STAGE2_ONLY or _refinement_key(key) or key.startswith("acceptance")
 
 
 def _refine_only(overrides: list[str]) -> bool:

@@ -168,13 +168,13 @@ class InterruptingProgress:
 TINY_CALIBRATION = dict(stage="calibration", device="cpu", calibration_iterations=300, camera_rays=1024,
                         lidar_rays=512, camera_samples=16,
                         # the field stage alone (MOISST's default adds the photometric alignment: test_photometric.py)
-                        photometric_init=False, photometric_refine=False, pose_warmup=0.2)
+                        photometric_init=False, photometric_refine=False, pose_warmup=0.2, acceptance_check=False)
 
 
 def tiny_calibration_run(optimizer_class, scene):
     """Run `optimizer_class` (moisst, soac) with `TINY_CALIBRATION` from the scene's `original` pose set on its
     subsequences. Returns (result, (rotation before, after), (translation before, after)): the medians over the
-    scene's cameras of the extrinsic error against `ground_truth` (rad, m)."""
+    scene's cameras of the extrinsic error against `ground_truth` (deg, m)."""
     from drivepose.progress import NullProgress
 
     init, gt = scene.pose_set("original"), scene.pose_set("ground_truth")

@@ -79,6 +79,11 @@ class NerfConfig:
     photometric_refine_trajectory_lr: float = 0.0
     photometric_refine_trajectory_prior: float = 1e-3  # L2 pull of the translation residuals to stage 2's (gauge)
     photometric_refine_trajectory_rotation_prior: float = 1e-3  # ... of the rotation residuals
+    # --- held-out acceptance test after the last stage (drivepose/nerf/acceptance.py): the result is kept only if it
+    # explains held-out LiDAR points' colours better than the input, by `acceptance_min_z` standard errors
+    acceptance_check: bool = False  # MOISST turns it on
+    acceptance_min_z: float = 3.0
+    acceptance_points: int = 30000  # held-out LiDAR points per subsequence
     # --- calibration rounds
     calibration_rounds: int = 1  # stage 1 in rounds; each later round re-initialises the fields, keeps the poses
     first_round_fraction: float = 0.4  # share of stage 1's iterations in the first round (the rest split evenly)
@@ -153,6 +158,8 @@ def validate(config: NerfConfig) -> NerfConfig:
           f"photometric_solver = {config.photometric_solver}", "set photometric_solver=adam or the rate to 0")
     check(config.photometric_refine_points >= 0, "photometric_refine_points",
           f"photometric_refine_points = {config.photometric_refine_points}", "use 0 (= photometric_points) or more")
+    check(config.acceptance_points >= 1, "acceptance_points", f"acceptance_points = {config.acceptance_points}",
+          "use at least 1")
     check(config.near_m < config.far_m, "near_m", "near_m is not below far_m", "lower near_m or raise far_m")
     return config
 

@@ -73,9 +73,10 @@ class PhotometricProblem:
     """The LiDAR points, image pyramid and visibility of one subsequence."""
 
     def __init__(self, data: SubsequenceData, occupancy: OccupancyGrid, settings: PhotometricSettings, seed: int,
-                 trajectory=None):
+                 trajectory=None, exclude_rows: np.ndarray | None = None):
         """`trajectory`: a `TrajectoryCorrection` (T_cor) to apply to the cameras and to the scans the LiDAR points
-        come from (the refinement after stage 2); None = the initial trajectory."""
+        come from (the refinement after stage 2); None = the initial trajectory. `exclude_rows`: LiDAR returns
+        (rows of `data.points_local`) whose voxels are not drawn (the held-out test of `acceptance.py`)."""
         self.data, self.s = data, settings
         dev = data.device
         self.image_T_cor = torch.eye(4, device=dev).expand(data.n_images, 4, 4)  # T_cor = identity unless given
@@ -87,16 +88,17 @@ class PhotometricProblem:
         if trajectory is not None:
             with torch.no_grad():
                 self.image_T_cor = trajectory.T_rig_from_corrected(data.image_tau)
-                points_local = self._scan_points(trajectory, data.lidar_scan, rays_lidar).double().cpu().numpy()
+                points_local = scan_points(data, trajectory, data.lidar_scan, rays_lidar).double().cpu().numpy()
             occupancy = occupancy.rebuilt(points_local)
         self.occupancy = occupancy
         # Each point keeps the time of the scan it came from and is only compared across images within
         # `time_window_s` of it: the initial trajectory's drift then moves a point and the cameras that see it
         # together (a point from the earliest scan seen by a much later image would carry the drift in between
         # into the colour comparison and bias the extrinsic).
-        scan_time_s = (data.scan_timestamps_ns[data.lidar_scan.cpu().numpy()] - data.t0_ns) * 1e-9
+        scan_time_s = point_times_s(data)
         pick = _spread_points(points_local, scan_time_s, settings.voxel_m, settings.time_window_s,
-                              settings.max_points, seed)
+                              settings.max_points, seed, exclude_rows)
+        self.pick = pick  # rows of data.points_local
         self.points = torch.as_tensor(points_local[pick], dtype=torch.float32, device=dev)
         if self.trajectory is not None:  # a moving trajectory moves each point with its scan
             pick_t = torch.as_tensor(pick, device=dev)
@@ -124,19 +126,11 @@ class PhotometricProblem:
         self.valid_atlas = valid.permute(1, 0, 2, 3).reshape(1, 1, n * H, W).to(dev)
         self.pairs = torch.zeros(0, 2, dtype=torch.int64, device=dev)  # (point, image) observations
 
-    def _scan_points(self, trajectory, scan: torch.Tensor, ray: torch.Tensor) -> torch.Tensor:
-        """Local-frame positions (N, 3) of LiDAR rays `ray` (N, 3, LiDAR frame) of scans `scan` under `trajectory`."""
-        d = self.data
-        T_scan = d.scan_T_local_from_rig @ trajectory.T_rig_from_corrected(d.scan_tau) @ \
-            d.T_rig_from_lidar[d.scan_sensor]
-        T = T_scan[scan]
-        return (T[:, :3, :3] @ ray[:, :, None])[:, :, 0] + T[:, :3, 3]
-
     def current_points(self) -> torch.Tensor:
         """(N, 3) the points at the current trajectory (fixed unless the trajectory is trained)."""
         if self.trajectory is None:
             return self.points
-        return self._scan_points(self.trajectory, self.point_scan, self.point_ray)
+        return scan_points(self.data, self.trajectory, self.point_scan, self.point_ray)
 
     def trajectory_prior(self) -> torch.Tensor:
         """Weighted mean squared change (units) of the trained residuals: pins the gauge the colours cannot see."""
@@ -216,29 +210,62 @@ class PhotometricProblem:
         out = F.grid_sample(atlas, grid, mode=mode, padding_mode="border", align_corners=False)
         return out[0, :, 0].T
 
+    def _robust_residuals(self, T_local_from_camera: torch.Tensor, points: torch.Tensor, sigma: float,
+                          gain: torch.Tensor | None = None, bias: torch.Tensor | None = None):
+        """(point, Cauchy residual) of every observation in `self.pairs` still in view: each colour against the
+        mean colour of its point over its images (per-camera gain and bias applied where given)."""
+        point, image = self.pairs[:, 0], self.pairs[:, 1]
+        uv, _, inside = self._project_pairs(T_local_from_camera, point, image, points)
+        point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
+        colour = self._sample(self.atlas[sigma], uv, image, mode=self.s.interpolation)
+        if gain is not None:
+            sensor = self.data.image_sensor[image]
+            colour = colour * gain[sensor] + bias[sensor]
+        n_pts = len(points)
+        count = torch.bincount(point, minlength=n_pts).clamp(min=1).to(colour.dtype)
+        mean = torch.zeros(n_pts, 3, device=colour.device).index_add(0, point, colour) / count[:, None]
+        r = colour - mean[point]
+        return point, torch.log1p((r * r).sum(1) / self.s.robust_scale ** 2)  # Cauchy
+
     def loss(self, extrinsic: ExtrinsicCorrection, group: int, sigma: float, gain: torch.Tensor,
              bias: torch.Tensor) -> tuple[torch.Tensor, int]:
         """Robust colour spread of every point over the images that see it (per-camera gain and bias applied)."""
         if len(self.pairs) == 0:
             return torch.zeros((), device=self.points.device), 0
-        point, image = self.pairs[:, 0], self.pairs[:, 1]
-        uv, _, inside = self._project_pairs(self.camera_poses(extrinsic, group), point, image, self.current_points())
-        point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
-        sensor = self.data.image_sensor[image]
-        colour = self._sample(self.atlas[sigma], uv, image, mode=self.s.interpolation) * gain[sensor] + bias[sensor]
-        n_pts = len(self.points)
-        count = torch.bincount(point, minlength=n_pts).clamp(min=1).to(colour.dtype)
-        mean = torch.zeros(n_pts, 3, device=colour.device).index_add(0, point, colour) / count[:, None]
-        r = colour - mean[point]
-        c2 = self.s.robust_scale ** 2
-        return torch.log1p((r * r).sum(1) / c2).mean(), len(point)  # Cauchy
+        point, rho = self._robust_residuals(self.camera_poses(extrinsic, group), self.current_points(), sigma,
+                                            gain, bias)
+        return rho.mean(), len(point)
+
+    def point_losses(self, T_local_from_camera: torch.Tensor, points: torch.Tensor, sigma: float) -> torch.Tensor:
+        """(N_points,) each point's summed robust colour spread over its observations, for the given camera poses
+        and point positions (the same rows as `self.points`)."""
+        point, rho = self._robust_residuals(T_local_from_camera, points, sigma)
+        return torch.zeros(len(points), device=rho.device, dtype=rho.dtype).index_add(0, point, rho)
+
+
+def point_times_s(data: SubsequenceData) -> np.ndarray:
+    """(N,) time (s from the subsequence start) of the scan each row of `data.points_local` comes from."""
+    return (data.scan_timestamps_ns[data.lidar_scan.cpu().numpy()] - data.t0_ns) * 1e-9
+
+
+def scan_points(data: SubsequenceData, trajectory, scan: torch.Tensor, ray: torch.Tensor) -> torch.Tensor:
+    """Local-frame positions (N, 3) of LiDAR rays `ray` (N, 3, LiDAR frame) of scans `scan` under `trajectory`."""
+    T_scan = data.scan_T_local_from_rig @ trajectory.T_rig_from_corrected(data.scan_tau) @ \
+        data.T_rig_from_lidar[data.scan_sensor]
+    T = T_scan[scan]
+    return (T[:, :3, :3] @ ray[:, :, None])[:, :, 0] + T[:, :3, 3]
 
 
 def _spread_points(points: np.ndarray, time_s: np.ndarray, voxel_m: float, window_s: float, max_points: int,
-                   seed: int) -> np.ndarray:
-    """Indices of one point per (`voxel_m` voxel, `window_s` time bucket), then a random subset of `max_points`."""
+                   seed: int, exclude_rows: np.ndarray | None = None) -> np.ndarray:
+    """Indices of one point per (`voxel_m` voxel, `window_s` time bucket), then a random subset of `max_points`;
+    no point of a bucket that holds one of `exclude_rows`."""
     key = np.concatenate([np.floor(points / voxel_m), np.floor(time_s / max(window_s, 1e-3))[:, None]], axis=1)
-    _, first = np.unique(key.astype(np.int64), axis=0, return_index=True)
+    uniq, first, inverse = np.unique(key.astype(np.int64), axis=0, return_index=True, return_inverse=True)
+    if exclude_rows is not None and len(exclude_rows):
+        keep = np.ones(len(uniq), bool)
+        keep[inverse.reshape(-1)[np.asarray(exclude_rows)]] = False
+        first = first[keep]
     pick = np.sort(first)
     if len(pick) > max_points:
         pick = np.sort(np.random.default_rng(seed).choice(pick, max_points, replace=False))

@@ -205,6 +205,52 @@ class NerfRun:
                               "subsequences": [s.id for s in subs], "log": log}
         self.save()
 
+    def acceptance_stage(self) -> None:
+        """The held-out acceptance test (drivepose/nerf/acceptance.py, `acceptance_check`): the result's poses against
+        the input's on LiDAR points neither photometric stage drew; `result` returns the input poses if it fails."""
+        from .acceptance import Draw, block_z, holdout_gains, used_rows
+        from .photometric import PhotometricSettings
+
+        c = self.cfg
+        if not c.acceptance_check or "acceptance" in self.completed or not self.cameras:
+            return
+        apply_trajectory = c.stage != "calibration"
+        subs = pick_evenly(self.subsequences, c.calibration_subsequences)
+        refined = [s for s in subs if s.id in self.final_trajectories]  # the refinement's subsequences, its order
+        settings = PhotometricSettings(blur_px=(float(c.photometric_refine_blur_px[-1]),), max_points=c.acceptance_points)
+        start = time.perf_counter()
+        gains, blocks, per_sub = [], [], {}
+        with self.progress.task(f"{self.method} acceptance test", total=len(subs)) as task:
+            for i, s in enumerate(subs):
+                data = self.data(s)
+                state = self.final_trajectories.get(s.id) if apply_trajectory else None
+                trajectory = _trajectory_module(state, c).to(self.device) if state is not None else None
+                draws = []  # what stage 0 and the refinement drew (their seeds: c.seed + index in their lists)
+                if c.photometric_init and c.stage != "trajectory":
+                    draws.append(Draw(None, c.photometric_points, c.seed + i))
+                if c.photometric_refine and s in refined and apply_trajectory:
+                    draws.append(Draw(trajectory, c.photometric_refine_points or c.photometric_points,
+                                      c.seed + refined.index(s)))
+                g, scans = holdout_gains(data, occupancy_of(data, c), self.extrinsic, self.group_of[s.id], trajectory,
+                                         settings, seed=c.seed + 7919 + i, exclude_rows=used_rows(data, settings, draws))
+                mean, z, n = block_z(g, scans)
+                per_sub[s.id] = {"points": int(len(g)), "scans": n, "mean_gain": round(mean, 5), "z": round(z, 2)}
+                gains.append(g)
+                blocks.append(scans + 100_000 * i)  # one block per (subsequence, scan)
+                task.advance(1, z=round(z, 2))
+        mean, z, n = block_z(np.concatenate(gains), np.concatenate(blocks))
+        accepted = n < 2 or z >= c.acceptance_min_z  # nothing to test on: keep the result
+        self.records["acceptance"] = {"accepted": bool(accepted), "z": round(z, 2), "min_z": c.acceptance_min_z,
+                                      "mean_gain": round(mean, 5), "scans": n, "subsequences": per_sub,
+                                      "tested": n >= 2, "result_corrections": self.extrinsic.magnitudes(),
+                                      "wall_s": round(time.perf_counter() - start, 2)}
+        if not accepted:
+            self.progress.log(f"{self.method}: the result does not explain held-out LiDAR points better than the input "
+                              f"poses (z = {z:.2f} < acceptance_min_z = {c.acceptance_min_z}): returning the input "
+                              "poses unchanged; set acceptance_check=false to keep the result anyway")
+        self.completed.append("acceptance")
+        self.save()
+
     def calibration_stage(self) -> None:
         c = self.cfg
         subs = pick_evenly(self.subsequences, c.calibration_subsequences)
@@ -251,6 +297,9 @@ class NerfRun:
         c = self.cfg
         groups = self.extrinsic.groups
         twists = (self.extrinsic.params.detach().cpu().double() * self.extrinsic.units.cpu().double()).numpy()
+        accepted = self.records.get("acceptance", {}).get("accepted", True)
+        if not accepted:  # the held-out test failed: no correction at all, the input poses
+            twists = np.zeros_like(twists)
         if groups == 1:
             ext = {s: twists[0, i] for i, s in enumerate(self.corrected)}
         else:  # per-subsequence calibration: the written extrinsic is the per-component median
@@ -259,7 +308,7 @@ class NerfRun:
         apply_trajectory = c.stage != "calibration"
         for k, sub in enumerate(self.subsequences):
             state = self.final_trajectories.get(sub.id)
-            if state is None:
+            if state is None or not accepted:
                 continue
             module = _trajectory_module(state, c)
             t0, t1 = _time_span(self.init, sub)
@@ -273,7 +322,7 @@ class NerfRun:
             corrections.append(SubsequenceCorrection(sub, t0, t1, twist_fn, per_sub))
         camera_frames = {cam: self.scene.frames(cam).timestamps_ns for cam in self.cameras}
         metadata = {"method": self.method, "init": self.init.name, "stage": c.stage, "seed": c.seed,
-                    "device": str(self.device)}
+                    "device": str(self.device), "accepted": bool(accepted)}
         pose_set = build_pose_set(self.init, self.method, corrections, ext, c.edge_blend_s, camera_frames,
                                   apply_trajectory, metadata)
         record = {
@@ -326,4 +375,5 @@ def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subse
             for sub in run.subsequences:
                 run.trajectory_stage(sub)
             run.photometric_stage("photometric_refine")
+        run.acceptance_stage()
         return run.result(time.perf_counter() - start)

@@ -24,7 +24,7 @@ from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist
 # Small everything: these tests check wiring, not accuracy.
 FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8, lidar_surface_samples=6, lidar_free_samples=2,
             cell_sizes_m=[1.6, 0.4], plane_channels=4, hidden=16, calibration_iterations=30,
-            trajectory_iterations=10, trajectory_iterations_cold=10, checkpoint_every=10, log_every=5,
+            trajectory_iterations=10, trajectory_iterations_cold=10, checkpoint_every=10, log_every=5, acceptance_check=False,
             device="cpu",
             # the paper's joint optimisation: these tests are about the field stages (test_photometric.py: the rest)
             photometric_init=False, photometric_refine=False, pose_warmup=0.2)

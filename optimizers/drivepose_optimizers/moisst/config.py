@@ -5,7 +5,9 @@ extrinsics are calibrated by the LiDAR-anchored photometric alignment (`photomet
 `photometric_refine` after stage 2 with the refined trajectory) and stay frozen in the neural-field stage 1
 (`pose_warmup` = 1.0), which then fits the field and the LiDAR-driven `T_cor` for stage 2. Letting the field move
 the extrinsics afterwards made them worse at this CPU budget (docs/moisst.md, "Session 3"): set
-`photometric_init=false photometric_refine=false pose_warmup=0.2` for the paper's joint optimisation.
+`photometric_init=false photometric_refine=false pose_warmup=0.2` for the paper's joint optimisation. And the run
+ends with the held-out acceptance test (`acceptance_check`, drivepose/nerf/acceptance.py): the input poses are
+returned unless the result explains held-out LiDAR points better (docs/moisst.md, "Session 7").
 
 No `from __future__ import annotations`: the CLI's `--set` coercion reads the real types.
 """
@@ -21,3 +23,4 @@ class Config(NerfConfig):
     photometric_init: bool = True
     photometric_refine: bool = True
     pose_warmup: float = 1.0  # the field does not move the extrinsics in stage 1 (see the module docstring)
+    acceptance_check: bool = True  # return the input poses unless the result beats them on held-out LiDAR points
