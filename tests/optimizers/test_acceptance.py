@@ -47,6 +47,22 @@ def test_held_out_draw_avoids_the_used_voxels():
     assert len(held) == 300 and not keys(used) & keys(held)
 
 
+def test_replayed_draws_are_the_photometric_stages_points(scene):
+    from drivepose.nerf.acceptance import Draw, used_rows
+    from drivepose.nerf.data import SubsequenceData
+    from drivepose.nerf.model import occupancy_of
+    from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings
+
+    cfg = MoisstOptimizer.Config(device="cpu")
+    data = SubsequenceData(scene, scene.pose_set("original"), scene.subsequences()[0], scene.cameras(),
+                           scene.lidars(), torch.device("cpu"))
+    settings = PhotometricSettings(max_points=2000, blur_px=(1.0,))
+    stage0 = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=3)
+    assert np.array_equal(used_rows(data, settings, [Draw(None, 2000, 3)]), np.unique(stage0.pick))
+    held = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=4, exclude_rows=stage0.pick)
+    assert not set(held.pick) & set(stage0.pick) and len(held.pick) == 2000
+
+
 def _stage0_then_test(scene, init_name):
     """Stage 0 (the photometric alignment) alone, then the acceptance test: the cheapest real result."""
     from drivepose.nerf.stages import NerfRun
