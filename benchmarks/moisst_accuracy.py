@@ -98,7 +98,7 @@ def curve_points(record: dict, scene, init, gt) -> list[tuple[float, float, floa
     pts = []
     offset = 0.0
     for name, stage in record["stages"].items():
-        for e in stage["log"]:
+        for e in stage.get("log", []):  # the acceptance test logs no iterations
             if "twists" not in e:
                 continue
             rots, trans = [], []
