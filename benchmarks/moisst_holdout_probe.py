@@ -43,16 +43,7 @@ from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
 
 def per_point_loss(pb: PhotometricProblem, ext: ExtrinsicCorrection, sigma: float) -> torch.Tensor:
     """(N_points,) summed robust colour residual of each point over its observations (`pb.pairs`)."""
-    point, image = pb.pairs[:, 0], pb.pairs[:, 1]
-    uv, _, inside = pb._project_pairs(pb.camera_poses(ext, 0), point, image, pb.current_points())
-    colour = pb._sample(pb.atlas[sigma], uv, image)
-    n = len(pb.points)
-    w = inside.to(colour.dtype)
-    count = torch.zeros(n).index_add(0, point, w).clamp(min=1)
-    mean = torch.zeros(n, 3).index_add(0, point, colour * w[:, None]) / count[:, None]
-    r = colour - mean[point]
-    rho = torch.log1p((r * r).sum(1) / pb.s.robust_scale ** 2) * w
-    return torch.zeros(n).index_add(0, point, rho)
+    return pb.point_losses(pb.camera_poses(ext, 0), pb.current_points(), sigma)
 
 
 def main() -> None:
