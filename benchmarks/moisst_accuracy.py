@@ -168,7 +168,9 @@ def main(argv=None) -> int:
               "all better | wall s")
     print(header)
     print("\n".join(rows))
+    # every override is in the name, so a variant never overwrites the default run's file
     tag = f"moisst_{args.preset}" + "".join(f"_{kv.replace('=', '')}" for kv in args.scene_overrides) + \
+        "".join(f"_{kv.replace('=', '')}" for kv in args.overrides) + \
         ("" if args.init == "original" else f"_{args.init}") + \
         (f"_seed{args.seeds[0]}" if len(args.seeds) == 1 else "")
     (args.out / f"{tag}.json").write_text(json.dumps(results, indent=2))
