@@ -177,17 +177,20 @@ class PhotometricProblem:
         points = self.current_points()
         n_pts = len(points)
         pairs = []
-        all_points = torch.arange(n_pts, device=self.points.device)
         for k in range(d.n_images):
-            image = torch.full((n_pts,), k, dtype=torch.int64, device=self.points.device)
-            uv, z, inside = self._project_pairs(T, all_points, image, points)
-            inside &= (self.point_time_s - self.image_time_s[k]).abs() <= s.time_window_s
-            j = inside.nonzero(as_tuple=True)[0]
-            if len(j) == 0:
+            # only points of scans within the time window can pair with this image: project those alone (the
+            # window holds a few of a subsequence's seconds, so this is most of the work saved)
+            near = ((self.point_time_s - self.image_time_s[k]).abs() <= s.time_window_s).nonzero(as_tuple=True)[0]
+            if len(near) == 0:
+                continue
+            image = torch.full((len(near),), k, dtype=torch.int64, device=self.points.device)
+            uv, z, inside = self._project_pairs(T, near, image, points)
+            sel = inside.nonzero(as_tuple=True)[0]
+            if len(sel) == 0:
                 continue
             # not dynamic: the validity mask at the nearest pixel
-            ok = self._sample(self.valid_atlas, uv[j], image[j], mode="nearest")[:, 0] > 0.5
-            j = j[ok]
+            ok = self._sample(self.valid_atlas, uv[sel], image[sel], mode="nearest")[:, 0] > 0.5
+            j = near[sel[ok]]
             # not occluded: the point lies in the first run of occupied voxels along the ray from the camera
             origin = T[k, :3, 3].expand(len(j), 3)
             ray = points[j] - origin
@@ -256,14 +259,25 @@ def scan_points(data: SubsequenceData, trajectory, scan: torch.Tensor, ray: torc
     return (T[:, :3, :3] @ ray[:, :, None])[:, :, 0] + T[:, :3, 3]
 
 
+def _bucket_ids(key: np.ndarray) -> np.ndarray:
+    """(N, D) integer bucket coordinates -> (N,) one integer per bucket (same buckets, same first rows). Why:
+    `np.unique(axis=0)` sorts rows lexicographically and took 5-6 s per subsequence of the default preset, a 1-D
+    unique of the raveled index well under a second."""
+    k = key - key.min(axis=0)
+    dims = k.max(axis=0) + 1
+    if float(np.prod(dims.astype(np.float64))) >= 2.0 ** 62:  # cannot ravel into int64: unique rows instead
+        return np.unique(key, axis=0, return_inverse=True)[1].reshape(-1)
+    return np.ravel_multi_index(tuple(k.T), tuple(int(d) for d in dims))
+
+
 def _spread_points(points: np.ndarray, time_s: np.ndarray, voxel_m: float, window_s: float, max_points: int,
                    seed: int, exclude_rows: np.ndarray | None = None) -> np.ndarray:
     """Indices of one point per (`voxel_m` voxel, `window_s` time bucket), then a random subset of `max_points`;
     no point of a bucket that holds one of `exclude_rows`."""
     key = np.concatenate([np.floor(points / voxel_m), np.floor(time_s / max(window_s, 1e-3))[:, None]], axis=1)
-    uniq, first, inverse = np.unique(key.astype(np.int64), axis=0, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(_bucket_ids(key.astype(np.int64)), return_index=True, return_inverse=True)
     if exclude_rows is not None and len(exclude_rows):
-        keep = np.ones(len(uniq), bool)
+        keep = np.ones(len(first), bool)
         keep[inverse.reshape(-1)[np.asarray(exclude_rows)]] = False
         first = first[keep]
     pick = np.sort(first)
