@@ -208,8 +208,11 @@ class SubsequenceData:
         """Local box around the LiDAR points within `max_distance_m` (horizontally) of the trajectory."""
         rig = self.scan_T_local_from_rig[:, :3, 3].cpu().numpy().astype(np.float64)
         p = self.points_local
-        d = np.min(np.linalg.norm(p[:, None, :2] - rig[None, ::max(1, len(rig) // 16), :2], axis=-1), axis=1) \
-            if len(p) < 2_000_000 else np.zeros(len(p))
+        # horizontal distance to the nearest of ~16 trajectory samples, one sample at a time: the (points x samples)
+        # array at once took 7 s and 400 MB per default-preset subsequence
+        d = np.full(len(p), np.inf)
+        for x, y in rig[::max(1, len(rig) // 16), :2]:
+            np.minimum(d, np.sqrt((p[:, 0] - x) ** 2 + (p[:, 1] - y) ** 2), out=d)
         p = p[d <= max_distance_m]
         lo = np.minimum(p.min(axis=0), rig.min(axis=0)) - margin_m
         hi = np.maximum(p.max(axis=0), rig.max(axis=0)) + margin_m
