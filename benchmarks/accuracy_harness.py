@@ -197,6 +197,16 @@ def guarded_run(fn: Callable[[Any], Any], progress: Any) -> Outcome:
     return Outcome(time.perf_counter() - t0, result=result)
 
 
+def _result_relevant(name: str, value: Any) -> Any:
+    """A key field as it bears on the result: a config without the fields that only change how a run executes
+    (`EXECUTION_ONLY_FIELDS`: a new such field must not rerun the runs recorded before it existed)."""
+    from drivepose.nerf.config import EXECUTION_ONLY_FIELDS
+
+    if name == "config" and isinstance(value, dict):
+        return {k: v for k, v in value.items() if k not in EXECUTION_ONLY_FIELDS}
+    return value
+
+
 @dataclass
 class ResultsFile:
     """A JSON list of run entries, rewritten atomically after every `add`; entries with equal `key` fields are one
@@ -222,7 +232,7 @@ class ResultsFile:
             self.entries = data
 
     def _key_of(self, entry: dict[str, Any]) -> str:
-        return json.dumps([entry.get(k) for k in self.key], default=str)
+        return json.dumps([_result_relevant(k, entry.get(k)) for k in self.key], default=str)
 
     def get(self, **key: Any) -> dict[str, Any] | None:
         k = self._key_of(key)

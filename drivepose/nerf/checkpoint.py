@@ -15,12 +15,14 @@ import torch
 
 from drivepose.atomic import atomic_path
 
+from .config import EXECUTION_ONLY_FIELDS
+
 FILENAME = "moisst_checkpoint.pt"
 
 
 def run_key(config_dict: dict, init, subsequences, scene_name: str) -> str:
     h = hashlib.sha256()
-    skip = {"device", "checkpoint_every", "log_every"}  # do not change the result
+    skip = {"device", *EXECUTION_ONLY_FIELDS}  # do not change the result
     h.update(json.dumps({k: v for k, v in config_dict.items() if k not in skip}, sort_keys=True).encode())
     h.update(scene_name.encode())
     h.update(np.ascontiguousarray(init.trajectory.timestamps_ns).tobytes())

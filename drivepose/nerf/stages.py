@@ -108,6 +108,13 @@ class NerfRun:
         """Method-specific entries of the record (e.g. SOAC's overlap matrix)."""
         return {}
 
+    def worker_state(self, sub_id: str) -> Any:
+        """What a stage-2 worker process hands back besides the record and T_cor (SOAC: its ray counters)."""
+        return None
+
+    def absorb_worker_state(self, sub_id: str, state: Any) -> None:
+        """Take in `worker_state` of a subsequence whose stage 2 ran in a worker process."""
+
     # --- checkpoints ---------------------------------------------------------------------------------------
     def save(self, runner: StageRunner | None = None) -> None:
         models = {k: {n: t.detach().cpu() for n, t in m.state_dict().items()} for k, m in self.models.items()}
@@ -292,6 +299,51 @@ class NerfRun:
         del self.models[sub.id]
         self.saved_models.pop(sub.id, None)
 
+    def trajectory_stages(self) -> None:
+        """Stage 2 of every subsequence not done yet: here, one after the other, or in `trajectory_workers` spawned
+        processes (the subsequences are independent once E_cor is frozen). A worker runs exactly what this process
+        would (its random numbers are seeded per stage and iteration), with one torch thread per core it gets; the
+        parent checkpoints after each finished subsequence (an interrupted subsequence restarts its stage 2)."""
+        pending = [s for s in self.subsequences if f"trajectory:{s.id}" not in self.completed]
+        workers = self._trajectory_workers(len(pending))
+        if workers <= 1:
+            for sub in pending:
+                self.trajectory_stage(sub)
+            return
+        from drivepose.bench.executors import ProcessExecutor
+
+        jobs = [self._trajectory_job(sub) for sub in pending]
+        self.current = None  # handed to its job
+        with ProcessExecutor(workers, progress=self.progress) as executor:
+            for job, (record, trajectory, extra) in executor.map(run_trajectory_job, jobs):
+                sub_id = job.subsequence.id
+                self.completed.append(f"trajectory:{sub_id}")
+                self.records[f"trajectory:{sub_id}"] = record
+                self.final_trajectories[sub_id] = trajectory
+                self.absorb_worker_state(sub_id, extra)
+                self.models.pop(sub_id, None)  # as `trajectory_stage` does: only its T_cor is needed now
+                self.saved_models.pop(sub_id, None)
+                self.save()
+
+    def _trajectory_workers(self, pending: int) -> int:
+        n = self.cfg.trajectory_workers
+        if n == 0:  # auto: one process per torch thread this process may use (1 inside a bench worker or with
+            # OMP_NUM_THREADS=1); a GPU is shared better by one process
+            n = 1 if self.device.type == "cuda" else torch.get_num_threads()
+        return max(1, min(n, pending))
+
+    def _trajectory_job(self, sub: Subsequence) -> "TrajectoryJob":
+        if sub.id in self.models:
+            state = {n: t.detach().cpu() for n, t in self.models[sub.id].state_dict().items()}
+        else:
+            state = self.saved_models.get(sub.id)
+        name = f"trajectory:{sub.id}"
+        current = self.current if self.current is not None and self.current["stage"] == name else None
+        calibrated = self.records["calibration"]["subsequences"] if "calibration" in self.completed else None
+        return TrajectoryJob(type(self), self.cfg, str(self.scene.path), self.init, self.subsequences, sub,
+                             {n: t.detach().cpu() for n, t in self.extrinsic.state_dict().items()}, state,
+                             calibrated, current)
+
     # --- result --------------------------------------------------------------------------------------------
     def result(self, wall_s: float) -> OptimizerResult:
         c = self.cfg
@@ -362,6 +414,44 @@ def _trajectory_module(state: dict, c):
     return module
 
 
+@dataclasses.dataclass
+class TrajectoryJob:
+    """What a worker process needs to run one subsequence's stage 2 exactly as the parent would."""
+
+    run_class: type
+    config: Any
+    scene_path: str
+    init: PoseSet
+    subsequences: list[Subsequence]
+    subsequence: Subsequence
+    extrinsic: dict[str, torch.Tensor]
+    model_state: dict[str, torch.Tensor] | None  # stage 1's model of this subsequence (None: a cold start)
+    calibrated: list[str] | None  # the subsequences stage 1 optimised (None: stage 1 did not run)
+    current: dict[str, Any] | None  # a checkpointed, unfinished stage 2 of this subsequence
+
+    @property
+    def label(self) -> str:
+        return f"trajectory {self.subsequence.id}"
+
+
+def run_trajectory_job(job: TrajectoryJob) -> tuple[dict[str, Any], dict[str, torch.Tensor], Any]:
+    """Stage 2 of one subsequence in a worker process: (its record, its final T_cor state, `worker_state`)."""
+    from drivepose.bench.relay import current_progress
+    from drivepose.format.v1 import open_scene
+
+    run = job.run_class(job.config, open_scene(job.scene_path), job.init, job.subsequences, None, current_progress())
+    run.extrinsic.load_state_dict({n: t.to(run.device) for n, t in job.extrinsic.items()})
+    if job.calibrated is not None:  # what `trajectory_stage` reads to decide on a warm start
+        run.completed, run.records = ["calibration"], {"calibration": {"subsequences": list(job.calibrated)}}
+    run.current = job.current
+    if job.model_state is not None:
+        run.saved_models[job.subsequence.id] = job.model_state
+    with run_session(run, job.config):  # seeds and deterministic mode as in the parent (no workdir: nothing restored)
+        run.trajectory_stage(job.subsequence)
+    sub_id = job.subsequence.id
+    return run.records[f"trajectory:{sub_id}"], run.final_trajectories[sub_id], run.worker_state(sub_id)
+
+
 def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subsequences: list[Subsequence],
                    workdir: Path | None, progress) -> OptimizerResult:
     """Stage 1 then stage 2 (as `config.stage` asks) with `run_class`, resuming from its checkpoint."""
@@ -372,8 +462,7 @@ def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subse
             run.photometric_stage()
             run.calibration_stage()
         if config.stage in ("trajectory", "both"):
-            for sub in run.subsequences:
-                run.trajectory_stage(sub)
+            run.trajectory_stages()
             run.photometric_stage("photometric_refine")
         run.acceptance_stage()
         return run.result(time.perf_counter() - start)

@@ -25,7 +25,7 @@ from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist
 FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8, lidar_surface_samples=6, lidar_free_samples=2,
             cell_sizes_m=[1.6, 0.4], plane_channels=4, hidden=16, calibration_iterations=30,
             trajectory_iterations=10, trajectory_iterations_cold=10, checkpoint_every=10, log_every=5, acceptance_check=False,
-            device="cpu",
+            device="cpu", trajectory_workers=1,  # stage 2 in this process (test_trajectory_workers_*: the pool)
             # the paper's joint optimisation: these tests are about the field stages (test_photometric.py: the rest)
             photometric_init=False, photometric_refine=False, pose_warmup=0.2)
 
@@ -192,6 +192,44 @@ def test_extrinsic_is_frozen_in_the_trajectory_stage(scene):
               for e in st["log"]]
     stage1_last = both.record["stages"]["calibration"]["log"][-1]["twists"]
     assert stage2 and all(t == stage1_last for t in stage2)
+
+
+def test_trajectory_workers_give_the_same_result_as_one_process(scene, tmp_path):
+    """Stage 2 of two subsequences in two spawned processes = the same run in this process with one torch thread
+    (the workers get one each); the parent checkpoints each finished subsequence, so a rerun resumes at once."""
+    init, subs = scene.pose_set("original"), halves(scene)
+    cfg = fast_config(trajectory_workers=2)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # stage 1 runs here in both: with the workers' one thread, all of it is comparable
+    try:
+        reference = MoisstOptimizer(fast_config()).run(scene, init, subs, None, NullProgress())
+        pooled = MoisstOptimizer(cfg).run(scene, init, subs, tmp_path, NullProgress())
+    finally:
+        torch.set_num_threads(threads)
+    assert np.array_equal(pooled.pose_set.trajectory.T_world_from_x, reference.pose_set.trajectory.T_world_from_x)
+    for s in init.extrinsics:
+        assert np.array_equal(pooled.pose_set.extrinsics[s], reference.pose_set.extrinsics[s])
+    for sub in subs:  # the workers' records came back: the same losses at the same iterations
+        got, want = (r.record["stages"][f"trajectory:{sub.id}"]["log"] for r in (pooled, reference))
+        assert [(e["iteration"], e["loss"]) for e in got] == [(e["iteration"], e["loss"]) for e in want] and got
+    again = MoisstOptimizer(cfg).run(scene, init, subs, tmp_path, NullProgress())  # finished: from the checkpoint
+    assert np.array_equal(again.pose_set.trajectory.T_world_from_x, reference.pose_set.trajectory.T_world_from_x)
+
+
+def test_trajectory_workers_auto_follows_the_torch_threads(scene):
+    from drivepose.nerf.stages import NerfRun
+
+    init, subs = scene.pose_set("original"), halves(scene)
+    threads = torch.get_num_threads()
+    try:
+        for n_threads, expected in ((1, 1), (2, 2), (4, 2)):  # at most one process per subsequence
+            torch.set_num_threads(n_threads)
+            run = NerfRun(fast_config(trajectory_workers=0), scene, init, subs, None, NullProgress())
+            assert run._trajectory_workers(len(subs)) == expected
+        assert NerfRun(fast_config(trajectory_workers=3), scene, init, subs, None,
+                       NullProgress())._trajectory_workers(1) == 1
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_per_subsequence_calibration_outputs_the_median_and_per_frame_camera_poses(scene):

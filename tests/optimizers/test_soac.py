@@ -272,3 +272,17 @@ def test_tiny_run_improves_the_calibration(scene):
     assert rot_a <= 0.7 * rot_b, (rot_b, rot_a)
     assert tr_a <= 0.95 * tr_b, (tr_b, tr_a)
     assert result.record["wall_time_s"] > 0 and result.record["device"] == "cpu"
+
+
+def test_ray_counters_of_a_stage_2_worker_add_to_stage_1s(scene):
+    """With `trajectory_workers` > 1 a subsequence's stage 2 runs on a fresh model in another process: its ray
+    counters come back and add to the stage-1 counts of this process."""
+    from drivepose_optimizers.soac.optimizer import SoacRun
+
+    run = SoacRun(fast_config(), scene, scene.pose_set("original"), halves(scene), None, NullProgress())
+    run.ray_stats["a"] = {"own_rays": 10, "overlap_rays": 2, "lidar_rays": 5}
+    worker = SoacRun(fast_config(), scene, scene.pose_set("original"), halves(scene), None, NullProgress())
+    worker.ray_stats["a"] = {"own_rays": 3, "overlap_rays": 1, "lidar_rays": 4}
+    run.absorb_worker_state("a", worker.worker_state("a"))
+    assert run.ray_stats["a"] == {"own_rays": 13, "overlap_rays": 3, "lidar_rays": 9}
+    assert worker.worker_state("b") == {}

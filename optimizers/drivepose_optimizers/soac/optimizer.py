@@ -39,6 +39,13 @@ class SoacRun(NerfRun):
         self.ray_stats[sub] = model.stats  # live counters, read at the end
         return model
 
+    def worker_state(self, sub_id: str) -> Any:
+        return dict(self.ray_stats.get(sub_id, {}))  # the counts of its stage 2 alone (a fresh model there)
+
+    def absorb_worker_state(self, sub_id: str, state: Any) -> None:
+        before = dict(self.ray_stats.get(sub_id, {}))  # stage 1's counts, in this process
+        self.ray_stats[sub_id] = {k: before.get(k, 0) + v for k, v in (state or {}).items()}
+
     def extra_record(self) -> dict[str, Any]:
         return {"overlap": self.overlaps,
                 "rays": {sub: dict(stats) for sub, stats in self.ray_stats.items()},
