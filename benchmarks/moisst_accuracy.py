@@ -23,24 +23,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from drivepose.compare import align_rigid
 from drivepose.geometry import se3
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def rigid_align(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """Rotation + translation (no scale) that best maps points src onto dst (Umeyama / Kabsch)."""
-    mu_s, mu_d = src.mean(0), dst.mean(0)
-    H = (src - mu_s).T @ (dst - mu_d)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return se3.make(R, mu_d - R @ mu_s)
-
-
 def ate(est: np.ndarray, ref: np.ndarray) -> float:
     """RMSE (m) of positions after the rigid alignment of est onto ref."""
-    A = rigid_align(est, ref)
+    A = align_rigid(est, ref)
     d = se3.transform_points(A, est) - ref
     return float(np.sqrt((d ** 2).sum(1).mean()))
 

@@ -28,8 +28,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from moisst_trajectory_probe import _stage1_key  # noqa: E402
 
 import drivepose.nerf.stages as stages  # noqa: E402
+from drivepose.compare import align_rigid  # noqa: E402
 from drivepose.config import build_config  # noqa: E402
 from drivepose.format.v1 import open_scene  # noqa: E402
+from drivepose.geometry import se3  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
 from drivepose_optimizers.moisst.optimizer import MoisstRun  # noqa: E402
@@ -37,17 +39,10 @@ from drivepose_optimizers.moisst.optimizer import MoisstRun  # noqa: E402
 SMOOTH_FRAMES = 5
 
 
-def rigidly_aligned(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """`estimate` (N, 3) moved by the rotation + translation that best fits it to `reference` (Kabsch, no scale)."""
-    ce, cr = estimate.mean(0), reference.mean(0)
-    U, _, Vt = np.linalg.svd((estimate - ce).T @ (reference - cr))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    return (Vt.T @ D @ U.T @ (estimate - ce).T).T + cr
-
-
 def decompose(estimate: np.ndarray, reference: np.ndarray) -> dict:
-    """RMS (cm) of the aligned residual, whole and per direction x time scale."""
-    e = rigidly_aligned(estimate, reference) - reference
+    """RMS (cm) of the residual after the rigid alignment of `estimate` onto `reference` (N, 3), whole and per
+    direction x time scale."""
+    e = se3.transform_points(align_rigid(estimate, reference), estimate) - reference
     k = SMOOTH_FRAMES
     padded = np.pad(e, ((k // 2, k // 2), (0, 0)), mode="edge")
     smooth = np.stack([np.convolve(padded[:, i], np.ones(k) / k, mode="valid") for i in range(3)], axis=1)
