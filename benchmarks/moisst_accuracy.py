@@ -85,10 +85,16 @@ def summarise(before: dict, after: dict) -> dict:
 
 
 def curve_points(record: dict, scene, init, gt) -> list[tuple[float, float, float]]:
-    """(elapsed s, median rot error deg, median trans error cm) of every logged iteration (from its E_cor twists)."""
+    """(elapsed s, median rot error deg, median trans error cm) of every logged iteration (from its E_cor twists),
+    in time order. Stages that ran side by side in worker processes overlap: a stage's start is its
+    `finished_unix` less its `wall_s` (older records without it: the stages one after the other)."""
+    stages = list(record["stages"].values())
+    timed = all("finished_unix" in st for st in stages)
+    t0 = min((st["finished_unix"] - st["wall_s"] for st in stages), default=0.0) if timed else 0.0
     pts = []
     offset = 0.0
-    for name, stage in record["stages"].items():
+    for stage in stages:
+        start = stage["finished_unix"] - stage["wall_s"] - t0 if timed else offset
         for e in stage.get("log", []):  # the acceptance test logs no iterations
             if "twists" not in e:
                 continue
@@ -99,9 +105,9 @@ def curve_points(record: dict, scene, init, gt) -> list[tuple[float, float, floa
                 r, t = se3.relative_error(T, gt.extrinsics[s])
                 rots.append(float(r))
                 trans.append(float(100 * t))
-            pts.append((offset + e["time_s"], float(np.median(rots)), float(np.median(trans))))
+            pts.append((start + e["time_s"], float(np.median(rots)), float(np.median(trans))))
         offset += stage["wall_s"]
-    return pts
+    return sorted(pts)
 
 
 def main(argv=None) -> int:
@@ -113,6 +119,7 @@ def main(argv=None) -> int:
     ap.add_argument("--init", default="original", help="pose set to start from (original | ground_truth)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="moisst config key=value")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--label", default="", help="added to the result file's name (e.g. session9)")
     ap.add_argument("--scene-set", dest="scene_overrides", action="append", default=[],
                     help="synthetic adapter option key=value (e.g. width=480 height=320)")
     args = ap.parse_args(argv)
@@ -162,7 +169,7 @@ def main(argv=None) -> int:
     # every override is in the name, so a variant never overwrites the default run's file
     tag = f"moisst_{args.preset}" + "".join(f"_{kv.replace('=', '')}" for kv in args.scene_overrides) + \
         "".join(f"_{kv.replace('=', '')}" for kv in args.overrides) + \
-        ("" if args.init == "original" else f"_{args.init}") + \
+        ("" if args.init == "original" else f"_{args.init}") + (f"_{args.label}" if args.label else "") + \
         (f"_seed{args.seeds[0]}" if len(args.seeds) == 1 else "")
     (args.out / f"{tag}.json").write_text(json.dumps(results, indent=2))
     try:

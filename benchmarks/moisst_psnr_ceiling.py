@@ -30,7 +30,7 @@ def main() -> None:
     started = time.perf_counter()
     result = MoisstOptimizer(config).run(scene, scene.pose_set("ground_truth"), scene.subsequences()[:1], None,
                                          NullProgress())
-    log = result.record["stages"]["calibration"]["log"]
+    log = next(st for name, st in result.record["stages"].items() if name.startswith("calibration"))["log"]
     rows = [{"iteration": e["iteration"], "psnr": round(e["psnr"], 2)} for e in log]
     print(json.dumps({"scene": args.scene, "wall_s": round(time.perf_counter() - started, 1), "psnr": rows[-1]["psnr"],
                       "curve": rows[::4] + rows[-1:]}, indent=1))

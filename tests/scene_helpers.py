@@ -169,7 +169,7 @@ TINY_CALIBRATION = dict(stage="calibration", device="cpu", calibration_iteration
                         lidar_rays=512, camera_samples=16,
                         # the field stage alone (MOISST's default adds the photometric alignment: test_photometric.py)
                         photometric_init=False, photometric_refine=False, pose_warmup=0.2, acceptance_check=False,
-                        trajectory_workers=1)
+                        subsequence_workers=1)
 
 
 def tiny_calibration_run(optimizer_class, scene):

@@ -23,6 +23,10 @@ class NerfConfig:
     calibration_subsequences: int = 0  # how many subsequences stage 1 optimises together (0 = all), evenly spread
     per_subsequence_calibration: bool = False  # one E_cor per subsequence (vehicles differ); output = median
     warm_start_trajectory: bool = True  # stage 2 continues stage 1's field and T_cor where it has them
+    # with nothing coupling the subsequences in stage 1 (E_cor frozen there, or per-subsequence calibration): run
+    # it per subsequence (same iterations and rays per subsequence, their own random numbers), each followed by its
+    # stage 2, so subsequence_workers can run them side by side; false: one joint stage 1 (as before session 9)
+    calibration_split: bool = True
     # --- iterations and batches
     calibration_iterations: int = 1500  # stage 1 iterations (all its subsequences together)
     trajectory_iterations: int = 300  # stage 2 iterations per subsequence
@@ -122,17 +126,17 @@ class NerfConfig:
     max_correction_deg: float = 20.0  # a correction larger than this (or max_correction_m) = diverged
     max_correction_m: float = 2.0
     checkpoint_every: int = 250  # iterations between checkpoints in the workdir (0 = only at stage ends)
-    # stage 2 (independent per subsequence) in this many spawned processes sharing the cores; 0 = auto: on a CPU
-    # one per torch thread of this process (so 1 with OMP_NUM_THREADS=1), at most one per subsequence, on CUDA 1;
-    # 1 = in this process. The result is the same as in this process with one torch thread.
-    trajectory_workers: int = 0
+    # the per-subsequence stages (stage 2, and a split stage 1) in this many spawned processes sharing the cores;
+    # 0 = auto: on a CPU one per torch thread of this process (so 1 with OMP_NUM_THREADS=1), at most one per
+    # subsequence, on CUDA 1; 1 = in this process. The result is the same as in this process with one torch thread.
+    subsequence_workers: int = 0
     log_every: int = 10  # iterations between progress updates / record entries
     deterministic: bool = True  # torch.use_deterministic_algorithms (warn-only on CUDA)
     edge_blend_s: float = 1.0  # outside every subsequence, the nearest edge's correction fades out over this
 
 
 # Fields that change how a run executes, not what it computes: checkpoint keys and benchmark caches ignore them.
-EXECUTION_ONLY_FIELDS = ("checkpoint_every", "log_every", "trajectory_workers")
+EXECUTION_ONLY_FIELDS = ("checkpoint_every", "log_every", "subsequence_workers")
 
 
 def validate(config: NerfConfig) -> NerfConfig:
@@ -168,7 +172,7 @@ def validate(config: NerfConfig) -> NerfConfig:
           f"photometric_refine_points = {config.photometric_refine_points}", "use 0 (= photometric_points) or more")
     check(config.acceptance_points >= 1, "acceptance_points", f"acceptance_points = {config.acceptance_points}",
           "use at least 1")
-    check(config.trajectory_workers >= 0, "trajectory_workers", f"trajectory_workers = {config.trajectory_workers}",
+    check(config.subsequence_workers >= 0, "subsequence_workers", f"subsequence_workers = {config.subsequence_workers}",
           "use 0 (auto), 1 (in this process) or more processes")
     check(config.near_m < config.far_m, "near_m", "near_m is not below far_m", "lower near_m or raise far_m")
     return config

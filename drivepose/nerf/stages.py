@@ -1,11 +1,16 @@
 """The two-stage run of the rendering-based optimizers (`moisst`, `soac`): build one model per subsequence, run
 stage 1 (calibration) and stage 2 (trajectory), resume from checkpoints, and assemble the `OptimizerResult`.
 
-Stage 1 optimises the selected subsequences together in one process: each has its own model (field(s) and
-`T_cor`), and one `E_cor` (per non-reference sensor) is shared by all of them. Stage 2 freezes `E_cor` and refines
-each subsequence's model and `T_cor` on its own; a subsequence that was in stage 1 continues from its stage-1 state
+Stage 1 optimises the selected subsequences together: each has its own model (field(s) and `T_cor`), and one
+`E_cor` (per non-reference sensor) is shared by all of them. Stage 2 freezes `E_cor` and refines each
+subsequence's model and `T_cor` on its own; a subsequence that was in stage 1 continues from its stage-1 state
 (`warm_start_trajectory`), with every coarse-to-fine level already on; the others start from scratch with the
 full schedule. The optimizer never reads the `ground_truth` pose set.
+
+When nothing couples the subsequences in stage 1 either (`E_cor` frozen there, MOISST's default, or one `E_cor`
+per subsequence), stage 1 is split (`calibration_split`): each subsequence runs `calibration:<id>` alone, with the
+budget it had in the joint stage and random numbers of its own, then its stage 2. So both stages of a
+subsequence run in one `subsequence_workers` process, side by side with the others'.
 
 A method plugs in through `NerfRun`: `method` (the name in records, errors, the pose set and the checkpoint file)
 and `make_model` (MOISST: one shared `SubsequenceModel`; SOAC: one field per camera). Moved here from the MOISST
@@ -151,6 +156,7 @@ class NerfRun:
         runner.run(self.progress, save=self.save)
         self.completed.append(spec.name)
         self.records[spec.name] = {"iterations": spec.iterations, "wall_s": round(runner.elapsed_s, 2),
+                                   "finished_unix": round(time.time(), 2),
                                    "subsequences": [m.data.subsequence.id for m in spec.models], "log": spec.log}
         for m in spec.models:
             self.final_trajectories[m.data.subsequence.id] = {
@@ -171,7 +177,7 @@ class NerfRun:
         flag = "photometric_refine" if refine else "photometric_init"
         if not getattr(c, flag) or name in self.completed or not self.cameras:
             return
-        subs = pick_evenly(self.subsequences, c.calibration_subsequences)
+        subs = self.calibration_subsequences()
         if refine:
             subs = [s for s in subs if s.id in self.final_trajectories]
         settings = PhotometricSettings(solver=c.photometric_solver, iterations=c.photometric_iterations,
@@ -209,7 +215,8 @@ class NerfRun:
                 self.final_trajectories[s.id] = {n: t.detach().cpu() for n, t in pb.trajectory.state_dict().items()}
         self.completed.append(name)
         self.records[name] = {"iterations": settings.iterations, "wall_s": round(time.perf_counter() - start, 2),
-                              "subsequences": [s.id for s in subs], "log": log}
+                              "finished_unix": round(time.time(), 2), "subsequences": [s.id for s in subs],
+                              "log": log}
         self.save()
 
     def acceptance_stage(self) -> None:
@@ -222,7 +229,7 @@ class NerfRun:
         if not c.acceptance_check or "acceptance" in self.completed or not self.cameras:
             return
         apply_trajectory = c.stage != "calibration"
-        subs = pick_evenly(self.subsequences, c.calibration_subsequences)
+        subs = self.calibration_subsequences()
         refined = [s for s in subs if s.id in self.final_trajectories]  # the refinement's subsequences, its order
         settings = PhotometricSettings(blur_px=(float(c.photometric_refine_blur_px[-1]),), max_points=c.acceptance_points)
         start = time.perf_counter()
@@ -250,7 +257,8 @@ class NerfRun:
         self.records["acceptance"] = {"accepted": bool(accepted), "z": round(z, 2), "min_z": c.acceptance_min_z,
                                       "mean_gain": round(mean, 5), "scans": n, "subsequences": per_sub,
                                       "tested": n >= 2, "result_corrections": self.extrinsic.magnitudes(),
-                                      "wall_s": round(time.perf_counter() - start, 2)}
+                                      "wall_s": round(time.perf_counter() - start, 2),
+                                      "finished_unix": round(time.time(), 2)}
         if not accepted:
             self.progress.log(f"{self.method}: the result does not explain held-out LiDAR points better than the input "
                               f"poses (z = {z:.2f} < acceptance_min_z = {c.acceptance_min_z}): returning the input "
@@ -258,25 +266,70 @@ class NerfRun:
         self.completed.append("acceptance")
         self.save()
 
-    def calibration_stage(self) -> None:
+    def calibration_subsequences(self) -> list[Subsequence]:
+        return pick_evenly(self.subsequences, self.cfg.calibration_subsequences)
+
+    @property
+    def split_calibration(self) -> bool:
+        """Whether stage 1 runs per subsequence: `calibration_split` and nothing couples the subsequences there
+        (E_cor frozen in every round, or one E_cor group per subsequence)."""
         c = self.cfg
-        subs = pick_evenly(self.subsequences, c.calibration_subsequences)
-        spec = StageSpec("calibration", [self.model(s) for s in subs], [self.group_of[s.id] for s in subs],
+        frozen = c.pose_warmup >= 1.0 and (c.calibration_rounds <= 1 or c.later_pose_warmup >= 1.0)
+        return c.calibration_split and c.stage in ("calibration", "both") and \
+            (frozen or c.per_subsequence_calibration)
+
+    def calibration_stage(self) -> None:
+        """Stage 1 of all its subsequences together (a split stage 1 runs in `subsequence_stage` instead)."""
+        if self.split_calibration:
+            return
+        subs = self.calibration_subsequences()
+        self.run_stage(self._calibration_spec("calibration", subs, self.cfg.camera_rays, self.cfg.lidar_rays))
+
+    def _calibration_spec(self, name: str, subs: list[Subsequence], camera_rays: int, lidar_rays: int) -> StageSpec:
+        c = self.cfg
+        return StageSpec(name, [self.model(s) for s in subs], [self.group_of[s.id] for s in subs],
                          c.calibration_iterations, calibrate=True, seed=c.seed, pose_warmup=c.pose_warmup,
                          trajectory_start=c.trajectory_start,
                          coarse_to_fine=(c.coarse_to_fine_start, c.coarse_to_fine_end),
                          frequencies=(c.frequency_start, c.frequency_end),
                          trajectory_from_cameras=c.calibration_trajectory_from_cameras,
-                         camera_rays=c.camera_rays, lidar_rays=c.lidar_rays, geometry_warmup=c.geometry_warmup)
-        self.run_stage(spec)
+                         camera_rays=camera_rays, lidar_rays=lidar_rays, geometry_warmup=c.geometry_warmup)
+
+    def calibrated(self, sub_id: str) -> bool:
+        """Whether stage 1 (joint or split) has finished on this subsequence."""
+        if f"calibration:{sub_id}" in self.completed:
+            return True
+        return "calibration" in self.completed and sub_id in self.records["calibration"]["subsequences"]
+
+    def subsequence_stage_names(self, sub: Subsequence) -> list[str]:
+        """The stages `subsequence_stage` runs on this subsequence, in order."""
+        names = []
+        if self.split_calibration and sub in self.calibration_subsequences():
+            names.append(f"calibration:{sub.id}")
+        if self.cfg.stage in ("trajectory", "both"):
+            names.append(f"trajectory:{sub.id}")
+        return names
+
+    def subsequence_stage(self, sub: Subsequence) -> None:
+        """The split stage 1 of one subsequence (same iterations and rays per subsequence as the joint stage) and
+        its stage 2, as `subsequence_stage_names` lists them; then only its T_cor is kept."""
+        names = self.subsequence_stage_names(sub)
+        if f"calibration:{sub.id}" in names:
+            k = len(self.calibration_subsequences())  # the joint stage splits its ray budget over k subsequences
+            self.run_stage(self._calibration_spec(f"calibration:{sub.id}", [sub], max(1, self.cfg.camera_rays // k),
+                                                  max(1, self.cfg.lidar_rays // k)))
+        if f"trajectory:{sub.id}" in names:
+            self.trajectory_stage(sub)
+        # Keep memory bounded on long scenes: a finished subsequence only needs its T_cor.
+        self.models.pop(sub.id, None)
+        self.saved_models.pop(sub.id, None)
 
     def trajectory_stage(self, sub: Subsequence) -> None:
         c = self.cfg
         name = f"trajectory:{sub.id}"
         if name in self.completed:
             return
-        calibrated = self.records.get("calibration", {}).get("subsequences", [])
-        warm = c.warm_start_trajectory and "calibration" in self.completed and sub.id in calibrated
+        warm = c.warm_start_trajectory and self.calibrated(sub.id)
         resuming = self.current is not None and self.current["stage"] == name
         if not warm and not resuming:  # start from scratch: drop any stage-1 state of this subsequence
             self.models.pop(sub.id, None)
@@ -295,54 +348,66 @@ class NerfRun:
                              camera_rays=c.trajectory_camera_rays, lidar_rays=c.trajectory_lidar_rays,
                              geometry_warmup=c.geometry_warmup)
         self.run_stage(spec)
-        # Keep memory bounded on long scenes: a finished subsequence only needs its T_cor.
-        del self.models[sub.id]
-        self.saved_models.pop(sub.id, None)
 
-    def trajectory_stages(self) -> None:
-        """Stage 2 of every subsequence not done yet: here, one after the other, or in `trajectory_workers` spawned
-        processes (the subsequences are independent once E_cor is frozen). A worker runs exactly what this process
-        would (its random numbers are seeded per stage and iteration), with one torch thread per core it gets; the
-        parent checkpoints after each finished subsequence (an interrupted subsequence restarts its stage 2)."""
-        pending = [s for s in self.subsequences if f"trajectory:{s.id}" not in self.completed]
-        workers = self._trajectory_workers(len(pending))
+    def subsequence_stages(self) -> None:
+        """`subsequence_stage` of every subsequence with a stage not done yet: here, one after the other, or in
+        `subsequence_workers` spawned processes (nothing couples the subsequences in these stages). A worker runs
+        exactly what this process would (its random numbers are seeded per stage and iteration), with one torch
+        thread per core it gets; the parent checkpoints after each finished subsequence (an interrupted
+        subsequence restarts its unfinished stages)."""
+        pending = [s for s in self.subsequences
+                   if any(n not in self.completed for n in self.subsequence_stage_names(s))]
+        workers = self._subsequence_workers(len(pending))
         if workers <= 1:
             for sub in pending:
-                self.trajectory_stage(sub)
+                self.subsequence_stage(sub)
             return
         from drivepose.bench.executors import ProcessExecutor
 
-        jobs = [self._trajectory_job(sub) for sub in pending]
+        jobs = [self._subsequence_job(sub) for sub in pending]
         self.current = None  # handed to its job
+        for job in jobs:  # an untrained model (stage 0 built it) is rebuilt in its worker: free it here
+            if job.model_state is None:
+                self.models.pop(job.subsequence.id, None)
         with ProcessExecutor(workers, progress=self.progress) as executor:
-            for job, (record, trajectory, extra) in executor.map(run_trajectory_job, jobs):
+            for job, (records, trajectory, extrinsic, extra) in executor.map(run_subsequence_job, jobs):
                 sub_id = job.subsequence.id
-                self.completed.append(f"trajectory:{sub_id}")
-                self.records[f"trajectory:{sub_id}"] = record
+                self.completed += list(records)
+                self.records.update(records)
                 self.final_trajectories[sub_id] = trajectory
+                if self.cfg.per_subsequence_calibration:  # its own E_cor row: the only one its stage 1 moved
+                    group = self.group_of[sub_id]
+                    with torch.no_grad():
+                        self.extrinsic.params[group] = extrinsic["params"][group].to(self.device)
                 self.absorb_worker_state(sub_id, extra)
-                self.models.pop(sub_id, None)  # as `trajectory_stage` does: only its T_cor is needed now
+                self.models.pop(sub_id, None)  # as `subsequence_stage` does: only its T_cor is needed now
                 self.saved_models.pop(sub_id, None)
                 self.save()
+        # the records in subsequence order (they arrived in the order the workers finished)
+        order = [n for s in self.subsequences for n in self.subsequence_stage_names(s) if n in self.records]
+        self.records = {**{n: r for n, r in self.records.items() if n not in order},
+                        **{n: self.records[n] for n in order}}
 
-    def _trajectory_workers(self, pending: int) -> int:
-        n = self.cfg.trajectory_workers
+    def _subsequence_workers(self, pending: int) -> int:
+        n = self.cfg.subsequence_workers
         if n == 0:  # auto: one process per torch thread this process may use (1 inside a bench worker or with
             # OMP_NUM_THREADS=1); a GPU is shared better by one process
             n = 1 if self.device.type == "cuda" else torch.get_num_threads()
         return max(1, min(n, pending))
 
-    def _trajectory_job(self, sub: Subsequence) -> "TrajectoryJob":
-        if sub.id in self.models:
+    def _subsequence_job(self, sub: Subsequence) -> "SubsequenceJob":
+        names = self.subsequence_stage_names(sub)
+        current = self.current if self.current is not None and self.current["stage"] in names else None
+        if sub.id in self.saved_models:  # from the checkpoint
+            state = self.saved_models[sub.id]
+        elif sub.id in self.models and (self.calibrated(sub.id) or current is not None):  # trained here
             state = {n: t.detach().cpu() for n, t in self.models[sub.id].state_dict().items()}
-        else:
-            state = self.saved_models.get(sub.id)
-        name = f"trajectory:{sub.id}"
-        current = self.current if self.current is not None and self.current["stage"] == name else None
-        calibrated = self.records["calibration"]["subsequences"] if "calibration" in self.completed else None
-        return TrajectoryJob(type(self), self.cfg, str(self.scene.path), self.init, self.subsequences, sub,
-                             {n: t.detach().cpu() for n, t in self.extrinsic.state_dict().items()}, state,
-                             calibrated, current)
+        else:  # untrained (e.g. stage 0 built it): the worker builds the same one from the seed
+            state = None
+        calibration = self.records["calibration"]["subsequences"] if "calibration" in self.completed else None
+        return SubsequenceJob(type(self), self.cfg, str(self.scene.path), self.init, self.subsequences, sub,
+                              {n: t.detach().cpu() for n, t in self.extrinsic.state_dict().items()}, state,
+                              [n for n in self.completed if n == "calibration" or n in names], calibration, current)
 
     # --- result --------------------------------------------------------------------------------------------
     def result(self, wall_s: float) -> OptimizerResult:
@@ -415,8 +480,8 @@ def _trajectory_module(state: dict, c):
 
 
 @dataclasses.dataclass
-class TrajectoryJob:
-    """What a worker process needs to run one subsequence's stage 2 exactly as the parent would."""
+class SubsequenceJob:
+    """What a worker process needs to run one subsequence's stages exactly as the parent would."""
 
     run_class: type
     config: Any
@@ -425,31 +490,36 @@ class TrajectoryJob:
     subsequences: list[Subsequence]
     subsequence: Subsequence
     extrinsic: dict[str, torch.Tensor]
-    model_state: dict[str, torch.Tensor] | None  # stage 1's model of this subsequence (None: a cold start)
-    calibrated: list[str] | None  # the subsequences stage 1 optimised (None: stage 1 did not run)
-    current: dict[str, Any] | None  # a checkpointed, unfinished stage 2 of this subsequence
+    model_state: dict[str, torch.Tensor] | None  # a trained or checkpointed model of it (None: build from the seed)
+    completed: list[str]  # the finished stages `subsequence_stage` reads ("calibration" and its own)
+    calibration: list[str] | None  # the subsequences a finished joint stage 1 optimised
+    current: dict[str, Any] | None  # a checkpointed, unfinished stage of this subsequence
 
     @property
     def label(self) -> str:
-        return f"trajectory {self.subsequence.id}"
+        return f"subsequence {self.subsequence.id}"
 
 
-def run_trajectory_job(job: TrajectoryJob) -> tuple[dict[str, Any], dict[str, torch.Tensor], Any]:
-    """Stage 2 of one subsequence in a worker process: (its record, its final T_cor state, `worker_state`)."""
+def run_subsequence_job(job: SubsequenceJob) -> tuple[dict[str, Any], dict[str, torch.Tensor], dict, Any]:
+    """`subsequence_stage` of one subsequence in a worker process: (the records of the stages it ran, its final
+    T_cor state, its E_cor state, `worker_state`)."""
     from drivepose.bench.relay import current_progress
     from drivepose.format.v1 import open_scene
 
     run = job.run_class(job.config, open_scene(job.scene_path), job.init, job.subsequences, None, current_progress())
     run.extrinsic.load_state_dict({n: t.to(run.device) for n, t in job.extrinsic.items()})
-    if job.calibrated is not None:  # what `trajectory_stage` reads to decide on a warm start
-        run.completed, run.records = ["calibration"], {"calibration": {"subsequences": list(job.calibrated)}}
+    run.completed = list(job.completed)
+    if job.calibration is not None:  # what `calibrated` reads
+        run.records = {"calibration": {"subsequences": list(job.calibration)}}
     run.current = job.current
-    if job.model_state is not None:
-        run.saved_models[job.subsequence.id] = job.model_state
-    with run_session(run, job.config):  # seeds and deterministic mode as in the parent (no workdir: nothing restored)
-        run.trajectory_stage(job.subsequence)
     sub_id = job.subsequence.id
-    return run.records[f"trajectory:{sub_id}"], run.final_trajectories[sub_id], run.worker_state(sub_id)
+    if job.model_state is not None:
+        run.saved_models[sub_id] = job.model_state
+    with run_session(run, job.config):  # seeds and deterministic mode as in the parent (no workdir: nothing restored)
+        run.subsequence_stage(job.subsequence)
+    records = {n: run.records[n] for n in run.completed if n not in job.completed}
+    extrinsic = {n: t.detach().cpu() for n, t in run.extrinsic.state_dict().items()}
+    return records, run.final_trajectories[sub_id], extrinsic, run.worker_state(sub_id)
 
 
 def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subsequences: list[Subsequence],
@@ -460,9 +530,9 @@ def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subse
     with run_session(run, config):
         if config.stage in ("calibration", "both"):
             run.photometric_stage()
-            run.calibration_stage()
+            run.calibration_stage()  # joint; a split stage 1 runs in subsequence_stages
+        run.subsequence_stages()
         if config.stage in ("trajectory", "both"):
-            run.trajectory_stages()
             run.photometric_stage("photometric_refine")
         run.acceptance_stage()
         return run.result(time.perf_counter() - start)

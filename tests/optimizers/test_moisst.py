@@ -25,7 +25,7 @@ from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist
 FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8, lidar_surface_samples=6, lidar_free_samples=2,
             cell_sizes_m=[1.6, 0.4], plane_channels=4, hidden=16, calibration_iterations=30,
             trajectory_iterations=10, trajectory_iterations_cold=10, checkpoint_every=10, log_every=5, acceptance_check=False,
-            device="cpu", trajectory_workers=1,  # stage 2 in this process (test_trajectory_workers_*: the pool)
+            device="cpu", subsequence_workers=1,  # stage 2 in this process (test_subsequence_workers_*: the pool)
             # the paper's joint optimisation: these tests are about the field stages (test_photometric.py: the rest)
             photometric_init=False, photometric_refine=False, pose_warmup=0.2)
 
@@ -194,29 +194,64 @@ def test_extrinsic_is_frozen_in_the_trajectory_stage(scene):
     assert stage2 and all(t == stage1_last for t in stage2)
 
 
-def test_trajectory_workers_give_the_same_result_as_one_process(scene, tmp_path):
-    """Stage 2 of two subsequences in two spawned processes = the same run in this process with one torch thread
-    (the workers get one each); the parent checkpoints each finished subsequence, so a rerun resumes at once."""
+@pytest.mark.parametrize("schedule", [
+    dict(),  # joint stage 1 (E_cor trains, shared): here; stage 2 in the workers
+    dict(pose_warmup=1.0),  # E_cor frozen (MOISST's default): stage 1 split, both stages of a subsequence in a worker
+    dict(per_subsequence_calibration=True),  # split too: each worker's E_cor row comes back
+], ids=["joint", "split-frozen", "split-per-subsequence"])
+def test_subsequence_workers_give_the_same_result_as_one_process(scene, tmp_path, schedule):
+    """The per-subsequence stages of two subsequences in two spawned processes = the same run in this process with
+    one torch thread (the workers get one each); the parent checkpoints each finished subsequence, so a rerun
+    resumes at once."""
     init, subs = scene.pose_set("original"), halves(scene)
-    cfg = fast_config(trajectory_workers=2)
+    cfg = fast_config(subsequence_workers=2, **schedule)
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # stage 1 runs here in both: with the workers' one thread, all of it is comparable
+    torch.set_num_threads(1)  # what runs here in both: with the workers' one thread, all of it is comparable
     try:
-        reference = MoisstOptimizer(fast_config()).run(scene, init, subs, None, NullProgress())
+        reference = MoisstOptimizer(fast_config(**schedule)).run(scene, init, subs, None, NullProgress())
         pooled = MoisstOptimizer(cfg).run(scene, init, subs, tmp_path, NullProgress())
     finally:
         torch.set_num_threads(threads)
+    split = bool(schedule)
+    expected = ([] if split else ["calibration"]) + \
+        [n for sub in subs for n in ([f"calibration:{sub.id}"] if split else []) + [f"trajectory:{sub.id}"]]
+    assert list(pooled.record["stages"]) == list(reference.record["stages"]) == expected  # in subsequence order
     assert np.array_equal(pooled.pose_set.trajectory.T_world_from_x, reference.pose_set.trajectory.T_world_from_x)
     for s in init.extrinsics:
         assert np.array_equal(pooled.pose_set.extrinsics[s], reference.pose_set.extrinsics[s])
-    for sub in subs:  # the workers' records came back: the same losses at the same iterations
-        got, want = (r.record["stages"][f"trajectory:{sub.id}"]["log"] for r in (pooled, reference))
+    if schedule.get("per_subsequence_calibration"):
+        assert pooled.record["per_subsequence_extrinsics"] == reference.record["per_subsequence_extrinsics"]
+        assert pooled.record["per_subsequence_extrinsics"]["a"] != pooled.record["per_subsequence_extrinsics"]["b"]
+    for name in expected:  # the workers' records came back: the same losses at the same iterations
+        got, want = (r.record["stages"][name]["log"] for r in (pooled, reference))
         assert [(e["iteration"], e["loss"]) for e in got] == [(e["iteration"], e["loss"]) for e in want] and got
     again = MoisstOptimizer(cfg).run(scene, init, subs, tmp_path, NullProgress())  # finished: from the checkpoint
     assert np.array_equal(again.pose_set.trajectory.T_world_from_x, reference.pose_set.trajectory.T_world_from_x)
 
 
-def test_trajectory_workers_auto_follows_the_torch_threads(scene):
+def test_split_stage_1_keeps_each_subsequences_budget_and_can_be_turned_off(scene):
+    """With E_cor frozen in stage 1 each subsequence gets the iterations and the share of the rays it had in the
+    joint stage; `calibration_split=false` is the joint stage (one record, both subsequences)."""
+    from drivepose.nerf.stages import NerfRun
+
+    init, subs = scene.pose_set("original"), halves(scene)
+    run = NerfRun(fast_config(pose_warmup=1.0), scene, init, subs, None, NullProgress())
+    assert run.split_calibration
+    assert run.subsequence_stage_names(subs[0]) == ["calibration:a", "trajectory:a"]
+    specs = []
+    with mock.patch.object(NerfRun, "run_stage", lambda self, spec: specs.append(spec)):
+        run.subsequence_stage(subs[0])
+    assert specs[0].name == "calibration:a" and specs[0].iterations == 30
+    assert (specs[0].camera_rays, specs[0].lidar_rays) == (128, 64)  # 256 / 128 split over the 2 subsequences
+    for schedule in (dict(pose_warmup=1.0, calibration_split=False), dict(pose_warmup=0.2),
+                     dict(pose_warmup=1.0, calibration_rounds=2, later_pose_warmup=0.6)):  # E_cor trains: joint
+        assert not NerfRun(fast_config(**schedule), scene, init, subs, None, NullProgress()).split_calibration
+    joint = MoisstOptimizer(fast_config(pose_warmup=1.0, calibration_split=False, stage="calibration")).run(
+        scene, init, subs, None, NullProgress())
+    assert list(joint.record["stages"]) == ["calibration"]
+
+
+def test_subsequence_workers_auto_follows_the_torch_threads(scene):
     from drivepose.nerf.stages import NerfRun
 
     init, subs = scene.pose_set("original"), halves(scene)
@@ -224,10 +259,10 @@ def test_trajectory_workers_auto_follows_the_torch_threads(scene):
     try:
         for n_threads, expected in ((1, 1), (2, 2), (4, 2)):  # at most one process per subsequence
             torch.set_num_threads(n_threads)
-            run = NerfRun(fast_config(trajectory_workers=0), scene, init, subs, None, NullProgress())
-            assert run._trajectory_workers(len(subs)) == expected
-        assert NerfRun(fast_config(trajectory_workers=3), scene, init, subs, None,
-                       NullProgress())._trajectory_workers(1) == 1
+            run = NerfRun(fast_config(subsequence_workers=0), scene, init, subs, None, NullProgress())
+            assert run._subsequence_workers(len(subs)) == expected
+        assert NerfRun(fast_config(subsequence_workers=3), scene, init, subs, None,
+                       NullProgress())._subsequence_workers(1) == 1
     finally:
         torch.set_num_threads(threads)
 
@@ -259,12 +294,13 @@ def test_per_subsequence_calibration_outputs_the_median_and_per_frame_camera_pos
 from scene_helpers import Interrupt as _Interrupt, InterruptingProgress, tiny_calibration_run  # noqa: E402
 
 
-@pytest.mark.parametrize("rounds", [1, 2])
-def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, rounds):
+@pytest.mark.parametrize("rounds,pose_warmup", [(1, 0.2), (2, 0.2), (1, 1.0)])
+def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, rounds, pose_warmup):
     init = scene.pose_set("original")
-    # rounds = 2: the second round (fresh field) starts at iteration 24, between the checkpoint and the interruption
+    # rounds = 2: the second round (fresh field) starts at iteration 24, between the checkpoint and the interruption;
+    # pose_warmup = 1: stage 1 split, interrupted inside calibration:<id>
     cfg = fast_config(calibration_iterations=30, trajectory_iterations=10, calibration_rounds=rounds,
-                      first_round_fraction=0.8)
+                      first_round_fraction=0.8, pose_warmup=pose_warmup)
     reference = MoisstOptimizer(cfg).run(scene, init, scene.subsequences(), tmp_path / "uninterrupted", NullProgress())
     workdir = tmp_path / "interrupted"
     with pytest.raises(_Interrupt):  # stops at iteration 25 of 30 of stage 1; the checkpoint is at 20

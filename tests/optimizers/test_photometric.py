@@ -87,7 +87,10 @@ def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp
     first = MoisstOptimizer(MoisstOptimizer.Config(**fast)).run(scene, init, scene.subsequences(), tmp_path,
                                                                NullProgress())
     stages = list(first.record["stages"])
-    assert stages.index("photometric") < stages.index("calibration") < stages.index("photometric_refine")
+    # E_cor frozen in stage 1 (MOISST's default): split, calibration:<id> then trajectory:<id> per subsequence
+    sub = scene.subsequences()[0].id
+    assert stages.index("photometric") < stages.index(f"calibration:{sub}") < stages.index(f"trajectory:{sub}") \
+        < stages.index("photometric_refine")
     assert all(np.isfinite(T).all() for T in first.pose_set.extrinsics.values())
     again = MoisstOptimizer(MoisstOptimizer.Config(**fast)).run(scene, init, scene.subsequences(), tmp_path,
                                                                NullProgress())  # finished: from the checkpoint

@@ -275,8 +275,8 @@ def test_tiny_run_improves_the_calibration(scene):
 
 
 def test_ray_counters_of_a_stage_2_worker_add_to_stage_1s(scene):
-    """With `trajectory_workers` > 1 a subsequence's stage 2 runs on a fresh model in another process: its ray
-    counters come back and add to the stage-1 counts of this process."""
+    """With `subsequence_workers` > 1 a subsequence's stages run on a fresh model in another process: its ray
+    counters come back and add to the counts of the stages that ran here (a joint stage 1)."""
     from drivepose_optimizers.soac.optimizer import SoacRun
 
     run = SoacRun(fast_config(), scene, scene.pose_set("original"), halves(scene), None, NullProgress())
