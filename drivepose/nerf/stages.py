@@ -320,9 +320,12 @@ class NerfRun:
                                                   max(1, self.cfg.lidar_rays // k)))
         if f"trajectory:{sub.id}" in names:
             self.trajectory_stage(sub)
-        # Keep memory bounded on long scenes: a finished subsequence only needs its T_cor.
-        self.models.pop(sub.id, None)
-        self.saved_models.pop(sub.id, None)
+        self._drop_model(sub.id)
+
+    def _drop_model(self, sub_id: str) -> None:
+        """Keep memory bounded on long scenes: a subsequence done with its field stages only needs its T_cor."""
+        self.models.pop(sub_id, None)
+        self.saved_models.pop(sub_id, None)
 
     def trajectory_stage(self, sub: Subsequence) -> None:
         c = self.cfg
@@ -332,8 +335,7 @@ class NerfRun:
         warm = c.warm_start_trajectory and self.calibrated(sub.id)
         resuming = self.current is not None and self.current["stage"] == name
         if not warm and not resuming:  # start from scratch: drop any stage-1 state of this subsequence
-            self.models.pop(sub.id, None)
-            self.saved_models.pop(sub.id, None)
+            self._drop_model(sub.id)
         model = self.model(sub)
         if warm:  # the field is fitted: every level and band on, T_cor trains from the first iteration
             spec = StageSpec(name, [model], [self.group_of[sub.id]], c.trajectory_iterations, calibrate=False,
@@ -380,8 +382,7 @@ class NerfRun:
                     with torch.no_grad():
                         self.extrinsic.params[group] = extrinsic["params"][group].to(self.device)
                 self.absorb_worker_state(sub_id, extra)
-                self.models.pop(sub_id, None)  # as `subsequence_stage` does: only its T_cor is needed now
-                self.saved_models.pop(sub_id, None)
+                self._drop_model(sub_id)
                 self.save()
         # the records in subsequence order (they arrived in the order the workers finished)
         order = [n for s in self.subsequences for n in self.subsequence_stage_names(s) if n in self.records]

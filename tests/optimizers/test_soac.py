@@ -283,6 +283,9 @@ def test_ray_counters_of_a_stage_2_worker_add_to_stage_1s(scene):
     run.ray_stats["a"] = {"own_rays": 10, "overlap_rays": 2, "lidar_rays": 5}
     worker = SoacRun(fast_config(), scene, scene.pose_set("original"), halves(scene), None, NullProgress())
     worker.ray_stats["a"] = {"own_rays": 3, "overlap_rays": 1, "lidar_rays": 4}
+    worker.overlaps["b"] = {"cam": {"lidar": 0.5}}  # built only in the worker: its overlap matrix comes back too
     run.absorb_worker_state("a", worker.worker_state("a"))
     assert run.ray_stats["a"] == {"own_rays": 13, "overlap_rays": 3, "lidar_rays": 9}
-    assert worker.worker_state("b") == {}
+    assert worker.worker_state("c") == {"rays": {}, "overlap": None}
+    run.absorb_worker_state("b", worker.worker_state("b"))
+    assert run.overlaps["b"] == {"cam": {"lidar": 0.5}} and run.ray_stats["b"] == {}

@@ -40,11 +40,16 @@ class SoacRun(NerfRun):
         return model
 
     def worker_state(self, sub_id: str) -> Any:
-        return dict(self.ray_stats.get(sub_id, {}))  # the counts of its stage 2 alone (a fresh model there)
+        # the counts of the stages that ran in the worker alone (a fresh model there), and the overlap matrix
+        # (computed where the model was built: only there if this process never built it)
+        return {"rays": dict(self.ray_stats.get(sub_id, {})), "overlap": self.overlaps.get(sub_id)}
 
     def absorb_worker_state(self, sub_id: str, state: Any) -> None:
-        before = dict(self.ray_stats.get(sub_id, {}))  # stage 1's counts, in this process
-        self.ray_stats[sub_id] = {k: before.get(k, 0) + v for k, v in (state or {}).items()}
+        state = state or {}
+        before = dict(self.ray_stats.get(sub_id, {}))  # the counts of the stages that ran here (a joint stage 1)
+        self.ray_stats[sub_id] = {k: before.get(k, 0) + v for k, v in state.get("rays", {}).items()}
+        if state.get("overlap") is not None:
+            self.overlaps.setdefault(sub_id, state["overlap"])
 
     def extra_record(self) -> dict[str, Any]:
         return {"overlap": self.overlaps,
