@@ -312,7 +312,9 @@ class NerfRun:
 
     def subsequence_stage(self, sub: Subsequence) -> None:
         """The split stage 1 of one subsequence (same iterations and rays per subsequence as the joint stage) and
-        its stage 2, as `subsequence_stage_names` lists them; then only its T_cor is kept."""
+        its stage 2, as `subsequence_stage_names` lists them; then only its T_cor is kept, unless stage 2 is still
+        to come (`stage=calibration`: the checkpoint keeps the field, as the joint stage 1 does, so a later
+        `stage=both` run from that checkpoint warm-starts stage 2)."""
         names = self.subsequence_stage_names(sub)
         if f"calibration:{sub.id}" in names:
             k = len(self.calibration_subsequences())  # the joint stage splits its ray budget over k subsequences
@@ -320,7 +322,8 @@ class NerfRun:
                                                   max(1, self.cfg.lidar_rays // k)))
         if f"trajectory:{sub.id}" in names:
             self.trajectory_stage(sub)
-        self._drop_model(sub.id)
+        if self.cfg.stage != "calibration":
+            self._drop_model(sub.id)
 
     def _drop_model(self, sub_id: str) -> None:
         """Keep memory bounded on long scenes: a subsequence done with its field stages only needs its T_cor."""
@@ -332,7 +335,9 @@ class NerfRun:
         name = f"trajectory:{sub.id}"
         if name in self.completed:
             return
-        warm = c.warm_start_trajectory and self.calibrated(sub.id)
+        # warm only from a fitted field: a stage 1 whose field was dropped (not kept in a checkpoint) starts cold
+        has_field = sub.id in self.models or sub.id in self.saved_models
+        warm = c.warm_start_trajectory and self.calibrated(sub.id) and has_field
         resuming = self.current is not None and self.current["stage"] == name
         if not warm and not resuming:  # start from scratch: drop any stage-1 state of this subsequence
             self._drop_model(sub.id)
@@ -372,7 +377,7 @@ class NerfRun:
             if job.model_state is None:
                 self.models.pop(job.subsequence.id, None)
         with ProcessExecutor(workers, progress=self.progress) as executor:
-            for job, (records, trajectory, extrinsic, extra) in executor.map(run_subsequence_job, jobs):
+            for job, (records, trajectory, extrinsic, extra, model) in executor.map(run_subsequence_job, jobs):
                 sub_id = job.subsequence.id
                 self.completed += list(records)
                 self.records.update(records)
@@ -383,6 +388,8 @@ class NerfRun:
                         self.extrinsic.params[group] = extrinsic["params"][group].to(self.device)
                 self.absorb_worker_state(sub_id, extra)
                 self._drop_model(sub_id)
+                if model is not None:  # the worker kept its field (stage 2 still to come)
+                    self.saved_models[sub_id] = model
                 self.save()
         # the records in subsequence order (they arrived in the order the workers finished)
         order = [n for s in self.subsequences for n in self.subsequence_stage_names(s) if n in self.records]
@@ -501,9 +508,10 @@ class SubsequenceJob:
         return f"subsequence {self.subsequence.id}"
 
 
-def run_subsequence_job(job: SubsequenceJob) -> tuple[dict[str, Any], dict[str, torch.Tensor], dict, Any]:
+def run_subsequence_job(job: SubsequenceJob) -> tuple[dict[str, Any], dict[str, torch.Tensor], dict, Any,
+                                                     dict | None]:
     """`subsequence_stage` of one subsequence in a worker process: (the records of the stages it ran, its final
-    T_cor state, its E_cor state, `worker_state`)."""
+    T_cor state, its E_cor state, `worker_state`, its model state if `subsequence_stage` kept it)."""
     from drivepose.bench.relay import current_progress
     from drivepose.format.v1 import open_scene
 
@@ -520,7 +528,9 @@ def run_subsequence_job(job: SubsequenceJob) -> tuple[dict[str, Any], dict[str, 
         run.subsequence_stage(job.subsequence)
     records = {n: run.records[n] for n in run.completed if n not in job.completed}
     extrinsic = {n: t.detach().cpu() for n, t in run.extrinsic.state_dict().items()}
-    return records, run.final_trajectories[sub_id], extrinsic, run.worker_state(sub_id)
+    model = run.models.get(sub_id)
+    model_state = None if model is None else {n: t.detach().cpu() for n, t in model.state_dict().items()}
+    return records, run.final_trajectories[sub_id], extrinsic, run.worker_state(sub_id), model_state
 
 
 def run_two_stages(run_class: type[NerfRun], config, scene, init: PoseSet, subsequences: list[Subsequence],

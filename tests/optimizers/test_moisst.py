@@ -251,6 +251,39 @@ def test_split_stage_1_keeps_each_subsequences_budget_and_can_be_turned_off(scen
     assert list(joint.record["stages"]) == ["calibration"]
 
 
+def test_split_stage_1_alone_keeps_the_fields_for_a_later_stage_2(scene, tmp_path):
+    """`stage=calibration` with the split stage 1: the checkpoint keeps each subsequence's fitted field, here and
+    from the workers (as the joint stage does), so stage 2 can warm-start from it; a stage 2 whose field is gone
+    starts cold instead of warm-starting an untrained field."""
+    from drivepose.nerf.stages import NerfRun
+    from drivepose_optimizers.moisst.optimizer import MoisstRun
+
+    init, subs = scene.pose_set("original"), halves(scene)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for workers in (1, 2):
+            cfg = fast_config(pose_warmup=1.0, stage="calibration", subsequence_workers=workers)
+            MoisstOptimizer(cfg).run(scene, init, subs, tmp_path / f"w{workers}", NullProgress())
+    finally:
+        torch.set_num_threads(threads)
+    saved = [MoisstRun(fast_config(pose_warmup=1.0, stage="calibration", subsequence_workers=w), scene, init, subs,
+                     tmp_path / f"w{w}", NullProgress()) for w in (1, 2)]
+    assert all(run.restore() for run in saved)
+    here, pooled = saved
+    assert here.completed == sorted(pooled.completed) == ["calibration:a", "calibration:b"]  # pooled: as finished
+    assert set(here.saved_models) == set(pooled.saved_models) == {"a", "b"}
+    for sub_id, state in here.saved_models.items():
+        assert all(torch.equal(t, pooled.saved_models[sub_id][n]) for n, t in state.items())
+    # stage 2 on that checkpoint (what moisst_trajectory_probe.py does): warm (10 iterations), or cold (20)
+    specs = []
+    with mock.patch.object(NerfRun, "run_stage", lambda self, spec: specs.append(spec)):
+        here.cfg = fast_config(pose_warmup=1.0, stage="both", trajectory_iterations_cold=20)
+        here.trajectory_stage(subs[0])
+        here.saved_models.pop("b")  # its field lost
+        here.trajectory_stage(subs[1])
+    assert [s.iterations for s in specs] == [10, 20]
+
 def test_subsequence_workers_auto_follows_the_torch_threads(scene):
     from drivepose.nerf.stages import NerfRun
 
