@@ -27,6 +27,7 @@ from drivepose.compare import align_rigid
 from drivepose.geometry import se3
 
 ROOT = Path(__file__).resolve().parents[1]
+SMOOTH_FRAMES = 5  # the moving average that separates a drift-like ATE part from frame-to-frame jitter
 
 
 def ate(est: np.ndarray, ref: np.ndarray) -> float:
@@ -36,8 +37,32 @@ def ate(est: np.ndarray, ref: np.ndarray) -> float:
     return float(np.sqrt((d ** 2).sum(1).mean()))
 
 
+def decompose(estimate: np.ndarray, reference: np.ndarray) -> dict:
+    """RMS (cm) of the residual after the rigid alignment of `estimate` onto `reference` (N, 3), whole and per
+    direction (along the reference track, lateral, vertical) x time scale (smooth = a `SMOOTH_FRAMES` moving
+    average, rough = the rest)."""
+    e = se3.transform_points(align_rigid(estimate, reference), estimate) - reference
+    k = SMOOTH_FRAMES
+    padded = np.pad(e, ((k // 2, k // 2), (0, 0)), mode="edge")
+    smooth = np.stack([np.convolve(padded[:, i], np.ones(k) / k, mode="valid") for i in range(3)], axis=1)
+    along = np.gradient(reference, axis=0)
+    along /= np.linalg.norm(along, axis=1, keepdims=True)
+    lateral = np.cross([0.0, 0.0, 1.0], along)
+    lateral /= np.linalg.norm(lateral, axis=1, keepdims=True)
+    vertical = np.tile([0.0, 0.0, 1.0], (len(e), 1))
+
+    def rms(x):
+        return round(100 * float(np.sqrt(np.mean(x ** 2))), 2)
+
+    out = {"ate_cm": round(100 * float(np.sqrt((e ** 2).sum(1).mean())), 2)}
+    for part, x in (("smooth", smooth), ("rough", e - smooth)):
+        for name, axis in (("along", along), ("lateral", lateral), ("vertical", vertical)):
+            out[f"{part}_{name}_cm"] = rms((x * axis).sum(1))
+    return out
+
+
 def compare(scene, estimate, reference) -> dict:
-    out = {"extrinsics": {}, "ate_m": {}}
+    out = {"extrinsics": {}, "ate_m": {}, "ate_parts_cm": {}}
     for s in reference.extrinsics:
         if s == reference.reference_sensor:
             continue
@@ -47,7 +72,10 @@ def compare(scene, estimate, reference) -> dict:
     subs = scene.subsequences()
     for sub in subs:
         m = sub.contains(ts)
-        out["ate_m"][sub.id] = ate(estimate.T_world_from_rig(ts[m])[:, :3, 3], reference.trajectory.positions[m])
+        est, ref = estimate.T_world_from_rig(ts[m])[:, :3, 3], reference.trajectory.positions[m]
+        out["ate_m"][sub.id] = ate(est, ref)
+        if len(ref) >= SMOOTH_FRAMES:  # where the trajectory error is (along-track, lateral, vertical)
+            out["ate_parts_cm"][sub.id] = decompose(est, ref)
     out["ate_m"]["all"] = ate(estimate.T_world_from_rig(ts)[:, :3, 3], reference.trajectory.positions)
     try:  # the project's own comparison (whole trajectory, pose-based alignment), when available
         from drivepose.compare import compare_pose_sets

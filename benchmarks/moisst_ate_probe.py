@@ -22,45 +22,17 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from moisst_accuracy import decompose  # noqa: E402
 from moisst_trajectory_probe import _stage1_key  # noqa: E402
 
 import drivepose.nerf.stages as stages  # noqa: E402
-from drivepose.compare import align_rigid  # noqa: E402
 from drivepose.config import build_config  # noqa: E402
 from drivepose.format.v1 import open_scene  # noqa: E402
-from drivepose.geometry import se3  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
 from drivepose_optimizers.moisst.optimizer import MoisstRun  # noqa: E402
-
-SMOOTH_FRAMES = 5
-
-
-def decompose(estimate: np.ndarray, reference: np.ndarray) -> dict:
-    """RMS (cm) of the residual after the rigid alignment of `estimate` onto `reference` (N, 3), whole and per
-    direction x time scale."""
-    e = se3.transform_points(align_rigid(estimate, reference), estimate) - reference
-    k = SMOOTH_FRAMES
-    padded = np.pad(e, ((k // 2, k // 2), (0, 0)), mode="edge")
-    smooth = np.stack([np.convolve(padded[:, i], np.ones(k) / k, mode="valid") for i in range(3)], axis=1)
-    along = np.gradient(reference, axis=0)
-    along /= np.linalg.norm(along, axis=1, keepdims=True)
-    lateral = np.cross([0.0, 0.0, 1.0], along)
-    lateral /= np.linalg.norm(lateral, axis=1, keepdims=True)
-    vertical = np.tile([0.0, 0.0, 1.0], (len(e), 1))
-
-    def rms(x):
-        return round(100 * float(np.sqrt(np.mean(x ** 2))), 2)
-
-    out = {"ate_cm": round(100 * float(np.sqrt((e ** 2).sum(1).mean())), 2)}
-    for part, x in (("smooth", smooth), ("rough", e - smooth)):
-        for name, axis in (("along", along), ("lateral", lateral), ("vertical", vertical)):
-            out[f"{part}_{name}_cm"] = rms((x * axis).sum(1))
-    return out
-
 
 def checkpoint_pose_set(scene, init, workdir: Path, config):
     """The pose set a checkpoint holds (a copy is restored; nothing runs)."""
