@@ -87,7 +87,9 @@ def main() -> None:
         for f in base_dir.glob("*_checkpoint.pt"):
             if not (stage2_dir / f.name).exists():
                 shutil.copy(f, stage2_dir / f.name)
-        cfg = build_config(MoisstOptimizer.Config, None, [*a.set, "photometric_refine=false", "stage=both"])
+        # no acceptance test here: a variant's checkpoint would hold its decision about the unrefined poses
+        cfg = build_config(MoisstOptimizer.Config, None, [*a.set, "photometric_refine=false", "acceptance_check=false",
+                                                          "stage=both"])
         MoisstOptimizer(cfg).run(scene, init, subs, stage2_dir, PrintProgress())
     for v, overrides in variants.items():
         work = a.workdir / v.replace("=", "_").replace(",", "+")
@@ -99,7 +101,8 @@ def main() -> None:
         result = MoisstOptimizer(cfg).run(scene, init, subs, work, PrintProgress())
         after = compare(scene, result.pose_set, gt)
         print(json.dumps({"variant": v, "wall_s": round(time.time() - t1, 1), "summary": summarise(before, after),
-                          "ate_m": after["ate_m"], "extrinsics": after["extrinsics"]}), flush=True)
+                          "ate_m": after["ate_m"], "ate_parts_cm": after["ate_parts_cm"],
+                          "extrinsics": after["extrinsics"]}), flush=True)
 
 
 if __name__ == "__main__":
