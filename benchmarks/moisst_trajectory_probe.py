@@ -78,7 +78,7 @@ def main() -> None:
     base_dir = a.workdir / "stage1"
     base_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    cfg = build_config(MoisstOptimizer.Config, None, [*a.set, "stage=calibration"])
+    cfg = build_config(MoisstOptimizer.Config, None, [*a.set, "acceptance_check=false", "stage=calibration"])
     MoisstOptimizer(cfg).run(scene, init, subs, base_dir, PrintProgress())
     print(json.dumps({"stage1_wall_s": round(time.time() - t0, 1)}), flush=True)
     stage2_dir = a.workdir / "stage2"
@@ -87,7 +87,7 @@ def main() -> None:
         for f in base_dir.glob("*_checkpoint.pt"):
             if not (stage2_dir / f.name).exists():
                 shutil.copy(f, stage2_dir / f.name)
-        # no acceptance test here: a variant's checkpoint would hold its decision about the unrefined poses
+        # no acceptance test in the shared runs: a variant's checkpoint would hold their decision (about other poses)
         cfg = build_config(MoisstOptimizer.Config, None, [*a.set, "photometric_refine=false", "acceptance_check=false",
                                                           "stage=both"])
         MoisstOptimizer(cfg).run(scene, init, subs, stage2_dir, PrintProgress())
