@@ -145,6 +145,12 @@ class NerfRun:
         return True
 
     # --- stages --------------------------------------------------------------------------------------------
+    def _finish(self, name: str, wall_s: float, **record) -> None:
+        """Mark stage `name` done with its record, its wall time and when it finished (the error-vs-time curve of
+        stages that ran side by side in workers reads it)."""
+        self.completed.append(name)
+        self.records[name] = {**record, "wall_s": round(wall_s, 2), "finished_unix": round(time.time(), 2)}
+
     def run_stage(self, spec: StageSpec) -> None:
         if spec.name in self.completed:
             return
@@ -154,10 +160,8 @@ class NerfRun:
             runner.load_state_dict(self.current["runner"])
         self.current = None
         runner.run(self.progress, save=self.save)
-        self.completed.append(spec.name)
-        self.records[spec.name] = {"iterations": spec.iterations, "wall_s": round(runner.elapsed_s, 2),
-                                   "finished_unix": round(time.time(), 2),
-                                   "subsequences": [m.data.subsequence.id for m in spec.models], "log": spec.log}
+        self._finish(spec.name, runner.elapsed_s, iterations=spec.iterations,
+                     subsequences=[m.data.subsequence.id for m in spec.models], log=spec.log)
         for m in spec.models:
             self.final_trajectories[m.data.subsequence.id] = {
                 n: t.detach().cpu() for n, t in m.trajectory.state_dict().items()}
@@ -213,10 +217,8 @@ class NerfRun:
                                                  f"trajectory for subsequence {s.id}", f"stage {name}",
                                                  "set photometric_refine_trajectory_lr=0")
                 self.final_trajectories[s.id] = {n: t.detach().cpu() for n, t in pb.trajectory.state_dict().items()}
-        self.completed.append(name)
-        self.records[name] = {"iterations": settings.iterations, "wall_s": round(time.perf_counter() - start, 2),
-                              "finished_unix": round(time.time(), 2), "subsequences": [s.id for s in subs],
-                              "log": log}
+        self._finish(name, time.perf_counter() - start, iterations=settings.iterations,
+                     subsequences=[s.id for s in subs], log=log)
         self.save()
 
     def acceptance_stage(self) -> None:
@@ -254,16 +256,13 @@ class NerfRun:
                 task.advance(1, z=round(z, 2))
         mean, z, n = block_z(np.concatenate(gains), np.concatenate(blocks))
         accepted = n < 2 or z >= c.acceptance_min_z  # nothing to test on: keep the result
-        self.records["acceptance"] = {"accepted": bool(accepted), "z": round(z, 2), "min_z": c.acceptance_min_z,
-                                      "mean_gain": round(mean, 5), "scans": n, "subsequences": per_sub,
-                                      "tested": n >= 2, "result_corrections": self.extrinsic.magnitudes(),
-                                      "wall_s": round(time.perf_counter() - start, 2),
-                                      "finished_unix": round(time.time(), 2)}
+        self._finish("acceptance", time.perf_counter() - start, accepted=bool(accepted), z=round(z, 2),
+                     min_z=c.acceptance_min_z, mean_gain=round(mean, 5), scans=n, subsequences=per_sub, tested=n >= 2,
+                     result_corrections=self.extrinsic.magnitudes())
         if not accepted:
             self.progress.log(f"{self.method}: the result does not explain held-out LiDAR points better than the input "
                               f"poses (z = {z:.2f} < acceptance_min_z = {c.acceptance_min_z}): returning the input "
                               "poses unchanged; set acceptance_check=false to keep the result anyway")
-        self.completed.append("acceptance")
         self.save()
 
     def calibration_subsequences(self) -> list[Subsequence]:
