@@ -7,7 +7,9 @@ extrinsics are calibrated by the LiDAR-anchored photometric alignment (`photomet
 the extrinsics afterwards made them worse at this CPU budget (docs/moisst.md, "Session 3"): set
 `photometric_init=false photometric_refine=false pose_warmup=0.2` for the paper's joint optimisation. And the run
 ends with the held-out acceptance test (`acceptance_check`, drivepose/nerf/acceptance.py): the input poses are
-returned unless the result explains held-out LiDAR points better (docs/moisst.md, "Session 7").
+returned unless the result explains held-out LiDAR points better (docs/moisst.md, "Session 7"). The refinement also
+trains the trajectory (`photometric_refine_trajectory_lr`): cameras and scans move together, a photometric bundle
+adjustment on the LiDAR points, pulled towards stage 2's trajectory by the two priors (docs/moisst.md, "Session 11").
 
 No `from __future__ import annotations`: the CLI's `--set` coercion reads the real types.
 """
@@ -23,4 +25,7 @@ class Config(NerfConfig):
     photometric_init: bool = True
     photometric_refine: bool = True
     pose_warmup: float = 1.0  # the field does not move the extrinsics in stage 1 (see the module docstring)
+    photometric_refine_trajectory_lr: float = 0.05  # the refinement moves the trajectory too (module docstring)
+    photometric_refine_trajectory_prior: float = 0.1
+    photometric_refine_trajectory_rotation_prior: float = 0.1
     acceptance_check: bool = True  # return the input poses unless the result beats them on held-out LiDAR points
