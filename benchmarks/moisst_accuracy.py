@@ -93,6 +93,11 @@ def compare(scene, estimate, reference) -> dict:
     return out
 
 
+def _reduction(before_m: float, after_m: float) -> float | None:
+    """Relative ATE reduction; None from (numerically) exact poses, where a ratio of two round-offs means nothing."""
+    return None if before_m < 1e-6 else 1.0 - after_m / before_m
+
+
 def summarise(before: dict, after: dict) -> dict:
     rot_b = [v["rot_deg"] for v in before["extrinsics"].values()]
     rot_a = [v["rot_deg"] for v in after["extrinsics"].values()]
@@ -107,9 +112,13 @@ def summarise(before: dict, after: dict) -> dict:
             "median_trans_cm": [float(np.median(tr_b)), float(np.median(tr_a))],
             "max_rot_deg": [float(np.max(rot_b)), float(np.max(rot_a))],
             "max_trans_cm": [float(np.max(tr_b)), float(np.max(tr_a))],
-            "ate_cm": [100 * ate_b, 100 * ate_a], "ate_reduction": 1.0 - ate_a / max(ate_b, 1e-12),
+            "ate_cm": [100 * ate_b, 100 * ate_a], "ate_reduction": _reduction(ate_b, ate_a),
             "ate_all_cm": [100 * before["ate_m"]["all"], 100 * after["ate_m"]["all"]],
             "rpe_cm": [before["rpe_cm"], after["rpe_cm"]], "every_sensor_better": better}
+
+
+def _percent(fraction: float | None) -> str:
+    return "n/a" if fraction is None else f"{100 * fraction:.0f}%"
 
 
 def curve_points(record: dict, scene, init, gt) -> list[tuple[float, float, float]]:
@@ -187,7 +196,7 @@ def main(argv=None) -> int:
         rows.append(f"{seed:>4} | {s['median_rot_deg'][0]:.3f} -> {s['median_rot_deg'][1]:.3f} "
                     f"(max {s['max_rot_deg'][1]:.3f}) | {s['median_trans_cm'][0]:.2f} -> {s['median_trans_cm'][1]:.2f} "
                     f"(max {s['max_trans_cm'][1]:.2f}) | {s['ate_cm'][0]:.2f} -> {s['ate_cm'][1]:.2f} "
-                    f"({100 * s['ate_reduction']:.0f}%) | {s['rpe_cm'][0]:.2f} -> {s['rpe_cm'][1]:.2f} | "
+                    f"({_percent(s['ate_reduction'])}) | {s['rpe_cm'][0]:.2f} -> {s['rpe_cm'][1]:.2f} | "
                     f"{'yes' if s['every_sensor_better'] else 'NO'} | {wall:.0f}")
         print(rows[-1], flush=True)
     header = ("seed | ext. rot deg (median) | ext. trans cm (median) | ATE cm (per subsequence) | RPE cm | "
