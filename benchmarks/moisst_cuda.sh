@@ -4,7 +4,7 @@
 # That machine has torch, numpy, scipy, click, rich, pyyaml, pillow and matplotlib but no open3d / trimesh (so it
 # cannot render a synthetic scene) and no network. So the scene is made here and travels with the working tree:
 #
-#   benchmarks/moisst_cuda.sh prepare            # here: renders default-seed0 into .cuda-scenes/ (42 MB, ignored)
+#   benchmarks/moisst_cuda.sh prepare            # here: renders default-seed0 into .cuda-scenes/ (42 MB, in .gitignore)
 #   device run, carry [".cuda-scenes"]:  benchmarks/moisst_cuda.sh run
 #
 # `run` prints the GPU, the accuracy table row and the per-stage wall times, and leaves the result JSON and the
@@ -20,7 +20,6 @@ OUT=${OUT:-/tmp/moisst-cuda}
 
 case "${1:-}" in
   prepare)
-    grep -qx '/.cuda-scenes/' .git/info/exclude 2>/dev/null || echo '/.cuda-scenes/' >> .git/info/exclude
     ${DRIVEPOSE:-.venv/bin/drivepose} convert synthetic --out "$SCENES/$PRESET-seed$SEED" --preset "$PRESET" --seed "$SEED"
     du -sh "$SCENES"
     ;;
