@@ -408,10 +408,15 @@ def test_output_blends_edges_and_keeps_far_poses():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="open problem: on the 96x64 tiny scene 300 iterations take the median "
-                   "camera rotation error only from 2.0 to ~1.5-1.9 deg (translation 20 -> 10-22 cm); see docs/moisst.md")
+@pytest.mark.xfail(strict=False, reason="open problem: on the 96x64 tiny scene 300 iterations of the field-only "
+                   "schedule take the median camera rotation error only from 2.0 to ~1.5-1.9 deg (translation 20 -> "
+                   "10-22 cm); see docs/moisst.md")
 def test_tiny_run_halves_the_calibration_error(scene):
-    """A few hundred iterations on the tiny scene: the extrinsic error must at least halve."""
+    """A few hundred iterations on the tiny scene: the extrinsic error must at least halve.
+
+    The field-only schedule (the paper's joint optimisation). MOISST's default halves the rotation in 240 steps of
+    stage 0 (test_photometric.py); its translation halves on tiny only with the full budget (20 -> 7.0 cm in 1500
+    iterations, 5 min: benchmarks/README.md, moisst_cuda.sh's CPU try), not with 300 (11.4 cm), so no test here."""
     result, (rot_b, rot_a), (tr_b, tr_a) = tiny_calibration_run(MoisstOptimizer, scene)
     assert rot_a <= 0.5 * rot_b, (rot_b, rot_a)
     assert tr_a <= 0.5 * tr_b, (tr_b, tr_a)
