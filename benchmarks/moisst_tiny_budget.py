@@ -13,18 +13,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from drivepose.format.v1 import open_scene
-from drivepose.geometry import se3
-from drivepose.progress import NullProgress
-from drivepose_adapters.synthetic import SyntheticAdapter
-from drivepose_optimizers.moisst import MoisstOptimizer
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from moisst_accuracy import compare, summarise  # noqa: E402
+
+from drivepose.format.v1 import open_scene  # noqa: E402
+from drivepose.progress import NullProgress  # noqa: E402
+from drivepose_adapters.synthetic import SyntheticAdapter  # noqa: E402
+from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
 
 
 def main() -> None:
@@ -46,15 +48,15 @@ def main() -> None:
         start = time.perf_counter()
         result = MoisstOptimizer(config).run(scene, init, scene.subsequences(), None, NullProgress())
         wall = time.perf_counter() - start
-        before = np.array([se3.relative_error(init.extrinsics[c], gt.extrinsics[c]) for c in scene.cameras()])
-        after = np.array([se3.relative_error(result.pose_set.extrinsics[c], gt.extrinsics[c]) for c in scene.cameras()])
+        after = compare(scene, result.pose_set, gt)
+        summary = summarise(compare(scene, init, gt), after)
     print(json.dumps({"calibration_iterations": args.calibration_iterations,
                       "trajectory_iterations": args.trajectory_iterations, "wall_s": round(wall, 1),
-                      "rot_deg": [round(float(np.median(before[:, 0])), 3), round(float(np.median(after[:, 0])), 3)],
-                      "trans_cm": [round(100 * float(np.median(before[:, 1])), 2),
-                                   round(100 * float(np.median(after[:, 1])), 2)],
-                      "per_camera_after": {c: [round(float(r), 3), round(100 * float(t), 2)]
-                                           for c, (r, t) in zip(scene.cameras(), after)},
+                      "rot_deg": [round(v, 3) for v in summary["median_rot_deg"]],
+                      "trans_cm": [round(v, 2) for v in summary["median_trans_cm"]],
+                      "per_camera_after": {c: [round(e["rot_deg"], 3), round(e["trans_cm"], 2)]
+                                           for c, e in after["extrinsics"].items()},
+                      "ate_cm": [round(v, 2) for v in summary["ate_cm"]],
                       "accepted": result.pose_set.metadata.get("accepted")}))
 
 
