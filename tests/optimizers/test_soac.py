@@ -24,7 +24,10 @@ from drivepose_optimizers.soac import SoacOptimizer  # noqa: E402
 FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8,
             lidar_surface_samples=6, lidar_free_samples=2, cell_sizes_m=[1.6, 0.4], plane_channels=4, hidden=16,
             calibration_iterations=20, trajectory_iterations=5, trajectory_iterations_cold=5, checkpoint_every=10,
-            log_every=5, device="cpu")
+            log_every=5, device="cpu",
+            # the field stages alone: these tests check SOAC's model (its default adds MOISST's photometric stages
+            # and acceptance test: test_default_schedule_*)
+            photometric_init=False, photometric_refine=False, acceptance_check=False, pose_warmup=0.2)
 # camera axes (x right, y down, z forward) in a frame whose x is forward, z up
 R_FORWARD_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
@@ -79,6 +82,36 @@ def test_conformance_and_registration(tiny_scene_master):
         for cam in cams:
             assert matrix[cam][cam] > 0.9, (sub, cam, matrix)  # a camera sees (almost) all of what it saw
     assert all(r["overlap_rays"] > 0 for r in record["rays"].values())
+
+
+def test_default_schedule_is_moisst_s():
+    """SOAC's defaults are MOISST's for every shared setting (stage 0, refinement with the trajectory, frozen
+    extrinsics in stage 1, acceptance test): only the model of a subsequence differs."""
+    import dataclasses
+
+    from drivepose_optimizers.moisst import MoisstOptimizer
+
+    moisst, soac = MoisstOptimizer.Config(), SoacOptimizer.Config()
+    for f in dataclasses.fields(moisst):
+        assert getattr(soac, f.name) == getattr(moisst, f.name), f.name
+    assert soac.photometric_init and soac.photometric_refine and soac.acceptance_check
+
+
+def test_default_schedule_runs_every_stage_in_order(tiny_scene_master):
+    """The default schedule, short: photometric alignment, per subsequence stage 1 then stage 2 (extrinsics frozen
+    in stage 1, so split), the refinement, the held-out acceptance test; conformance holds."""
+    quick = dict(camera_rays=128, lidar_rays=64, trajectory_camera_rays=64, trajectory_lidar_rays=128,
+                 camera_samples=6, lidar_surface_samples=4, lidar_free_samples=2, plane_channels=4, hidden=16,
+                 calibration_iterations=6, trajectory_iterations=4, trajectory_iterations_cold=4, log_every=2,
+                 device="cpu", photometric_iterations=4, photometric_points=3000, acceptance_points=3000)
+    overrides = [f"{k}={v}" for k, v in quick.items()] + ["cell_sizes_m=[1.6]", "photometric_blur_px=[2.0]",
+                                                         "photometric_refine_blur_px=[1.0]"]
+    result = check_optimizer(SoacOptimizer, tiny_scene_master, overrides=overrides, max_seconds=300)
+    stages = list(result.record["stages"])
+    sub = open_scene(tiny_scene_master).subsequences()[0].id
+    assert stages.index("photometric") < stages.index(f"calibration:{sub}") < stages.index(f"trajectory:{sub}") \
+        < stages.index("photometric_refine") < stages.index("acceptance")
+    assert result.record["overlap"]
 
 
 # --- overlap on hand-made rigs ------------------------------------------------------------------------------

@@ -1,16 +1,26 @@
-"""Configuration of the `soac` optimizer: the shared neural-field configuration plus SOAC's overlap settings.
+"""Configuration of the `soac` optimizer: MOISST's configuration (its defaults included) plus SOAC's overlap settings.
+
+SOAC runs MOISST's schedule (drivepose_optimizers.moisst.config): the photometric alignment of the cameras to the
+LiDAR before stage 1 and after stage 2 (the refinement also moves the trajectory), the extrinsics frozen in the
+field stage 1, the held-out acceptance test at the end. What differs is the model of a subsequence: one field per
+camera, the other cameras registered to it where they overlap (model.py). Measured against SOAC's former default,
+the paper's field-only schedule, in benchmarks/README.md ("SOAC's default since session 12"): from 5° / 50 cm the
+field-only SOAC left 0.7-5.3° / 22-41 cm, this schedule ~0.05° / ~1-2 cm. The paper's schedule is
+`photometric_init=false photometric_refine=false pose_warmup=0.2 acceptance_check=false`.
 
 No `from __future__ import annotations`: the CLI's `--set` coercion reads the real types.
 """
 from dataclasses import dataclass
 
 from drivepose.errors import ConfigError
-from drivepose.nerf.config import NerfConfig, as_dict  # noqa: F401  (re-exported for the plugin)
+from drivepose.nerf.config import as_dict  # noqa: F401  (re-exported for the plugin)
 from drivepose.nerf.config import validate as validate_nerf
+
+from ..moisst.config import Config as MoisstConfig
 
 
 @dataclass
-class Config(NerfConfig):
+class Config(MoisstConfig):
     """SOAC: one field per camera, other sensors registered where they overlap; extrinsics then trajectory."""
 
     overlap_weight: float = 1.0  # photometric weight of other cameras' rays rendered through a camera's field
