@@ -4,8 +4,9 @@ SOAC runs MOISST's schedule (drivepose_optimizers.moisst.config): the photometri
 LiDAR before stage 1 and after stage 2 (the refinement also moves the trajectory), the extrinsics frozen in the
 field stage 1, the held-out acceptance test at the end. What differs is the model of a subsequence: one field per
 camera, the other cameras registered to it where they overlap (model.py). Measured against SOAC's former default,
-the paper's field-only schedule, in benchmarks/README.md ("SOAC's default since session 12"): from 5° / 50 cm the
-field-only SOAC left 0.7-5.3° / 22-41 cm, this schedule ~0.05° / ~1-2 cm. The paper's schedule is
+the paper's field-only schedule, in benchmarks/README.md ("The four optimizers on `default`, current defaults"):
+from 5° / 50 cm the field-only SOAC left 0.7-5.3° / 22-41 cm (3 seeds), this schedule 0.04-0.12° / 1.3-2.4 cm.
+The paper's schedule is
 `photometric_init=false photometric_refine=false pose_warmup=0.2 acceptance_check=false`.
 
 No `from __future__ import annotations`: the CLI's `--set` coercion reads the real types.
