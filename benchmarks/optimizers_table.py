@@ -14,11 +14,10 @@ the median extrinsic errors, the worst camera, the whole-trajectory ATE (rigid a
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from collections import defaultdict
 from pathlib import Path
-
-import yaml
 
 
 # The settings that make an optimizer's schedule and budget; a run whose values differ from its method's current
@@ -28,6 +27,7 @@ SCHEDULE_KEYS = ("photometric_init", "photometric_refine", "pose_warmup", "photo
                  "camera_samples")
 
 
+@functools.lru_cache(maxsize=None)  # one Config per method, not per row
 def default_schedule(method: str) -> dict:
     from drivepose.plugins import load_plugin
 
@@ -43,13 +43,15 @@ def label(method: str, config: dict | None, overrides: list[str] = ()) -> str:
     photometric stage 0 (the papers' schedules), else the differing settings. A setting missing from a recorded
     config did not exist yet, i.e. was off; a record without its config (the oldest files) is judged by its
     overrides alone."""
+    from drivepose.config import parse_override
+
     default = default_schedule(method)
     if config is None:
         config = {}
-        for o in overrides:
-            key, _, value = o.split(":", 1)[-1].partition("=")
+        for o in overrides:  # "method:key=value" or "key=value", parsed as `--set` parses them
+            (key, *_), raw = parse_override(o.split(":", 1)[-1])
             if key in default:
-                config[key] = yaml.safe_load(value)
+                config[key] = raw.parsed
         default = {k: v for k, v in default.items() if k in config}
 
     def value(k, v):

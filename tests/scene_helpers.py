@@ -164,12 +164,19 @@ class InterruptingProgress:
 
 
 # --- short real runs ------------------------------------------------------------------------------------------
+# The paper's joint optimisation: the field stages alone, without MOISST's (and SOAC's) default photometric stages
+# and acceptance test, for the tests of the field stages (test_photometric.py tests the rest).
+FIELD_ONLY_SCHEDULE = dict(photometric_init=False, photometric_refine=False, pose_warmup=0.2, acceptance_check=False)
+# The default schedule (photometric alignment, stage 1, stage 2, refinement) at a few iterations of everything.
+SHORT_DEFAULT_SCHEDULE = dict(camera_rays=128, lidar_rays=64, trajectory_camera_rays=64, trajectory_lidar_rays=128,
+                              camera_samples=6, lidar_surface_samples=4, lidar_free_samples=2, cell_sizes_m=[1.6],
+                              plane_channels=4, hidden=16, calibration_iterations=6, trajectory_iterations=4,
+                              trajectory_iterations_cold=4, log_every=2, device="cpu", photometric_init=True,
+                              photometric_refine=True, photometric_iterations=4, photometric_blur_px=[2.0],
+                              photometric_refine_blur_px=[1.0], photometric_points=3000)
 # The benchmark's tiny configuration of the two-stage optimizers (benchmarks/README.md "SOAC vs MOISST").
 TINY_CALIBRATION = dict(stage="calibration", device="cpu", calibration_iterations=300, camera_rays=1024,
-                        lidar_rays=512, camera_samples=16,
-                        # the field stage alone (MOISST's default adds the photometric alignment: test_photometric.py)
-                        photometric_init=False, photometric_refine=False, pose_warmup=0.2, acceptance_check=False,
-                        subsequence_workers=1)
+                        lidar_rays=512, camera_samples=16, subsequence_workers=1, **FIELD_ONLY_SCHEDULE)
 
 
 def tiny_calibration_run(optimizer_class, scene):

@@ -20,14 +20,14 @@ from drivepose.model import Subsequence  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
 from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist_to_transform  # noqa: E402
+from scene_helpers import FIELD_ONLY_SCHEDULE  # noqa: E402
 
 # Small everything: these tests check wiring, not accuracy.
 FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8, lidar_surface_samples=6, lidar_free_samples=2,
             cell_sizes_m=[1.6, 0.4], plane_channels=4, hidden=16, calibration_iterations=30,
-            trajectory_iterations=10, trajectory_iterations_cold=10, checkpoint_every=10, log_every=5, acceptance_check=False,
+            trajectory_iterations=10, trajectory_iterations_cold=10, checkpoint_every=10, log_every=5,
             device="cpu", subsequence_workers=1,  # stage 2 in this process (test_subsequence_workers_*: the pool)
-            # the paper's joint optimisation: these tests are about the field stages (test_photometric.py: the rest)
-            photometric_init=False, photometric_refine=False, pose_warmup=0.2)
+            **FIELD_ONLY_SCHEDULE)  # these tests are about the field stages
 
 
 def fast_config(**overrides) -> MoisstOptimizer.Config:

@@ -13,6 +13,7 @@ from drivepose.geometry.camera import CameraModel  # noqa: E402
 from drivepose.nerf.photometric import project  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
+from scene_helpers import SHORT_DEFAULT_SCHEDULE  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -78,22 +79,18 @@ def test_alignment_halves_the_rotation_error_and_moves_only_the_cameras(scene):
 
 
 def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp_path):
-    fast = dict(camera_rays=128, lidar_rays=64, trajectory_camera_rays=64, trajectory_lidar_rays=128,
-                camera_samples=6, lidar_surface_samples=4, lidar_free_samples=2, cell_sizes_m=[1.6], plane_channels=4,
-                hidden=16, calibration_iterations=6, trajectory_iterations=4, trajectory_iterations_cold=4,
-                log_every=2, device="cpu", photometric_init=True, photometric_refine=True, photometric_iterations=4,
-                photometric_blur_px=[2.0], photometric_refine_blur_px=[1.0], photometric_points=3000)
     init = scene.pose_set("original")
-    first = MoisstOptimizer(MoisstOptimizer.Config(**fast)).run(scene, init, scene.subsequences(), tmp_path,
-                                                               NullProgress())
+    first = MoisstOptimizer(MoisstOptimizer.Config(**SHORT_DEFAULT_SCHEDULE)).run(scene, init, scene.subsequences(),
+                                                                                   tmp_path, NullProgress())
     stages = list(first.record["stages"])
     # E_cor frozen in stage 1 (MOISST's default): split, calibration:<id> then trajectory:<id> per subsequence
     sub = scene.subsequences()[0].id
     assert stages.index("photometric") < stages.index(f"calibration:{sub}") < stages.index(f"trajectory:{sub}") \
         < stages.index("photometric_refine")
     assert all(np.isfinite(T).all() for T in first.pose_set.extrinsics.values())
-    again = MoisstOptimizer(MoisstOptimizer.Config(**fast)).run(scene, init, scene.subsequences(), tmp_path,
-                                                               NullProgress())  # finished: from the checkpoint
+    # finished: from the checkpoint (a fresh config of the same values)
+    again = MoisstOptimizer(MoisstOptimizer.Config(**SHORT_DEFAULT_SCHEDULE)).run(scene, init, scene.subsequences(),
+                                                                                   tmp_path, NullProgress())
     for s in init.extrinsics:
         assert np.array_equal(again.pose_set.extrinsics[s], first.pose_set.extrinsics[s])
 

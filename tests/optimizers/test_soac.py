@@ -19,15 +19,14 @@ from drivepose.model import Subsequence  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose.testing import check_optimizer, check_registered  # noqa: E402
 from drivepose_optimizers.soac import SoacOptimizer  # noqa: E402
+from scene_helpers import FIELD_ONLY_SCHEDULE, SHORT_DEFAULT_SCHEDULE  # noqa: E402
 
 # Small everything: these tests check wiring, not accuracy.
 FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8,
             lidar_surface_samples=6, lidar_free_samples=2, cell_sizes_m=[1.6, 0.4], plane_channels=4, hidden=16,
             calibration_iterations=20, trajectory_iterations=5, trajectory_iterations_cold=5, checkpoint_every=10,
             log_every=5, device="cpu",
-            # the field stages alone: these tests check SOAC's model (its default adds MOISST's photometric stages
-            # and acceptance test: test_default_schedule_*)
-            photometric_init=False, photometric_refine=False, acceptance_check=False, pose_warmup=0.2)
+            **FIELD_ONLY_SCHEDULE)  # these tests check SOAC's model (its default schedule: test_default_schedule_*)
 # camera axes (x right, y down, z forward) in a frame whose x is forward, z up
 R_FORWARD_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
@@ -100,13 +99,8 @@ def test_default_schedule_is_moisst_s():
 def test_default_schedule_runs_every_stage_in_order(tiny_scene_master):
     """The default schedule, short: photometric alignment, per subsequence stage 1 then stage 2 (extrinsics frozen
     in stage 1, so split), the refinement, the held-out acceptance test; conformance holds."""
-    quick = dict(camera_rays=128, lidar_rays=64, trajectory_camera_rays=64, trajectory_lidar_rays=128,
-                 camera_samples=6, lidar_surface_samples=4, lidar_free_samples=2, plane_channels=4, hidden=16,
-                 calibration_iterations=6, trajectory_iterations=4, trajectory_iterations_cold=4, log_every=2,
-                 device="cpu", photometric_iterations=4, photometric_points=3000, acceptance_points=3000)
-    overrides = [f"{k}={v}" for k, v in quick.items()] + ["cell_sizes_m=[1.6]", "photometric_blur_px=[2.0]",
-                                                         "photometric_refine_blur_px=[1.0]"]
-    result = check_optimizer(SoacOptimizer, tiny_scene_master, overrides=overrides, max_seconds=300)
+    config = SoacOptimizer.Config(**{**SHORT_DEFAULT_SCHEDULE, "acceptance_points": 3000})
+    result = check_optimizer(SoacOptimizer, tiny_scene_master, config=config, max_seconds=300)
     stages = list(result.record["stages"])
     sub = open_scene(tiny_scene_master).subsequences()[0].id
     assert stages.index("photometric") < stages.index(f"calibration:{sub}") < stages.index(f"trajectory:{sub}") \
