@@ -7,11 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from drivepose.bench.executors import (ProcessExecutor, RayExecutor, SequentialExecutor, available_cores,
-                                       make_executor)
 from drivepose.bench.runner import run_bench
 from drivepose.bench.spec import OptimizerEntry, from_cli
 from drivepose.errors import ConfigError, DriveposeError
+from drivepose.parallel.executors import (ProcessExecutor, RayExecutor, SequentialExecutor, available_cores,
+                                          make_executor)
+
+pytest_plugins = ["bench.bench_fixtures"]  # bench_plugins, small_scene
 
 METRICS = "gt_distance,closeness,picky"
 
@@ -96,7 +98,7 @@ def test_ray_executor_on_a_local_instance(bench_plugins, small_scene, tmp_path, 
     shutil.rmtree(twin / "results")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        from progress_recorder import Recorder
+        from bench.progress_recorder import Recorder
 
         shown = Recorder()
         executor = RayExecutor(progress=shown)
@@ -142,7 +144,7 @@ def test_workers_share_the_cores_without_oversubscribing(monkeypatch):
     got = [r for _, r in ProcessExecutor(workers=2).map(_threads, [0, 1])]
     assert got == [(expected, expected)] * 2  # set before the worker imports torch / numpy
     torch = pytest.importorskip("torch")
-    from drivepose.bench.executors import limit_threads
+    from drivepose.parallel.executors import limit_threads
 
     before = torch.get_num_threads()
     for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS"):

@@ -1,7 +1,7 @@
 """Where the bench's independent jobs run: in this process, in a local process pool, or on a Ray cluster.
 
 ```python
-from drivepose.bench.executors import make_executor
+from drivepose.parallel.executors import make_executor
 
 with make_executor("process", workers=2) as executor:        # or "sequential", or "ray" (address=...)
     doc = run_bench(spec, progress, executor=executor)
@@ -31,7 +31,7 @@ retried.)
 
 Progress: given a `progress` (the CLI's display), both parallel executors relay what jobs report in their workers
 (stage bars with iteration counts, loss and ETA; messages) to it, one row per running job
-(`drivepose.bench.relay`); the sequential executor runs jobs with the caller's progress anyway.
+(`drivepose.parallel.relay`); the sequential executor runs jobs with the caller's progress anyway.
 """
 from __future__ import annotations
 
@@ -42,8 +42,8 @@ import traceback
 import uuid
 from typing import Any, Callable, Iterator, Protocol, Sequence, TypeVar
 
-from ..errors import ConfigError, DriveposeError, MissingDependencyError
-from ..progress import Progress
+from drivepose.errors import ConfigError, DriveposeError, MissingDependencyError
+from drivepose.progress import Progress
 from . import relay as _relay
 
 J = TypeVar("J")

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .occupancy import OccupancyGrid
+from drivepose.nerf.occupancy import OccupancyGrid
 
 
 @dataclass

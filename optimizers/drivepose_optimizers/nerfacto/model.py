@@ -16,11 +16,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from .data import SubsequenceData
-from .field import SkyModel, TriplaneField
-from .losses import expected_depth
-from .proposal import box_intersection, midpoints, normalised_spacing, proposal_edges
-from .render import composite_weights
+from drivepose.nerf.data import SubsequenceData
+from drivepose.nerf.field import SkyModel, TriplaneField
+from drivepose.nerf.losses import expected_depth
+from drivepose.nerf.proposal import box_intersection, midpoints, normalised_spacing, proposal_edges
+from drivepose.nerf.render import composite_weights
 
 
 def camera_box(camera_positions_local: np.ndarray, along_m: float, lateral_m: float, below_m: float,

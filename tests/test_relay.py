@@ -1,13 +1,15 @@
-"""Progress of jobs in worker processes reaches the parent's display (drivepose.bench.relay)."""
+"""Progress of jobs in worker processes reaches the parent's display (drivepose.parallel.relay)."""
 from __future__ import annotations
 
 import queue
 
-from drivepose.bench.executors import ProcessExecutor
-from drivepose.bench.relay import ProgressRelay, QueueProgress, current_progress, job_scope
+from bench.progress_recorder import Recorder
 from drivepose.bench.runner import run_bench
 from drivepose.bench.spec import OptimizerEntry, from_cli
-from progress_recorder import Recorder
+from drivepose.parallel.executors import ProcessExecutor
+from drivepose.parallel.relay import ProgressRelay, QueueProgress, current_progress, job_scope
+
+pytest_plugins = ["bench.bench_fixtures"]  # bench_plugins, small_scene
 
 
 def test_relay_replays_tasks_counts_fields_and_logs():
@@ -38,7 +40,7 @@ def test_relay_replays_tasks_counts_fields_and_logs():
 
 
 def _report(n):
-    from drivepose.bench.relay import current_progress
+    from drivepose.parallel.relay import current_progress
 
     progress = current_progress()
     with progress.task(f"job {n}", total=3) as task:
