@@ -10,8 +10,8 @@ import pytest
 from drivepose.bench.runner import run_bench
 from drivepose.bench.spec import OptimizerEntry, from_cli
 from drivepose.errors import ConfigError, DriveposeError
-from drivepose.parallel.executors import (ProcessExecutor, RayExecutor, SequentialExecutor, available_cores,
-                                          make_executor)
+from drivepose.parallel.executors import (EXECUTORS, Executor, ProcessExecutor, RayExecutor, SequentialExecutor,
+                                          available_cores, make_executor)
 
 pytest_plugins = ["bench.bench_fixtures"]  # bench_plugins, small_scene
 
@@ -84,6 +84,18 @@ def test_make_executor_options():
         make_executor("process", address="auto")
     with pytest.raises(ConfigError, match="--workers"):
         make_executor("process", workers=0)
+
+
+def test_every_executor_implements_the_protocol():
+    """RayExecutor is built without starting Ray: the protocol's members need no running instance."""
+    for executor, in_process in ((SequentialExecutor(), True), (ProcessExecutor(workers=2), False),
+                                 (RayExecutor(workers=2), False)):
+        with executor:
+            assert isinstance(executor, Executor)
+            assert executor.in_process is in_process and executor.name in EXECUTORS
+            assert executor.parallelism >= 1
+            assert executor.describe()["executor"] == executor.name
+            assert executor.describe()["parallelism"] == executor.parallelism
 
 
 def test_ray_executor_on_a_local_instance(bench_plugins, small_scene, tmp_path, monkeypatch):

@@ -15,14 +15,14 @@ resumes from the run folder's checkpoints), `metrics` (one job per (scene, subse
 and the subsequence bounds), then the cheap in-process steps (true errors, tables, vote, selection, plots).
 So an interrupted bench resumes and a rerun computes only what changed.
 
-Jobs are independent items handed to an `Executor` (`drivepose.bench.executors`; `SequentialExecutor` by default
+Jobs are independent items handed to an `Executor` (`drivepose.parallel.executors`; `SequentialExecutor` by default
 here, a process pool by default in the CLI): `map(fn, jobs)` yields `(job, result)` as jobs finish, in any order.
 `fn` is a module-level function bound to a picklable `JobContext`: it carries the metrics as prepared here
 (plugin class, config, config hash), so a worker never rebuilds them from the code or a config file on disk, and it
 re-opens scenes lazily in the process that runs it. Each `MetricJob` carries its cache key, computed here once
 (metric config hash, pose set content hash; the subsequence bounds come with the scene): a worker that would see
 another key (a pose set rewritten mid-run) stops with an error instead of storing a result under it. In a worker,
-`context.progress` reports to the parent's display (`drivepose.bench.relay`). A parallel executor gets only the
+`context.progress` reports to the parent's display (`drivepose.parallel.relay`). A parallel executor gets only the
 metric jobs without a stored result (probed here), grouped into one `MetricBatch` per (scene, subsequence, pose
 set), all handed to the executor at once (see `_metric_results`).
 """
@@ -37,8 +37,8 @@ from typing import Any, Callable, Iterator, Sequence
 
 from ..errors import ConfigError, DriveposeError
 from ..evaluation import runner as evaluation_runner
+from ..parallel.executors import Executor, ProcessExecutor, RayExecutor, SequentialExecutor
 from ..progress import NullProgress, Progress
-from .executors import Executor, ProcessExecutor, RayExecutor, SequentialExecutor
 from .leaderboard import MetricInfo, ScoreTable, family_of, summary_document, table_document
 from .spec import BASELINE, SELECTED, BenchSpec, DatasetEntry, OptimizerEntry, safe_name
 
@@ -77,7 +77,7 @@ class MetricJob:
 class JobContext:
     """What jobs need: metric selection and configs, force flag, progress. Picklable: the metrics prepared in this
     process travel with it (without their instances), opened scenes are rebuilt on first use where a job runs, and
-    the progress becomes the relay of the job running there (`drivepose.bench.relay.WorkerProgress`)."""
+    the progress becomes the relay of the job running there (`drivepose.parallel.relay.WorkerProgress`)."""
 
     def __init__(self, metrics: Any, metric_config: Path | None, metric_overrides: Sequence[str], force: bool,
                  progress: Progress | None = None):
@@ -100,7 +100,7 @@ class JobContext:
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        from .relay import WorkerProgress
+        from ..parallel.relay import WorkerProgress
 
         self.__dict__.update(state)
         self.progress = WorkerProgress()
@@ -244,7 +244,7 @@ def _metric_results(executor: Executor, context: JobContext, jobs: Sequence[Metr
     a rerun starts no worker), as `MetricBatch`es per (scene, subsequence, pose set), all at once: the caches
     that batches of one scene share (COLMAP features and matches of the scene's images) are built under a file
     lock by whichever worker asks first while the others wait for it (`drivepose_metrics._cache.exclusive`)."""
-    if getattr(executor, "in_process", False):
+    if executor.in_process:
         yield from executor.map(functools.partial(run_metric_job, context=context), jobs)
         return
     todo: list[MetricJob] = []
@@ -434,10 +434,10 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
                          spec.subsequences) for p in plans for e in p.to_run]
     optimizer_runs = []
     if jobs:
-        parallel = not getattr(executor, "in_process", False)
+        parallel = not executor.in_process
         with progress.task("optimize", total=len(jobs)) as task:
             if parallel:  # the workers' progress is relayed here by executors given a progress
-                progress.log(f"optimizing {len(jobs)} pose set(s) with the {getattr(executor, 'name', '?')} executor: "
+                progress.log(f"optimizing {len(jobs)} pose set(s) with the {executor.name} executor: "
                              + ", ".join(j.label for j in jobs))
             for job, summary in executor.map(functools.partial(run_optimizer_job, context=context), jobs):
                 optimizer_runs.append({"scene": job.scene_path, "pose_set": job.entry.name,
@@ -474,7 +474,7 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
                 seconds.setdefault(job.metric, []).append(result.wall_time_s)
             eta = _eta(remaining, seconds)
             if eta is not None:  # jobs run `parallelism` at a time
-                eta /= max(1, int(getattr(executor, "parallelism", 1)))
+                eta /= executor.parallelism
             task.advance(1, computed=computed, reused=cached,
                          **({"eta_s": round(eta, 1)} if eta is not None and computed else {}))
 
@@ -546,8 +546,7 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Execu
            "stats": {"scenes": len(plans), "optimizers_run": len(optimizer_runs),
                      "optimizers_reused": sum(len(p.reused) for p in plans), "optimizer_runs": optimizer_runs,
                      "metric_jobs": len(metric_jobs), "computed": computed, "cached": cached,
-                     "executor": executor.describe() if hasattr(executor, "describe") else
-                     {"executor": type(executor).__name__}}}
+                     "executor": executor.describe()}}
 
     # 5. files and plots
     _write_outputs(doc, spec, plans, progress)

@@ -8,7 +8,7 @@ Runs the optimizers named in `--poses` whose pose set the scene lacks (`NAME=MET
 optimizer METHOD), scores every pose set on every subsequence with the metrics (cached: a rerun computes only what
 changed), prints the leaderboard, selects the best pose set per subsequence by majority vote and writes pose set
 `selected`, the tables (Markdown, CSV, JSON) and plots into `--out` (default SCENE/bench/). Jobs run in a local
-process pool by default (`drivepose.bench.executors`). See docs/bench.md.
+process pool by default (`drivepose.parallel.executors`). See docs/bench.md.
 """
 from __future__ import annotations
 
@@ -110,7 +110,7 @@ def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overri
         if value is not None:
             setattr(spec, attr, value)
     spec.force = force
-    from drivepose.bench.executors import make_executor
+    from drivepose.parallel.executors import make_executor
 
     reporter = progress(as_json)
     with make_executor(executor, workers, address, progress=reporter) as jobs_executor:

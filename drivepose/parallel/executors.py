@@ -1,17 +1,22 @@
-"""Where the bench's independent jobs run: in this process, in a local process pool, or on a Ray cluster.
+"""Where independent jobs run: in this process, in a local process pool, or on a Ray cluster. The bench runs its
+optimizer and metric jobs on one (`drivepose.bench.runner`), a two-stage neural-field optimizer its subsequences
+(`drivepose.nerf.stages`).
 
 ```python
+from drivepose.bench.runner import run_bench
 from drivepose.parallel.executors import make_executor
 
 with make_executor("process", workers=2) as executor:        # or "sequential", or "ray" (address=...)
     doc = run_bench(spec, progress, executor=executor)
 ```
-An executor's `map(fn, jobs)` yields `(job, result)` as each job finishes, in any order. `fn` is a picklable
-callable (a module-level function bound to a `JobContext` with `functools.partial`); it is pickled once per `map`
-call and unpickled once per worker, so a worker keeps its opened scenes and prepared metrics between jobs.
+Every executor implements the `Executor` protocol: `map(fn, jobs)` yields `(job, result)` as each job finishes, in
+any order; `name`, `in_process`, `parallelism` and `describe()` tell the caller how the jobs run; `close()` (or the
+`with` block) releases the workers. `fn` is a picklable callable (a module-level function bound to its context
+with `functools.partial`); it is pickled once per `map` call and unpickled once per worker, so a worker keeps what
+`fn` holds (opened scenes, prepared metrics) between jobs.
 
-- `SequentialExecutor`: one job after the other in this process (`in_process = True`: the runner hands it single
-  metric jobs, exactly as before the executors existed).
+- `SequentialExecutor`: one job after the other in this process (`in_process = True`: the bench runner hands it
+  single metric jobs, with no probe for stored results).
 - `ProcessExecutor`: a `concurrent.futures` pool of spawned processes (spawn, not fork: the parent may hold torch /
   OpenMP / COLMAP threads, which do not survive a fork), at most `workers` (default: the cores), started on demand
   and kept between `map` calls until `close()` (a `with` block), so a bench's stages share the workers and their
@@ -40,10 +45,10 @@ import pickle
 import sys
 import traceback
 import uuid
-from typing import Any, Callable, Iterator, Protocol, Sequence, TypeVar
+from typing import Any, Callable, Iterator, Protocol, Sequence, TypeVar, runtime_checkable
 
-from drivepose.errors import ConfigError, DriveposeError, MissingDependencyError
-from drivepose.progress import Progress
+from ..errors import ConfigError, DriveposeError, MissingDependencyError
+from ..progress import Progress
 from . import relay as _relay
 
 J = TypeVar("J")
@@ -54,10 +59,39 @@ EXECUTORS = ("process", "sequential", "ray")
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 
+@runtime_checkable
 class Executor(Protocol):
+    """What the bench runner, the CLI and the neural-field optimizers use of an executor."""
+
+    name: str
+    """Short name, as `--executor` spells it (`sequential`, `process`, `ray`)."""
+    in_process: bool
+    """True when jobs run in this process with the caller's progress (nothing to relay, nothing to spread)."""
+
+    @property
+    def parallelism(self) -> int:
+        """How many jobs run at once, at least 1 (the bench's ETA divides the remaining work by it)."""
+        ...
+
     def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
         """Run `fn` on every job; yield (job, result) as each finishes. An exception stops the run (finished
         results are already stored, so a rerun resumes)."""
+        ...
+
+    def describe(self) -> dict[str, Any]:
+        """A JSON-able description for result files: `executor` (the name), `parallelism` and its own options."""
+        ...
+
+    def close(self) -> None:
+        """Release the workers (a process pool, a Ray instance this executor started); `map` may start new ones."""
+        ...
+
+    def __enter__(self) -> Executor:
+        """The executor itself; leaving the `with` block closes it."""
+        ...
+
+    def __exit__(self, *exc: Any) -> None:
+        """`close()`."""
         ...
 
 
@@ -87,20 +121,11 @@ def _thread_limit_of_environment() -> int | None:
         return None
 
 
-class _ExecutorBase:
-    name = "?"
-    in_process = False
-
-    @property
-    def parallelism(self) -> int:
-        """How many jobs run at once (the ETA divides the remaining work by it)."""
-        return 1
-
-    def describe(self) -> dict[str, Any]:
-        return {"executor": self.name, "parallelism": self.parallelism}
+class _ClosedOnExit:
+    """`with executor:` closes it on the way out."""
 
     def close(self) -> None:
-        pass
+        raise NotImplementedError
 
     def __enter__(self):
         return self
@@ -109,15 +134,25 @@ class _ExecutorBase:
         self.close()
 
 
-class SequentialExecutor(_ExecutorBase):
+class SequentialExecutor(_ClosedOnExit):
     """Runs jobs one after the other in this process (the library default)."""
 
     name = "sequential"
     in_process = True
 
+    @property
+    def parallelism(self) -> int:
+        return 1
+
     def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
         for job in jobs:
             yield job, fn(job)
+
+    def describe(self) -> dict[str, Any]:
+        return {"executor": self.name, "parallelism": self.parallelism}
+
+    def close(self) -> None:
+        pass  # no workers
 
 
 # --- what a worker sends back --------------------------------------------------------------------------------
@@ -199,11 +234,12 @@ def _run_in_process_worker(token: str, fn_bytes: bytes, job: Any, key: int = 0) 
         return _outcome(fn, job)
 
 
-class ProcessExecutor(_ExecutorBase):
+class ProcessExecutor(_ClosedOnExit):
     """A local pool of `workers` spawned processes (default: one per core), kept from one `map` call to the next
     (the workers import torch / COLMAP / open3d once per bench, not once per stage) until `close()`."""
 
     name = "process"
+    in_process = False  # jobs run in the workers (a lone job with `workers=None` runs here, see `map`)
 
     def __init__(self, workers: int | None = None, threads_per_worker: int | None = None,
                  start_method: str = "spawn", progress: Progress | None = None, poll_s: float = 0.25):
@@ -366,13 +402,14 @@ def _import_ray() -> Any:
     return ray
 
 
-class RayExecutor(_ExecutorBase):
+class RayExecutor(_ClosedOnExit):
     """One Ray task per job. `address`: a running cluster (`ray start --head`, `auto`, `ray://host:10001`);
     without one, the Ray instance this process already initialised, else a new local instance with `workers`
     CPUs (default: the cores here). Scene folders must be on a file system every Ray node sees at the same path.
     """
 
     name = "ray"
+    in_process = False
 
     def __init__(self, address: str | None = None, workers: int | None = None, cpus_per_job: int = 1,
                  init_options: dict[str, Any] | None = None, progress: Progress | None = None,
@@ -488,7 +525,7 @@ class RayExecutor(_ExecutorBase):
 
 
 def make_executor(name: str = "process", workers: int | None = None, address: str | None = None,
-                  progress: Progress | None = None) -> Any:
+                  progress: Progress | None = None) -> Executor:
     """The executor of `--executor NAME [--workers N] [--address ADDR]`; the workers' progress is relayed to
     `progress` (the CLI's display)."""
     if name == "sequential":

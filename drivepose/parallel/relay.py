@@ -26,7 +26,7 @@ import queue as queue_module
 import time
 from typing import Any, Callable, Iterator
 
-from drivepose.progress import NullProgress, Progress
+from ..progress import NullProgress, Progress
 
 # Event tuples: (kind, job key, ...). Kinds: start (label, pid), open (task id, description, total),
 # update (task id, completed, fields), close (task id, completed, fields), log (message), end ().

@@ -1,5 +1,5 @@
-"""A `Progress` for tests that records what a display would show (tests/bench/test_bench_relay.py and the Ray
-executor test)."""
+"""A `Progress` for tests that records what a display would show (tests/test_relay.py and the Ray executor test in
+tests/test_executors.py)."""
 from __future__ import annotations
 
 import contextlib
