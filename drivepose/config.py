@@ -460,10 +460,11 @@ def result_config_dict(instance: Any) -> dict[str, Any]:
 
 
 def config_hash(instance_or_dict: Any, length: int = 12) -> str:
-    """A short stable hash of a config's values (key order does not matter)."""
+    """A short stable hash of a config's values as saved (key order does not matter): `drivepose.hashing`."""
+    from .hashing import content_hash
+
     d = instance_or_dict if isinstance(instance_or_dict, dict) else config_to_dict(instance_or_dict)
-    text = json.dumps(_to_plain(d), sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:length]
+    return content_hash(_to_plain(d), length=length)
 
 
 @functools.lru_cache(maxsize=1)

@@ -21,7 +21,6 @@ the `OptimizerResult`, the `MetricValue`) for further checks of your own.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import re
@@ -31,6 +30,8 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+
+from .hashing import tree_hash
 
 __all__ = ["check_config", "check_registered", "check_adapter", "check_optimizer", "check_metric", "minimal_scene",
            "tiny_scene"]
@@ -136,17 +137,6 @@ def _make_config(cls: type, config: Any, overrides: Iterable[str]) -> Any:
     return build_config(cls.Config, {}, list(overrides))
 
 
-def _tree_digest(root: Path) -> str:
-    h = hashlib.sha256()
-    if not root.exists():
-        return "missing"
-    for p in sorted(root.rglob("*")):
-        h.update(str(p.relative_to(root)).encode())
-        if p.is_file():
-            h.update(p.read_bytes())
-    return h.hexdigest()
-
-
 def _json_default(o: Any) -> Any:
     if isinstance(o, np.ndarray):
         return o.tolist()
@@ -250,7 +240,7 @@ def check_optimizer(cls: type, scene_path: Path | str, init: str = "original", m
     scene = open_scene(scene_path)
     if init not in scene.pose_sets():
         raise _fail(f"the scene {scene_path} has no pose set {init!r} to start from (has {scene.pose_sets()})")
-    before = {name: _tree_digest(scene_path / "pose_sets" / name) for name in scene.pose_sets()}
+    before = {name: tree_hash(scene_path / "pose_sets" / name) for name in scene.pose_sets()}
     init_ps = scene.pose_set(init)
     snapshot = init_ps.copy()
     subs = select_subsequences(scene, subsequences or "all") or [whole_scene(scene)]
@@ -274,7 +264,7 @@ def check_optimizer(cls: type, scene_path: Path | str, init: str = "original", m
                         f"(init.copy())")
     if not np.array_equal(snapshot.trajectory.T_world_from_x, init_ps.trajectory.T_world_from_x):
         raise _fail(f"{what} modified the init trajectory in place; work on a copy (init.copy())")
-    after = {name: _tree_digest(scene_path / "pose_sets" / name) for name in open_scene(scene_path).pose_sets()}
+    after = {name: tree_hash(scene_path / "pose_sets" / name) for name in open_scene(scene_path).pose_sets()}
     for name, digest in before.items():
         if after.get(name) != digest:
             raise _fail(f"{what} modified pose set {name!r} on disk; an optimizer only returns its poses")

@@ -21,7 +21,6 @@ optional dependency is missing (that one is not cached: installing the dependenc
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import re
@@ -33,6 +32,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from ..errors import ConfigError, DriveposeError, MetricUnavailableError, MissingDependencyError, PluginError
+from ..hashing import content_hash
 from ..model import PoseSet, Subsequence
 from ..plugin_api import MetricValue
 from ..progress import NullProgress, Progress
@@ -93,16 +93,7 @@ def select_pose_sets(scene: Any, spec: str | Sequence[str] | None) -> list[str]:
 
 def pose_set_hash(pose_set: PoseSet) -> str:
     """A hash of a pose set's content (extrinsics, trajectory, per-sensor trajectories), not of its name."""
-    h = hashlib.sha256()
-    h.update(pose_set.reference_sensor.encode())
-    for sensor in sorted(pose_set.extrinsics):
-        h.update(sensor.encode())
-        h.update(np.ascontiguousarray(pose_set.extrinsics[sensor], dtype=np.float64).tobytes())
-    for label, traj in [("rig", pose_set.trajectory), *sorted(pose_set.sensor_trajectories.items())]:
-        h.update(label.encode())
-        h.update(np.ascontiguousarray(traj.timestamps_ns, dtype=np.int64).tobytes())
-        h.update(np.ascontiguousarray(traj.T_world_from_x, dtype=np.float64).tobytes())
-    return h.hexdigest()[:16]
+    return content_hash(pose_set)
 
 
 # --- metrics and their configs -----------------------------------------------------------------------------

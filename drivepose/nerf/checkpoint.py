@@ -1,43 +1,48 @@
-"""Checkpoints in the workdir: one file, written atomically (temp file + rename) with `torch.save`.
+"""Checkpoints in the workdir: one file per method, written atomically (temp file + rename) with `torch.save`.
 
-A checkpoint carries a key (hash of the config, the input poses and the subsequences); one with another key is
-ignored, so a changed config never resumes from a stale state.
+A checkpoint carries a key (`run_key`: a content hash of the config, the input poses and the subsequences); one
+with another key is ignored, so a changed config or input never resumes from a stale state.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from drivepose.atomic import atomic_path
+from drivepose.config import result_config_dict
+from drivepose.hashing import content_hash
+from drivepose.model import PoseSet, Subsequence
 
-from .config import EXECUTION_ONLY_FIELDS
+# What a config given as a dict leaves out of the key: how a run executes, not what it computes (a config
+# dataclass names these in its EXECUTION_FIELDS).
+_EXECUTION_KEYS = frozenset({"device", "execution"})
 
-FILENAME = "moisst_checkpoint.pt"
+
+def checkpoint_filename(method: str) -> str:
+    """The checkpoint file of an optimizer in its workdir: `<method>_checkpoint.pt`."""
+    return f"{method}_checkpoint.pt"
 
 
-def run_key(config_dict: dict, init, subsequences, scene_name: str) -> str:
-    h = hashlib.sha256()
-    skip = {"device", *EXECUTION_ONLY_FIELDS}  # do not change the result
-    h.update(json.dumps({k: v for k, v in config_dict.items() if k not in skip}, sort_keys=True).encode())
-    h.update(scene_name.encode())
-    h.update(np.ascontiguousarray(init.trajectory.timestamps_ns).tobytes())
-    h.update(np.ascontiguousarray(init.trajectory.T_world_from_x).tobytes())
-    for s in sorted(init.extrinsics):
-        h.update(s.encode())
-        h.update(np.ascontiguousarray(init.extrinsics[s]).tobytes())
-    for sub in subsequences:
-        h.update(json.dumps(sub.to_dict(), sort_keys=True).encode())
-    return h.hexdigest()[:16]
+def run_key(config: Any, init: PoseSet, subsequences: list[Subsequence], scene_name: str) -> str:
+    """The key of a run's checkpoints: the config's result-relevant values, the scene name, the initial pose set's
+    content (extrinsics, rig trajectory, sensor trajectories) and the subsequences.
+
+    `config`: the config dataclass (its `EXECUTION_FIELDS` are left out, `drivepose.config.execution_fields`) or
+    a dict of its values (`device` and the `execution` section are left out)."""
+    if isinstance(config, dict):
+        values = {k: v for k, v in config.items() if k not in _EXECUTION_KEYS}
+    else:
+        values = result_config_dict(config)
+    return content_hash("run", values, scene_name, init, [sub.to_dict() for sub in subsequences])
 
 
 class Checkpointer:
-    def __init__(self, workdir: Path | None, key: str):
-        self.path = Path(workdir) / FILENAME if workdir is not None else None
+    """Loads and saves one run's checkpoint `workdir/filename` (no workdir: nothing is kept)."""
+
+    def __init__(self, workdir: Path | None, key: str, filename: str = checkpoint_filename("moisst")):
+        self.path = Path(workdir) / filename if workdir is not None else None
         self.key = key
 
     def load(self) -> dict[str, Any] | None:

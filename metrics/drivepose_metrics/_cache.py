@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
-import json
 from collections import Counter
 from pathlib import Path
 from typing import Any, Iterable, Iterator
+
+from drivepose.hashing import content_hash
 
 SHARED_DIR = "_geometry"
 CACHE_VERSION = 1
@@ -44,9 +44,8 @@ def subset(config: Any, fields: Iterable[str]) -> dict[str, Any]:
 
 
 def digest(*parts: Any, length: int = 16) -> str:
-    """A stable hash of JSON-able parts."""
-    text = json.dumps(parts, sort_keys=True, default=str, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:length]
+    """A cache key: `drivepose.hashing.content_hash` of the parts (plain values, arrays, paths, pose sets)."""
+    return content_hash(*parts, length=length)
 
 
 @contextlib.contextmanager

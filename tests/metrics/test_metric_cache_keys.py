@@ -19,5 +19,5 @@ def test_colmap_threads_are_not_part_of_the_key(metric):
 
 @pytest.mark.parametrize("metric", ["psnr", "ssim", "lpips"])
 def test_nvs_execution_options_are_not_part_of_the_key(metric):
-    assert hash_of(metric, "log_every=1", "checkpoint_every=0", "device=cpu") == hash_of(metric)
+    assert hash_of(metric, "execution.log_every=1", "execution.checkpoint_every=0", "device=cpu") == hash_of(metric)
     assert hash_of(metric, "iterations=7") != hash_of(metric)

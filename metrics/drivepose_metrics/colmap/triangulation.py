@@ -70,12 +70,6 @@ def select_images(scene: Any, poses: Any, subsequence: Any, config: Triangulatio
     return out
 
 
-def _pose_hash(poses: Any) -> str:
-    from drivepose.evaluation.runner import pose_set_hash
-
-    return pose_set_hash(poses)
-
-
 def triangulate(scene: Any, poses: Any, subsequence: Any, config: TriangulationConfig, cache: Path,
                 progress: Progress) -> Triangulation:
     """Triangulate the subsequence's images with `poses` fixed; reuse features and earlier results from `cache`."""
@@ -88,7 +82,7 @@ def triangulate(scene: Any, poses: Any, subsequence: Any, config: TriangulationC
                                      f"{max(2, config.min_images)}", where)
     features = ensure_features(scene, config, cache, progress)
     tri_fields = [f for f in TRIANGULATION_FIELDS if f not in FEATURE_FIELDS]
-    key = digest(CACHE_VERSION, features.key, _pose_hash(poses), [im.name for im in images],
+    key = digest(CACHE_VERSION, features.key, poses, [im.name for im in images],
                  subset(config, tri_fields))
     folder = Path(cache) / "triangulation"
     summary_path, arrays_path = folder / f"{key}.json", folder / f"{key}.npz"
