@@ -16,6 +16,10 @@ Error conventions (as `se3.relative_error`): the error of an estimate `T_est` ag
   `rpe_delta_m`, between frames that distance apart along the reference path (`rpe_distance`).
 - `sensors`: per sensor, the error of `T_world_from_sensor` at that sensor's frame timestamps; this includes
   per-frame sensor overrides (`PoseSet.sensor_trajectories`) that the rig and extrinsic errors do not see.
+
+Summaries over those (used by the benchmarks): `extrinsic_summary` (median / mean / worst over sensors),
+`subsequence_trajectory_errors` (ATE / RPE inside each subsequence, aligned per subsequence) and `rig_spread` (how far
+the extrinsic each frame implies scatters about its mean: 0 for a pose set that keeps the rig).
 """
 from __future__ import annotations
 
@@ -202,3 +206,57 @@ def compare_pose_sets(estimate: PoseSet, reference: PoseSet, frames_by_sensor: d
                                         reference.T_world_from_sensor(s, t, outside="clamp"))
         result["sensors"][s] = {"frames": int(len(t)), **_stats(rot, trans)}
     return result
+
+
+def summary_stats(values: Any) -> dict[str, float]:
+    """`{"median", "mean", "max"}` of a non-empty sequence of numbers."""
+    x = np.asarray(list(values), dtype=np.float64)
+    if x.size == 0:
+        raise DriveposeError("summary_stats needs at least one value", "summary_stats")
+    return {"median": float(np.median(x)), "mean": float(np.mean(x)), "max": float(np.max(x))}
+
+
+def extrinsic_summary(extrinsics: dict[str, dict[str, float]], exclude: Any = ()) -> dict[str, Any]:
+    """Median / mean / worst over sensors of the `extrinsics` part of `compare_pose_sets` (sensors in `exclude`
+    left out, e.g. the reference sensor, whose extrinsic is the identity by definition):
+    `{"sensors": n, "rotation_deg": {"median", "mean", "max"}, "translation_m": {...}}`."""
+    kept = {s: v for s, v in extrinsics.items() if s not in set(exclude)}
+    if not kept:
+        raise DriveposeError("no sensor left to summarise", "extrinsic_summary", "exclude fewer sensors")
+    return {"sensors": len(kept),
+            "rotation_deg": summary_stats(v["rotation_deg"] for v in kept.values()),
+            "translation_m": summary_stats(v["translation_m"] for v in kept.values())}
+
+
+def subsequence_trajectory_errors(estimate: Trajectory, reference: Trajectory, subsequences: Any,
+                                  tolerance_ns: int = DEFAULT_TOLERANCE_NS) -> dict[str, dict[str, Any]]:
+    """`trajectory_errors` of the estimate's samples inside each subsequence (`Subsequence.contains`), so each
+    subsequence gets its own rigid alignment; subsequences holding no estimate sample are left out."""
+    out = {}
+    t = estimate.timestamps_ns
+    for sub in subsequences:
+        inside = sub.contains(t)
+        if inside.any():
+            piece = Trajectory(t[inside], estimate.T_world_from_x[inside])
+            out[sub.id] = trajectory_errors(piece, reference, tolerance_ns=tolerance_ns)
+    return out
+
+
+def rig_spread(pose_set: PoseSet, frames_by_sensor: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Per sensor, how far the extrinsic each frame implies, `inv(T_world_from_rig(t)) @ T_world_from_sensor(t)`,
+    scatters about its mean over the frames (rotation mean by `scipy` quaternion averaging, translation mean):
+    `{"frames", "rotation_deg_rms", "translation_m_rms"}`. 0 for a pose set without per-frame sensor overrides."""
+    from scipy.spatial.transform import Rotation
+
+    out = {}
+    for s, t in frames_by_sensor.items():
+        t = np.asarray(t, dtype=np.int64)
+        if s not in pose_set.extrinsics or len(t) == 0:
+            continue
+        T = se3.inverse(pose_set.T_world_from_rig(t, outside="clamp")) @ pose_set.T_world_from_sensor(
+            s, t, outside="clamp")
+        T_mean = se3.make(Rotation.from_matrix(T[:, :3, :3]).mean().as_matrix(), T[:, :3, 3].mean(axis=0))
+        rot, trans = se3.relative_error(T, np.broadcast_to(T_mean, T.shape))
+        out[s] = {"frames": int(len(t)), "rotation_deg_rms": _rmse(np.asarray(rot)),
+                  "translation_m_rms": _rmse(np.asarray(trans))}
+    return out

@@ -8,10 +8,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 from scene_helpers import extrinsics, rig_trajectory
 
-from drivepose.compare import align_rigid, compare_pose_sets, trajectory_errors
+from drivepose.compare import (align_rigid, compare_pose_sets, extrinsic_summary, rig_spread,
+                               subsequence_trajectory_errors, summary_stats, trajectory_errors)
 from drivepose.errors import DriveposeError
 from drivepose.geometry import se3
-from drivepose.model import PoseSet, Trajectory
+from drivepose.model import PoseSet, Subsequence, Trajectory
 
 SENSORS = ["cam_0", "cam_1", "cam_2"]
 
@@ -189,3 +190,62 @@ def test_align_rigid_matches_scipy():
     assert se3.is_rigid(align_rigid(p[:1], q[:1]))
     with pytest.raises(DriveposeError):
         align_rigid(p, q[:10])
+
+
+def test_extrinsic_summary_over_sensors():
+    ref = reference()
+    est = ref.copy("estimate")
+    rng = np.random.default_rng(5)
+    for s, (deg, m) in {"cam_0": (0.5, 0.01), "cam_1": (1.0, 0.04), "cam_2": (3.0, 0.02)}.items():
+        est.extrinsics[s] = ref.extrinsics[s] @ se3.random_perturbation(rng, deg, m)
+    res = compare_pose_sets(est, ref)
+    summary = extrinsic_summary(res["extrinsics"], exclude=[ref.reference_sensor])
+    assert summary["sensors"] == 3
+    assert summary["rotation_deg"] == pytest.approx({"median": 1.0, "mean": 1.5, "max": 3.0})
+    assert summary["translation_m"] == pytest.approx({"median": 0.02, "mean": 0.07 / 3, "max": 0.04})
+    # the exact-identity reference sensor would pull the median down
+    assert extrinsic_summary(res["extrinsics"])["rotation_deg"]["median"] == pytest.approx(0.75)
+    with pytest.raises(DriveposeError):
+        extrinsic_summary(res["extrinsics"], exclude=[*SENSORS, "lidar"])
+    with pytest.raises(DriveposeError):
+        summary_stats([])
+
+
+def test_subsequence_trajectory_errors_align_each_subsequence():
+    ref = reference(n=40)
+    t = ref.trajectory.timestamps_ns
+    T = ref.trajectory.T_world_from_x.copy()
+    # one rigid offset on the first half, another on the second: each half alone aligns exactly
+    T[:20] = se3.make(Rotation.from_euler("z", 1.0, degrees=True).as_matrix(), [0.3, 0.0, 0.0]) @ T[:20]
+    T[20:] = se3.make(np.eye(3), [0.0, -0.2, 0.1]) @ T[20:]
+    est = with_trajectory(ref, T)
+    subs = [Subsequence("000", int(t[0]), int(t[19]), 0.0, 0, 19), Subsequence("001", int(t[20]), int(t[39]), 0.0, 20, 39),
+            Subsequence("002", int(t[-1]) + 10**9, int(t[-1]) + 2 * 10**9, 0.0, 40, 50)]
+    res = subsequence_trajectory_errors(est.trajectory, ref.trajectory, subs)
+    assert set(res) == {"000", "001"}  # no sample of the estimate in 002
+    assert res["000"]["frames"] == 20 and res["001"]["frames"] == 20
+    for sub in ("000", "001"):
+        assert res[sub]["ate_aligned_rmse_m"] == pytest.approx(0.0, abs=1e-6)
+        assert res[sub]["ate_rmse_m"] > 0.05
+    whole = trajectory_errors(est.trajectory, ref.trajectory)
+    assert whole["ate_aligned_rmse_m"] > 0.05  # one alignment cannot fit both halves
+
+
+def test_rig_spread_of_per_frame_overrides():
+    ref = reference()
+    frames = {s: ref.trajectory.timestamps_ns[:-1:3] + 2_000_000 for s in SENSORS}
+    assert all(v["rotation_deg_rms"] == pytest.approx(0.0, abs=1e-9) and
+               v["translation_m_rms"] == pytest.approx(0.0, abs=1e-9) for v in rig_spread(ref, frames).values())
+    est = ref.copy("per_image")
+    t = frames["cam_0"]
+    T = ref.T_world_from_sensor("cam_0", t)
+    signs = np.where(np.arange(len(t)) % 2 == 0, 1.0, -1.0)
+    for i, sign in enumerate(signs):  # +-0.4 deg about x and +-3 cm along y, alternating: spread 0.4 deg / 3 cm
+        T[i] = T[i] @ se3.make(Rotation.from_euler("x", sign * 0.4, degrees=True).as_matrix(), [0.0, sign * 0.03, 0.0])
+    est.sensor_trajectories["cam_0"] = Trajectory(t, T)
+    spread = rig_spread(est, frames)
+    assert spread["cam_0"]["frames"] == len(t)
+    # the mean of an odd number of alternating signs is off zero by 1/n of the step
+    assert spread["cam_0"]["rotation_deg_rms"] == pytest.approx(0.4, rel=0.05)
+    assert spread["cam_0"]["translation_m_rms"] == pytest.approx(0.03, rel=0.05)
+    assert spread["cam_1"]["rotation_deg_rms"] == pytest.approx(0.0, abs=1e-9)
