@@ -1,0 +1,545 @@
+"""The steps of `WaymoAdapter.convert`: read one context's tables, build the original pose set, write the scene.
+
+Imported only from the adapter's methods (it imports pyarrow through `tables`).
+"""
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivepose.config import config_to_dict
+from drivepose.errors import ConfigError, DriveposeError
+from drivepose.format.v1 import SceneWriter
+from drivepose.geometry import se3
+from drivepose.model import Boxes, PoseSet, Sensor, Trajectory
+from drivepose.progress import Progress
+
+from ..common import DynamicObjects, downscale_image, downscaled_sensor, seconds_to_ns, select_cameras
+from . import range_image as rimg
+from . import tables as tb
+from .config import Config
+
+WHERE = "waymo config"
+# Columns are the OpenCV camera axes (x right, y down, z forward) written in Waymo camera axes (x fwd, y left, z up).
+T_WAYMO_FROM_OPENCV = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0],
+                                [0.0, 0.0, 0.0, 1.0]])
+POINT_COLUMNS = ("x", "y", "z", "intensity", "elongation")
+INTRINSICS = ("f_u", "f_v", "c_u", "c_v", "k1", "k2", "p1", "p2", "k3")
+IMAGE_POSE = f"{tb.CI}.pose.transform"
+IMAGE_POSE_TIME = f"{tb.CI}.pose_timestamp"
+READOUT_COLUMNS = [f"{tb.CI}.rolling_shutter_params.camera_trigger_time",
+                   f"{tb.CI}.rolling_shutter_params.camera_readout_done_time"]
+PIXEL_POSE_COLUMNS = [f"{tb.LP}.range_image_return1.values", f"{tb.LP}.range_image_return1.shape"]
+BOX_FIELDS = ("center.x", "center.y", "center.z", "size.x", "size.y", "size.z", "heading")
+
+
+def lidar_sensor_name(laser: str) -> str:
+    """Scene sensor name of a Waymo LiDAR (prefixed: camera and LiDAR names overlap, e.g. FRONT)."""
+    return f"LIDAR_{laser}"
+
+
+def camera_name(camera_id: int) -> str:
+    """Waymo name of a camera id (FRONT, SIDE_LEFT ...)."""
+    return tb.CAMERA_NAMES.get(int(camera_id), f"CAMERA_{int(camera_id)}")
+
+
+def laser_name(laser_id: int) -> str:
+    """Waymo name of a laser id (TOP, FRONT ...)."""
+    return tb.LASER_NAMES.get(int(laser_id), f"LASER_{int(laser_id)}")
+
+
+@dataclass
+class Frames:
+    """The context's frames in time order, the selected ones, and the rig trajectory (vehicle_pose)."""
+
+    path: Path  # the vehicle_pose table
+    frames_us: np.ndarray  # key.frame_timestamp_micros of every frame
+    V: np.ndarray  # T_world_from_vehicle of every frame
+    frame_ns: np.ndarray  # time of every frame's vehicle pose
+    start: int
+    end: int
+    selected: np.ndarray  # frame numbers start..end-1
+    traj_idx: np.ndarray  # frames of the trajectory: the selection and one beyond each end
+    trajectory: Trajectory
+
+    @property
+    def selected_ns(self) -> np.ndarray:
+        """Vehicle pose times of the selected frames (the LiDAR scan times)."""
+        return self.frame_ns[self.selected]
+
+
+@dataclass
+class Cameras:
+    """The selected cameras: calibration, and the rows, times and own poses of their images."""
+
+    path: Path  # the camera_image table
+    names: list[str]
+    calib: dict[str, dict[str, Any]]
+    images: dict[str, dict[str, Any]]  # only images inside the trajectory's time range
+    dropped: dict[str, list[int]]  # frame numbers of images outside it
+
+
+@dataclass
+class Lidars:
+    """The selected LiDARs: calibration and the readers of their range images and TOP per-pixel poses."""
+
+    calib_path: Path  # the lidar_calibration table
+    lasers: dict[str, dict[str, Any]]  # every calibrated laser
+    names: list[str]  # selected Waymo laser names (TOP, FRONT ...)
+    reader: tb.RowReader | None
+    pose_reader: tb.RowReader | None
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    x = np.atleast_1d(np.asarray(x, dtype=np.float64))
+    if len(x) == 0:
+        return {"median": 0.0, "max": 0.0}
+    return {"median": float(np.median(x)), "max": float(np.max(x))}
+
+
+def decode_image(data: Any, size: tuple[int, int], where: str):
+    """The decoded image (PIL RGB) of encoded bytes; one error naming the row if truncated, corrupt or mis-sized."""
+    from PIL import Image, UnidentifiedImageError
+
+    if not isinstance(data, (bytes, bytearray)) or len(data) == 0:
+        raise DriveposeError("image is missing (null or empty)", where, "re-download camera_image")
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            im.load()
+            rgb = im.convert("RGB")
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, EOFError) as e:
+        raise DriveposeError(f"corrupt or truncated image: {e}", where, "re-download camera_image") from None
+    if rgb.size != tuple(size):
+        raise DriveposeError(f"image is {rgb.size[0]}x{rgb.size[1]} px, the calibration says {size[0]}x{size[1]}",
+                             where, "check camera_calibration and camera_image of this context")
+    return rgb
+
+
+# --- reading -------------------------------------------------------------------------------------------------
+def read_frames(c: Config, path: Path, ctx: str) -> Frames:
+    """vehicle_pose: the frames in time order, the selection of `frames`, and the trajectory around it."""
+    vp = tb.filter_context(tb.read_table(path, [tb.K_FRAME, tb.VEHICLE_TRANSFORM]), ctx)
+    frames_us = tb.ints(vp, tb.K_FRAME, str(path))
+    V = tb.transforms(vp, tb.VEHICLE_TRANSFORM, str(path))
+    order = np.argsort(frames_us, kind="stable")
+    frames_us, V = frames_us[order], V[order]
+    if len(frames_us) == 0:
+        raise DriveposeError(f"no frame of context {ctx}", str(path), "re-download vehicle_pose")
+    if (np.diff(frames_us) == 0).any():
+        dup = int(frames_us[np.flatnonzero(np.diff(frames_us) == 0)[0]])
+        raise DriveposeError(f"frame {dup} appears twice", str(path), "re-download vehicle_pose")
+    n = len(frames_us)
+    start, end = c.frame_range()
+    end = n if end is None else min(end, n)
+    if start >= end:
+        raise DriveposeError(f"frames {c.frames!r} selects none of the context's {n} frames",
+                             f"{WHERE}: frames", f"use frame numbers in 0..{n - 1}")
+    offset_ns = int(round(c.vehicle_pose_time_offset_ms * 1e6))
+    frame_ns = frames_us * 1000 + offset_ns
+    # one frame beyond each end of the selection, so that the selected images lie inside the trajectory
+    traj_idx = np.arange(max(start - 1, 0), min(end, n - 1) + 1)
+    trajectory = Trajectory(frame_ns[traj_idx], V[traj_idx], where=f"{path}: {tb.VEHICLE_TRANSFORM}")
+    return Frames(path, frames_us, V, frame_ns, start, end, np.arange(start, end), traj_idx, trajectory)
+
+
+def read_cameras(c: Config, paths: dict[str, Path], ctx: str, frames: Frames) -> Cameras:
+    """The selected cameras' calibration and the poses of their images of the selected frames."""
+    calib, names = read_camera_calibration(c, paths["camera_calibration"], ctx)
+    images, dropped = read_image_poses(paths["camera_image"], ctx, calib, names, frames)
+    return Cameras(paths["camera_image"], names, calib, images, dropped)
+
+
+def read_camera_calibration(c: Config, path: Path, ctx: str) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """camera_calibration of every camera (intrinsics, size, extrinsic, shutter) and the selected camera names."""
+    cc = tb.filter_context(tb.read_table(
+        path, [tb.K_CAMERA, tb.CAMERA_EXTRINSIC, f"{tb.CC}.width", f"{tb.CC}.height",
+               *(f"{tb.CC}.intrinsic.{k}" for k in INTRINSICS)],
+        optional=[f"{tb.CC}.rolling_shutter_direction"]), ctx)
+    cam_ids = tb.ints(cc, tb.K_CAMERA, str(path), tb.CAMERA_NAMES)
+    extrinsic_cam = tb.transforms(cc, tb.CAMERA_EXTRINSIC, str(path))
+    intr = {k: tb.floats(cc, f"{tb.CC}.intrinsic.{k}") for k in INTRINSICS}
+    widths, heights = tb.floats(cc, f"{tb.CC}.width"), tb.floats(cc, f"{tb.CC}.height")
+    rs = tb.floats(cc, f"{tb.CC}.rolling_shutter_direction") \
+        if f"{tb.CC}.rolling_shutter_direction" in cc.column_names else np.full(len(cam_ids), np.nan)
+    calib = {}
+    for r, cid in enumerate(cam_ids):
+        name = camera_name(cid)
+        f_u, f_v, c_u, c_v = (intr[k][r] for k in ("f_u", "f_v", "c_u", "c_v"))
+        if not np.isfinite([f_u, f_v, c_u, c_v, widths[r], heights[r]]).all() or widths[r] < 1:
+            raise DriveposeError(f"camera {name}: intrinsics or size missing", str(path),
+                                 "re-download camera_calibration")
+        K = np.array([[f_u, 0.0, c_u], [0.0, f_v, c_v], [0.0, 0.0, 1.0]])
+        distortion = {k: (0.0 if not np.isfinite(intr[k][r]) else float(intr[k][r]))
+                      for k in ("k1", "k2", "p1", "p2", "k3")}
+        calib[name] = dict(id=int(cid), K=K, distortion=distortion, width=int(widths[r]),
+                           height=int(heights[r]), T_vehicle_from_camera=extrinsic_cam[r],
+                           rolling_shutter=tb.ROLLING_SHUTTER.get(int(rs[r]), "UNKNOWN")
+                           if np.isfinite(rs[r]) else None)
+    available = [camera_name(i) for i in sorted(set(cam_ids.tolist()))]
+    names = select_cameras(c.cameras, available, available, where=f"{WHERE}: cameras")
+    return calib, names
+
+
+def read_image_poses(path: Path, ctx: str, calib: dict[str, dict[str, Any]], names: list[str],
+                     frames: Frames) -> tuple[dict[str, dict[str, Any]], dict[str, list[int]]]:
+    """camera_image rows of the selected frames (no image bytes yet): each image's time, own pose and readout.
+
+    Images outside the trajectory's time range are left out and listed per camera (frame numbers)."""
+    ci = tb.filter_context(tb.read_table(path, [tb.K_FRAME, tb.K_CAMERA, IMAGE_POSE, IMAGE_POSE_TIME],
+                                         optional=READOUT_COLUMNS), ctx)
+    ci_frame = tb.ints(ci, tb.K_FRAME, str(path))
+    ci_cam = tb.ints(ci, tb.K_CAMERA, str(path), tb.CAMERA_NAMES)
+    ci_pose = tb.transforms(ci, IMAGE_POSE, str(path))
+    ci_t = tb.column(ci, IMAGE_POSE_TIME)
+    readout = (tb.floats(ci, READOUT_COLUMNS[1]) - tb.floats(ci, READOUT_COLUMNS[0])) if all(
+        col in ci.column_names for col in READOUT_COLUMNS) else np.full(len(ci_frame), np.nan)
+    wanted = set(frames.frames_us[frames.selected].tolist())
+    t_lo, t_hi = frames.trajectory.start_ns, frames.trajectory.end_ns
+    images, dropped = {}, {}
+    frame_index = {int(f): i for i, f in enumerate(frames.frames_us)}
+    for name in names:
+        rows = [r for r in np.flatnonzero(ci_cam == calib[name]["id"]) if int(ci_frame[r]) in wanted]
+        rows.sort(key=lambda r: int(ci_frame[r]))
+        missing = sorted(wanted - {int(ci_frame[r]) for r in rows})
+        if missing:
+            raise DriveposeError(f"camera {name} has no image of frame {missing[0]}", str(path),
+                                 "re-download camera_image or select other frames (--frames)")
+        ns = np.array([seconds_to_ns(ci_t[r], f"{path}: frame {int(ci_frame[r])}, camera {name}: "
+                                     "pose_timestamp") for r in rows], dtype=np.int64)
+        if len(ns) > 1 and not (np.diff(ns) > 0).all():
+            k = int(np.argmax(np.diff(ns) <= 0)) + 1
+            raise DriveposeError(f"camera {name}: pose_timestamp does not increase at frame "
+                                 f"{int(ci_frame[rows[k]])}", str(path), "re-download camera_image")
+        inside = (ns >= t_lo) & (ns <= t_hi)
+        dropped[name] = [frame_index[int(ci_frame[r])] for r, ok in zip(rows, inside) if not ok]
+        rows = [r for r, ok in zip(rows, inside) if ok]
+        if not rows:
+            raise DriveposeError(f"no selected image of camera {name} lies inside the vehicle_pose time "
+                                 "range", str(path), "select more frames (--frames)")
+        images[name] = dict(rows=rows, frames_us=ci_frame[rows], ns=ns[inside], pose=ci_pose[rows],
+                            readout_s=readout[rows])
+    return images, dropped
+
+
+def read_lidars(c: Config, cdir: Path, paths: dict[str, Path], ctx: str, frames: Frames,
+                camera_names: list[str]) -> Lidars:
+    """lidar_calibration, the LiDARs selected by `lidars`, and readers of their range images and pixel poses."""
+    lasers, laser_order = read_lidar_calibration(paths["lidar_calibration"], ctx)
+    names = select_lidars(c.lidars, laser_order)
+    if not names and not camera_names:
+        raise ConfigError("no camera and no LiDAR selected", WHERE, "select some with --cameras / --lidars")
+    reader = pose_reader = None
+    if names:
+        reader = open_range_images(paths["lidar"], ctx, lasers, names, frames)
+        if "TOP" in names:
+            pose_reader = open_pixel_poses(cdir, ctx, lasers["TOP"]["id"], frames)
+    return Lidars(paths["lidar_calibration"], lasers, names, reader, pose_reader)
+
+
+def read_lidar_calibration(path: Path, ctx: str) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """Extrinsic and beam inclinations of every calibrated laser, and the laser names in id order."""
+    lc = tb.filter_context(tb.read_table(
+        path, [tb.K_LASER, f"{tb.LC}.extrinsic.transform", f"{tb.LC}.beam_inclination.min",
+               f"{tb.LC}.beam_inclination.max"], optional=[f"{tb.LC}.beam_inclination.values"]), ctx)
+    laser_ids = tb.ints(lc, tb.K_LASER, str(path), tb.LASER_NAMES)
+    E_all = tb.transforms(lc, f"{tb.LC}.extrinsic.transform", str(path))
+    incl_min, incl_max = tb.floats(lc, f"{tb.LC}.beam_inclination.min"), \
+        tb.floats(lc, f"{tb.LC}.beam_inclination.max")
+    incl_values = tb.column(lc, f"{tb.LC}.beam_inclination.values") \
+        if f"{tb.LC}.beam_inclination.values" in lc.column_names else [None] * len(laser_ids)
+    lasers = {}
+    for r, lid in enumerate(laser_ids):
+        lasers[laser_name(lid)] = dict(id=int(lid), E=E_all[r], values=incl_values[r], min=incl_min[r],
+                                       max=incl_max[r])
+    laser_order = [laser_name(i) for i in sorted(set(laser_ids.tolist()))]
+    return lasers, laser_order
+
+
+def select_lidars(requested: list[str] | str | None, laser_order: list[str]) -> list[str]:
+    """Laser names asked for by the `lidars` option ('all' or unset: every one; 'none': no LiDAR)."""
+    if isinstance(requested, str) and requested.strip().lower() in ("all", "*"):
+        requested = None
+    if isinstance(requested, str) and requested.strip().lower() in ("", "none"):
+        requested = []
+    if requested is None:
+        return laser_order
+    items = [s.strip() for s in requested.split(",")] if isinstance(requested, str) else list(requested)
+    names = [s.strip().upper() for s in items if s.strip()]
+    names = [s[len("LIDAR_"):] if s.startswith("LIDAR_") else s for s in names]
+    for laser in names:
+        if laser not in laser_order:
+            raise DriveposeError(f"no LiDAR {laser!r} in lidar_calibration", f"{WHERE}: lidars",
+                                 f"choose among {', '.join(laser_order)} (or 'all')")
+    return list(dict.fromkeys(names))
+
+
+def open_range_images(path: Path, ctx: str, lasers: dict[str, dict[str, Any]], names: list[str],
+                      frames: Frames) -> tb.RowReader:
+    """Reader of the lidar table, checked to hold a range image of every selected laser and frame."""
+    reader = tb.RowReader(path, [tb.K_FRAME, tb.K_LASER], [None, tb.LASER_NAMES], ctx)
+    for laser in names:
+        for i in frames.selected:
+            if (int(frames.frames_us[i]), lasers[laser]["id"]) not in reader:
+                raise DriveposeError(f"no {laser} range image for frame {int(frames.frames_us[i])}",
+                                     str(path), "re-download lidar or select other frames")
+    return reader
+
+
+def open_pixel_poses(cdir: Path, ctx: str, top_id: int, frames: Frames) -> tb.RowReader:
+    """Reader of lidar_pose (the TOP LiDAR's per-pixel poses), checked to hold every selected frame."""
+    lp_path = tb.table_path(cdir, "lidar_pose", ctx, required=False)
+    if lp_path is None:
+        raise DriveposeError(f"missing table 'lidar_pose' for context {ctx} (per-pixel poses of the "
+                             "TOP LiDAR, its rolling-scan compensation)",
+                             str(cdir / "lidar_pose" / f"{ctx}.parquet"),
+                             "download the lidar_pose component, or convert without TOP (--lidars)")
+    pose_reader = tb.RowReader(lp_path, [tb.K_FRAME, tb.K_LASER], [None, tb.LASER_NAMES], ctx)
+    for i in frames.selected:
+        if (int(frames.frames_us[i]), top_id) not in pose_reader:
+            raise DriveposeError(f"no TOP per-pixel pose for frame {int(frames.frames_us[i])}", str(lp_path),
+                                 "re-download lidar_pose")
+    return pose_reader
+
+
+def read_boxes(cdir: Path, ctx: str, frames: Frames, moving_speed_mps: float) -> tuple[Boxes, dict[str, Any]]:
+    """lidar_box rows of the trajectory's frames as world-frame `Boxes`; moving = horizontal speed above
+    `moving_speed_mps` in any of those frames."""
+    path = tb.table_path(cdir, "lidar_box", ctx, required=False)
+    if path is None:
+        return Boxes.empty(), {"note": "no lidar_box table: no dynamic masks, no point removal"}
+    cols = [tb.K_FRAME, tb.K_OBJECT] + [f"{tb.LB}.box.{k}" for k in BOX_FIELDS]
+    table = tb.filter_context(tb.read_table(path, cols, optional=[f"{tb.LB}.type", f"{tb.LB}.speed.x",
+                                                                  f"{tb.LB}.speed.y"]), ctx)
+    frame = tb.ints(table, tb.K_FRAME, str(path))
+    index = {int(f): i for i, f in enumerate(frames.frames_us)}
+    in_range = set(int(f) for f in frames.frames_us[frames.traj_idx])
+    rows = np.array([int(f) in in_range for f in frame], bool)
+    table = table.filter(rows)
+    frame = frame[rows]
+    if table.num_rows == 0:
+        return Boxes.empty(), {"boxes": 0, "instances": 0, "moving_instances": 0}
+    object_ids = [str(v) for v in tb.column(table, tb.K_OBJECT)]
+    g = {k: tb.floats(table, f"{tb.LB}.box.{k}") for k in BOX_FIELDS}
+    speed = np.hypot(tb.floats(table, f"{tb.LB}.speed.x"), tb.floats(table, f"{tb.LB}.speed.y")) \
+        if f"{tb.LB}.speed.x" in table.column_names else np.full(table.num_rows, np.inf)
+    types = tb.ints(table, f"{tb.LB}.type", str(path)) if f"{tb.LB}.type" in table.column_names \
+        else np.zeros(table.num_rows, np.int64)
+    uniq = sorted(set(object_ids))
+    inst = np.array([uniq.index(o) for o in object_ids], np.int64) if len(uniq) < 2000 else \
+        np.searchsorted(np.array(uniq), np.array(object_ids))
+    moving_inst = {int(k) for k, s in zip(inst, speed) if np.isfinite(s) and s > moving_speed_mps}
+    heading = g["heading"]
+    R = np.zeros((len(heading), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = (np.cos(heading), -np.sin(heading),
+                                                                  np.sin(heading), np.cos(heading), 1.0)
+    T_vehicle_from_box = se3.make(R, np.stack([g["center.x"], g["center.y"], g["center.z"]], axis=1))
+    fi = np.array([index[int(f)] for f in frame])
+    boxes = Boxes(frames.frame_ns[fi].astype(np.int64), inst, frames.V[fi] @ T_vehicle_from_box,
+                  np.stack([g["size.x"], g["size.y"], g["size.z"]], axis=1),
+                  np.array([int(k) in moving_inst for k in inst], bool),
+                  np.array([tb.BOX_TYPES.get(int(t), "unknown") for t in types], dtype=str))
+    finite = np.isfinite(boxes.T_world_from_box).all(axis=(1, 2)) & np.isfinite(boxes.size_lwh).all(axis=1)
+    boxes = boxes.select(finite)
+    # one row per (instance, time): a duplicated label keeps its first row
+    _, first = np.unique(np.stack([boxes.instance_ids, boxes.timestamps_ns], axis=1), axis=0, return_index=True)
+    boxes = boxes.select(np.sort(first))
+    return boxes, {"boxes": len(boxes), "instances": len(uniq), "moving_instances": len(moving_inst),
+                   "object_ids": uniq if len(uniq) <= 200 else None}
+
+
+# --- the original pose set -------------------------------------------------------------------------------------
+def original_pose_set(c: Config, ctx: str, frames: Frames, cameras: Cameras,
+                      lidars: Lidars) -> tuple[PoseSet, dict[str, Trajectory]]:
+    """The dataset's poses (vehicle_pose trajectory, calibration extrinsics) and each camera's own image poses."""
+    extrinsics = {name: cameras.calib[name]["T_vehicle_from_camera"] @ T_WAYMO_FROM_OPENCV for name in cameras.names}
+    for laser in lidars.names:
+        extrinsics[lidar_sensor_name(laser)] = lidars.lasers[laser]["E"]
+    reference = lidar_sensor_name(lidars.names[0]) if lidars.names else cameras.names[0]
+    per_image = {name: Trajectory(cameras.images[name]["ns"], cameras.images[name]["pose"] @ extrinsics[name],
+                                  where=f"{cameras.path}: {IMAGE_POSE}") for name in cameras.names}
+    original = PoseSet(
+        "original", reference, extrinsics, frames.trajectory,
+        per_image if c.camera_poses == "per_image" else {},
+        metadata={"source": f"Waymo v2 {ctx}: vehicle_pose at frame time + {c.vehicle_pose_time_offset_ms} ms; "
+                            "extrinsics from camera_calibration (OpenCV axes) and lidar_calibration"
+                            + ("; per-image camera poses from camera_image" if c.camera_poses == "per_image"
+                               else "")})
+    return original, per_image
+
+
+def image_poses_vs_rig(original: PoseSet, per_image: dict[str, Trajectory],
+                       cameras: Cameras) -> dict[str, dict[str, Any]]:
+    """Per camera, how far the rig model's camera poses are from the images' own poses (median and max)."""
+    vs_rig = {}
+    for name in cameras.names:
+        ns = cameras.images[name]["ns"]
+        rot, trans = se3.relative_error(original.trajectory.at(ns) @ original.extrinsics[name],
+                                        per_image[name].T_world_from_x)
+        vs_rig[name] = {"frames": int(len(ns)), "rotation_deg": _stats(rot),
+                        "translation_cm": _stats(np.asarray(trans) * 100.0)}
+    return vs_rig
+
+
+# --- writing -------------------------------------------------------------------------------------------------
+def write_lidar_frames(w: SceneWriter, c: Config, path: Path, frames: Frames, lidars: Lidars, original: PoseSet,
+                       dynamic: DynamicObjects, progress: Progress) -> dict[str, dict[str, int]]:
+    """Add each selected LiDAR and write its scans of the selected frames (moving points removed if asked)."""
+    lidar_ns = frames.selected_ns
+    stats, T_wl = {}, {}
+    for laser in lidars.names:
+        sname = lidar_sensor_name(laser)
+        w.add_sensor(Sensor(sname, "lidar", point_columns=POINT_COLUMNS), lidar_ns)
+        T_wl[laser] = original.T_world_from_sensor(sname, lidar_ns)
+        stats[sname] = {"points": 0, "dynamic_points_removed": 0}
+    returns = ("return1", "return2") if c.second_return else ("return1",)
+    ri_cols = [f"{tb.L}.range_image_{ret}.{part}" for ret in returns for part in ("values", "shape")]
+    if lidars.names:
+        tb.check_columns(path, ri_cols)
+    inclinations: dict[tuple[str, int], np.ndarray] = {}
+    with progress.task("LiDAR", total=len(frames.selected) * len(lidars.names)) as task:
+        for j, i in enumerate(frames.selected):
+            for laser in lidars.names:
+                pts = lidar_points(path, frames, lidars, laser, i, returns, ri_cols, inclinations)
+                sname = lidar_sensor_name(laser)
+                stats[sname]["points"] += len(pts)
+                if c.remove_dynamic_points and dynamic.active:
+                    kept = dynamic.filter(pts, T_wl[laser][j], int(lidar_ns[j]))
+                    stats[sname]["dynamic_points_removed"] += len(pts) - len(kept)
+                    pts = kept
+                w.write_points(sname, j, pts)
+                task.advance(1)
+    return stats
+
+
+def lidar_points(path: Path, frames: Frames, lidars: Lidars, laser: str, i: int, returns: tuple[str, ...],
+                 ri_cols: list[str], inclinations: dict[tuple[str, int], np.ndarray]) -> np.ndarray:
+    """(x, y, z, intensity, elongation) rows, LiDAR frame, of frame `i`'s range image(s) of `laser`; the TOP
+    LiDAR's points are rolling-scan compensated with its per-pixel poses. `inclinations` caches beam angles."""
+    info = lidars.lasers[laser]
+    key = (int(frames.frames_us[i]), info["id"])
+    here = f"{path}: frame {key[0]}, laser {laser}"
+    row = lidars.reader.row(key, ri_cols)
+    pixel_pose = None
+    if laser == "TOP":
+        prow = lidars.pose_reader.row(key, PIXEL_POSE_COLUMNS)
+        pixel_pose = tb.range_image(prow, f"{tb.LP}.range_image_return1", 6,
+                                    f"{lidars.pose_reader.path}: frame {key[0]}, laser TOP")
+    parts = []
+    for ret in returns:
+        ri = tb.range_image(row, f"{tb.L}.range_image_{ret}", 4, f"{here}, {ret}")
+        if pixel_pose is not None and pixel_pose.shape[:2] != ri.shape[:2]:
+            raise DriveposeError(f"per-pixel pose is {pixel_pose.shape[:2]}, the range image "
+                                 f"{ri.shape[:2]}", f"{lidars.pose_reader.path}: frame {key[0]}",
+                                 "re-download lidar_pose")
+        if (laser, ri.shape[0]) not in inclinations:
+            inclinations[(laser, ri.shape[0])] = rimg.beam_inclinations(
+                ri.shape[0], info["values"], info["min"], info["max"], f"{lidars.calib_path}: laser {laser}")
+        p, feat, _ = rimg.range_image_to_points(
+            ri, info["E"], inclinations[(laser, ri.shape[0])], pixel_pose,
+            frames.V[i] if pixel_pose is not None else None)
+        parts.append(np.column_stack([p, feat[:, 0], feat[:, 1]]))
+    return np.concatenate(parts)
+
+
+def write_camera_frames(w: SceneWriter, c: Config, ctx: str, cameras: Cameras, original: PoseSet,
+                        dynamic: DynamicObjects, progress: Progress) -> dict[str, dict[str, Any]]:
+    """Add each selected camera and write its images (the JPEG bytes, or downscaled) and dynamic masks."""
+    factor = c.downscale
+    image_reader = tb.RowReader(cameras.path, [tb.K_FRAME, tb.K_CAMERA], [None, tb.CAMERA_NAMES], ctx) \
+        if cameras.names else None
+    use_masks = bool(c.masks and dynamic.active)
+    sensors, T_wc, masked, jobs = {}, {}, {}, []
+    for name in cameras.names:
+        cal, img = cameras.calib[name], cameras.images[name]
+        native = Sensor(name, "camera", cal["width"], cal["height"], cal["K"], "opencv", cal["distortion"])
+        sensors[name] = downscaled_sensor(native, factor)
+        w.add_sensor(sensors[name], img["ns"], data_ext=".jpg" if factor == 1 else ".png")
+        T_wc[name] = original.T_world_from_sensor(name, img["ns"])
+        masked[name] = 0
+        for j, frame in enumerate(img["frames_us"]):
+            key = (int(frame), cal["id"])
+            if key not in image_reader:
+                raise DriveposeError(f"no image of camera {name} for frame {int(frame)}", str(cameras.path),
+                                     "re-download camera_image")
+            jobs.append((image_reader.index[key], name, j, key))
+    # in file order: each row group of the (large) camera_image file is read once
+    with progress.task("cameras", total=len(jobs)) as task:
+        for _, name, j, key in sorted(jobs):
+            cal = cameras.calib[name]
+            here = f"{cameras.path}: frame {key[0]}, camera {name}"
+            data = image_reader.row(key, [f"{tb.CI}.image"])[f"{tb.CI}.image"].as_py()
+            rgb = decode_image(data, (cal["width"], cal["height"]), here)
+            if factor == 1:
+                w.frame_path(name, j).write_bytes(bytes(data))
+            else:
+                w.write_image(name, j, downscale_image(rgb, factor))
+            if use_masks:
+                m = dynamic.mask(sensors[name], T_wc[name][j], int(cameras.images[name]["ns"][j]))
+                masked[name] += int(m.sum())
+                w.write_mask(name, j, m)
+            task.advance(1)
+    stats = {}
+    for name in cameras.names:
+        n_img = len(cameras.images[name]["rows"])
+        stats[name] = {"frames": n_img, "masks": use_masks,
+                       "masked_fraction": masked[name] / max(1, n_img * sensors[name].width * sensors[name].height)}
+    return stats
+
+
+def source_record(c: Config, source: Path, cdir: Path, ctx: str) -> dict[str, Any]:
+    """The scene's `source` entry: where it was converted from, and with which options."""
+    return {"adapter": "waymo", "root": str(Path(source).resolve()), "component_dir": str(cdir.resolve()),
+            "context": ctx, "config": config_to_dict(c)}
+
+
+def scene_metadata(c: Config, source: Path, cdir: Path, ctx: str, frames: Frames, cameras: Cameras,
+                   lidars: Lidars, vs_rig: dict[str, Any], lidar_stats: dict[str, Any],
+                   camera_stats: dict[str, Any], box_info: dict[str, Any], sub_info: Any) -> dict[str, Any]:
+    """The scene's `waymo` metadata: frames, conventions, per-sensor facts and the conversion's statistics."""
+    calib, images = cameras.calib, cameras.images
+    return {
+        "context": ctx,
+        "split": cdir.name if cdir != Path(source) else None,
+        "rig_frame": "vehicle (Waymo vehicle frame: x forward, y left, z up, origin at the rear axle)",
+        "trajectory": f"vehicle_pose (world_from_vehicle) at key.frame_timestamp_micros + "
+                      f"{c.vehicle_pose_time_offset_ms} ms",
+        "camera_poses": c.camera_poses,
+        "camera_timestamps": "camera_image pose_timestamp",
+        "image_pose_vs_rig": vs_rig,
+        "image_pose_vs_rig_note": "rig-model camera pose (trajectory at pose_timestamp @ extrinsic) vs the "
+                                  "image's own pose.transform @ extrinsic: rotation deg, translation cm",
+        "cameras": {name: {"id": calib[name]["id"], "rolling_shutter_direction": calib[name]["rolling_shutter"],
+                           "readout_s_median": float(np.nanmedian(images[name]["readout_s"]))
+                           if np.isfinite(images[name]["readout_s"]).any() else None,
+                           "dropped_frames": cameras.dropped[name]} for name in cameras.names},
+        "lidars": {lidar_sensor_name(laser): {"id": lidars.lasers[laser]["id"],
+                                              "rolling_scan_compensated": laser == "TOP",
+                                              "returns": 2 if c.second_return else 1,
+                                              **lidar_stats[lidar_sensor_name(laser)]}
+                   for laser in lidars.names},
+        "frames": {"selected": [int(frames.start), int(frames.end)],
+                   "frame_timestamp_micros": frames.frames_us[frames.selected].tolist()},
+        "dynamic": {**box_info, "margin_m": c.dynamic_mask_margin_m, "moving_speed_mps": c.moving_speed_mps,
+                    "cameras": camera_stats},
+        "images": "JPEG bytes of camera_image written as files" if c.downscale == 1 else f"downscaled x{c.downscale}",
+        "subsequences": sub_info,
+    }
+
+
+def log_summary(progress: Progress, ctx: str, frames: Frames, cameras: Cameras, lidars: Lidars,
+                vs_rig: dict[str, Any], seconds: float) -> None:
+    """One line on what was converted and how far the image poses are from the rig; one per camera that lost
+    images outside the trajectory."""
+    progress.log(f"waymo {ctx}: {len(frames.selected)} frames, {len(cameras.names)} cameras, {len(lidars.names)} "
+                 f"LiDARs in {seconds:.1f} s; image poses vs the rig model (median (max)): "
+                 + ", ".join(f"{name} {v['rotation_deg']['median']:.3f}° / {v['translation_cm']['median']:.2f} cm "
+                             f"({v['rotation_deg']['max']:.3f}° / {v['translation_cm']['max']:.2f} cm)"
+                             for name, v in vs_rig.items()))
+    for name, dropped in cameras.dropped.items():
+        if dropped:
+            progress.log(f"waymo {ctx}: {name} images of frames {dropped} lie outside the vehicle_pose time range "
+                         "and were left out")
