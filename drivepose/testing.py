@@ -56,7 +56,7 @@ def _check_attributes(cls: Any, kind: str) -> None:
     if missing:
         raise _fail(f"{_label(cls)} lacks {', '.join(missing)} (required by the {kind} protocol, see "
                     f"drivepose.plugin_api)")
-    name = getattr(cls, "name")
+    name = cls.name
     if not isinstance(name, str) or not _NAME.match(name):
         raise _fail(f"{_label(cls)}.name must be a non-empty str of letters, digits, '_', '.', '-', got {name!r}")
     requires = getattr(cls, "requires", {})
@@ -282,8 +282,8 @@ def check_metric(cls: type, scene_path: Path | str, pose_set: str = "ground_trut
     and check the `MetricValue`; returns it.
 
     Checks: protocol attributes (`unit` str, `higher_is_better` bool, `needs` tuple); Config round-trips; the value
-    is a finite number, or None with a `reason` (raising `MetricUnavailableError` counts as that); `details` is JSON-serializable; a second call (with the caches the
-    first one left in `workdir`) gives the same value.
+    is a finite number, or None with a `reason` (raising `MetricUnavailableError` counts as that); `details` is
+    JSON-serializable; a second call (with the caches the first one left in `workdir`) gives the same value.
     """
     from . import open_scene
     from .errors import MetricUnavailableError
@@ -305,7 +305,7 @@ def check_metric(cls: type, scene_path: Path | str, pose_set: str = "ground_trut
     with tempfile.TemporaryDirectory() as tmp:
         wd = Path(workdir) if workdir is not None else Path(tmp)
         wd.mkdir(parents=True, exist_ok=True)
-        for attempt in range(2):
+        for _ in range(2):  # the second call may read the first one's caches
             try:
                 mv = metric.evaluate(scene, scene.pose_set(pose_set), sub, wd, NullProgress())
             except MetricUnavailableError as e:  # a legitimate outcome: drivepose records the reason

@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Runs the whole test suite (13.5 minutes on an idle 2-core machine, 2026-12-17). Extra arguments go to pytest.
+# Lints the tree with ruff (pyproject.toml [tool.ruff]), then runs the whole test suite (about 13.5 minutes on
+# 2 cores). Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+.venv/bin/ruff check .
 exec .venv/bin/python -m pytest -q "$@"

@@ -71,7 +71,8 @@ def select_subsequences(scene: Any, spec: str | Sequence[str] | None = "all") ->
     unknown = [i for i in ids if i not in by_id]
     if unknown:
         listing = ", ".join(by_id) if by_id else "none (the scene is one piece; use --subsequences all)"
-        raise DriveposeError(f"scene has no subsequence {unknown[0]!r}", str(scene.path), f"use all or one of: {listing}")
+        raise DriveposeError(f"scene has no subsequence {unknown[0]!r}", str(scene.path),
+                             f"use all or one of: {listing}")
     return [by_id[i] for i in ids]
 
 
@@ -401,5 +402,5 @@ def _config_dict(config: Any) -> dict[str, Any]:
 
 
 __all__ = ["WHOLE_SCENE", "whole_scene", "select_subsequences", "select_pose_sets", "pose_set_hash",
-           "jsonable", "PreparedMetric", "prepare_metrics", "EvaluationResult", "Evaluation", "run_evaluation", "result_path",
-           "metric_workdir"]
+           "jsonable", "PreparedMetric", "prepare_metrics", "EvaluationResult", "Evaluation", "run_evaluation",
+           "result_path", "metric_workdir"]
