@@ -167,7 +167,7 @@ def make_nuscenes(root: Path, version: str = VERSION, seed: int = 0, lidar: str 
             T = _T(_rot(yaw0, -np.arctan(2 * hill * dist), 0.0), T[:3, 3] + [0, 0, hill * dist ** 2])
         return T
 
-    def car_box(t_us) -> np.ndarray:  # drives ahead of us along the initial heading, constant velocity
+    def car_box(t_us) -> np.ndarray:  # drives ahead of the ego vehicle along the initial heading, constant velocity
         s = s_of(t_us)
         return _T(_rot(yaw0), origin + _rot(yaw0) @ np.array([13.0 + 4.5 * s, 0.3, 0.8]))
 

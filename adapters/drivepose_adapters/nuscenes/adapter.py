@@ -31,8 +31,17 @@ from drivepose.geometry import se3
 from drivepose.model import Boxes, PoseSet, Sensor, Trajectory
 from drivepose.progress import Progress
 
-from ..common import (DynamicObjects, check_files_exist, check_output, make_subsequences, read_scan, select_cameras,
-                      write_camera_frames, write_lidar_frames)
+from ..common import (
+    DynamicObjects,
+    check_files_exist,
+    check_output,
+    make_subsequences,
+    open_image,
+    read_scan,
+    select_cameras,
+    write_camera_frames,
+    write_lidar_frames,
+)
 from .config import Config
 from .tables import Tables, list_versions, root_fix
 
@@ -73,112 +82,25 @@ class NuScenesAdapter:
         tables = self._tables(source)
         return sorted(str(tables.field(s, "name", "scene")) for s in tables["scene"])
 
-    # --- convert -------------------------------------------------------------------------------------------------
     def convert(self, source: Path | None, scene: str | None, out: Path, progress: Progress) -> Path:
+        """Read the scene's tables, build the original pose set (the ego poses of every sample_data), write it."""
         c = self.config
         tables = self._tables(source)
         root = tables.dataroot
         out = check_output(Path(out), c.overwrite)
         with progress.task(f"reading nuScenes {c.version} tables", total=None):
             tables.load_required()
-        scene_rec = self._find_scene(tables, scene)
+        scene_rec = find_scene(tables, scene)
         name = str(scene_rec["name"])
-
-        # samples and sample_data of the scene, per channel
-        samples = sorted((s for s in tables["sample"] if s.get("scene_token") == scene_rec["token"]),
-                         key=lambda s: (int(s["timestamp"]), s["token"]))
-        if not samples:
-            raise DriveposeError(f"scene {name} has no samples", str(tables.path("sample")), "re-extract the metadata")
-        sample_tokens = {s["token"] for s in samples}
-        streams: dict[str, list[dict]] = {}
-        modality: dict[str, str] = {}
-        calib_token: dict[str, str] = {}
-        for sd in tables["sample_data"]:
-            if sd.get("sample_token") not in sample_tokens:
-                continue
-            cs = tables.get("calibrated_sensor", tables.field(sd, "calibrated_sensor_token", "sample_data"),
-                            f"sample_data {sd['token']}")
-            sensor = tables.get("sensor", tables.field(cs, "sensor_token", "calibrated_sensor"),
-                                f"calibrated_sensor {cs['token']}")
-            channel = str(tables.field(sensor, "channel", "sensor"))
-            streams.setdefault(channel, []).append(sd)
-            modality[channel] = str(sensor.get("modality", ""))
-            if calib_token.setdefault(channel, cs["token"]) != cs["token"]:
-                raise DriveposeError(f"channel {channel} has two calibrated_sensor records in scene {name}",
-                                     str(tables.path("calibrated_sensor")), "not supported: one calibration per sensor")
-        for channel in streams:
-            streams[channel].sort(key=lambda sd: (int(sd["timestamp"]), sd["token"]))
-        if LIDAR not in streams:
-            raise DriveposeError(f"scene {name} has no {LIDAR} sample_data", str(tables.path("sample_data")),
-                                 "re-extract the metadata")
+        samples = scene_samples(tables, scene_rec)
+        streams, modality, calib_token = sample_data_streams(tables, samples, name)
         available = [ch for ch in CAMERA_ORDER if ch in streams] + sorted(
             ch for ch in streams if modality[ch] == "camera" and ch not in CAMERA_ORDER)
         cameras = select_cameras(c.cameras, available, available, where="nuscenes --cameras")
-
-        # frames: LIDAR_TOP keyframes (or all sweeps), cut by --frames; cameras within that span
-        def selected(channel: str) -> list[dict]:
-            return [sd for sd in streams[channel] if c.sweeps or sd.get("is_key_frame")]
-
-        lidar_all = selected(LIDAR)
-        start, end = c.frame_range()
-        lidar_sd = lidar_all[start:end]
-        if not lidar_sd:
-            raise DriveposeError(f"--frames {c.frames} selects none of the {len(lidar_all)} {LIDAR} frames",
-                                 f"scene {name}", f"use START < {len(lidar_all)}")
-        lidar_us = np.array([int(sd["timestamp"]) for sd in lidar_all], dtype=np.int64)
-        half = int(np.median(np.diff(lidar_us)) // 2) if len(lidar_us) > 1 else 250_000
-        lo = int(lidar_sd[0]["timestamp"]) - half if start > 0 else -np.inf
-        hi = int(lidar_sd[-1]["timestamp"]) + half if end is not None and end < len(lidar_all) else np.inf
-        cam_sd = {ch: [sd for sd in selected(ch) if lo <= int(sd["timestamp"]) <= hi] for ch in cameras}
-        for ch in cameras:
-            if not cam_sd[ch]:
-                raise DriveposeError(f"camera {ch} has no frame in the selected span", f"scene {name}",
-                                     "widen --frames or leave the camera out")
-        frames = {LIDAR: lidar_sd, **cam_sd}
-        for ch, sds in frames.items():
-            check_files_exist([root / sd["filename"] for sd in sds], f"{ch} files of scene {name}",
-                              "restore the files (samples/ and sweeps/ of the dataroot)")
-
-        # rig trajectory: the ego poses of every sample_data of the scene in the converted span
-        used_us = np.array([int(sd["timestamp"]) for sds in frames.values() for sd in sds], dtype=np.int64)
-        t_min, t_max = int(used_us.min()), int(used_us.max())
-        entries = sorted(((int(sd["timestamp"]), sd["token"], ch, sd) for ch, sds in streams.items() for sd in sds
-                          if t_min <= int(sd["timestamp"]) <= t_max), key=lambda e: (e[0], e[1]))
-        traj_us, traj_T, ego_records, conflicts = [], [], [], 0
-        for ts, _, ch, sd in entries:
-            ego = tables.get("ego_pose", tables.field(sd, "ego_pose_token", "sample_data"), f"sample_data {sd['token']}")
-            T = T_from_record(ego, str(tables.path("ego_pose")))
-            ego_records.append({"token": ego["token"], "timestamp": int(ego.get("timestamp", ts)),
-                                "sample_data_token": sd["token"], "sample_data_timestamp": ts, "channel": ch})
-            if traj_us and traj_us[-1] == ts:
-                if np.abs(traj_T[-1] - T).max() > 1e-6:
-                    conflicts += 1
-                continue
-            traj_us.append(ts)
-            traj_T.append(T)
-        rig_ns = np.asarray(traj_us, dtype=np.int64) * 1000
-        T_world_from_rig = np.stack(traj_T)
-
-        # sensors and extrinsics
-        extrinsics, sensors, calibrated = {}, {}, {}
-        for ch in [*cameras, LIDAR]:
-            cs = tables.index("calibrated_sensor")[calib_token[ch]]
-            calibrated[ch] = cs
-            extrinsics[ch] = T_from_record(cs, str(tables.path("calibrated_sensor")))
-        for ch in cameras:
-            K = np.asarray(calibrated[ch].get("camera_intrinsic") or [], dtype=np.float64)
-            if K.shape != (3, 3):
-                raise DriveposeError(f"calibrated_sensor of {ch} has no 3x3 camera_intrinsic",
-                                     str(tables.path("calibrated_sensor")), "re-extract the metadata")
-            sizes = {(int(sd.get("width") or 0), int(sd.get("height") or 0)) for sd in cam_sd[ch]}
-            if len(sizes) != 1 or (0, 0) in sizes:
-                from ..common import open_image
-
-                sizes = {open_image(root / cam_sd[ch][0]["filename"], None, f"{ch} image").size}
-            (w, h), = sizes
-            sensors[ch] = Sensor(ch, "camera", w, h, K, "pinhole")
-        lidar = Sensor(LIDAR, "lidar", point_columns=POINT_COLUMNS)
-
+        frames = select_frames(c, root, streams, cameras, name)
+        rig_ns, T_world_from_rig, ego_records, conflicts = ego_trajectory(tables, streams, frames)
+        extrinsics, calibrated = sensor_calibration(tables, calib_token, [*cameras, LIDAR])
+        sensors = camera_sensors(tables, root, calibrated, frames, cameras)
         recover_info = None
         if c.recover_z == "kiss-icp":
             from .recover_z import recover_z
@@ -187,13 +109,8 @@ class NuScenesAdapter:
                 T_world_from_rig, rig_ns, [root / sd["filename"] for sd in streams[LIDAR]],
                 np.array([int(sd["timestamp"]) for sd in streams[LIDAR]], dtype=np.int64) * 1000,
                 extrinsics[LIDAR], c, progress)
-        source_note = ("nuScenes ego_pose (ego -> global) of every sample_data, merged by timestamp, and "
-                       "calibrated_sensor (sensor -> ego)")
-        original = PoseSet("original", LIDAR, extrinsics, Trajectory(rig_ns, T_world_from_rig, f"scene {name}: ego poses"),
-                           metadata={"source": source_note, "rig_frame": "nuScenes ego frame",
-                                     **({"recover_z": recover_info} if recover_info else {})})
-
-        boxes, instance_tokens, box_info = self._boxes(tables, samples)
+        original = original_pose_set(extrinsics, rig_ns, T_world_from_rig, name, recover_info)
+        boxes, instance_tokens, box_info = read_boxes(tables, samples)
         dynamic = DynamicObjects(boxes, c.dynamic_mask_margin_m)
         frame_ns = {ch: np.array([int(sd["timestamp"]) for sd in sds], dtype=np.int64) * 1000
                     for ch, sds in frames.items()}
@@ -202,15 +119,7 @@ class NuScenesAdapter:
                        "config": config_to_dict(c)}
         with SceneWriter(out, name=name, reference_sensor=LIDAR, overwrite=c.overwrite, source=source_info) as w:
             w.add_pose_set(original)
-            stats: dict[str, Any] = {}
-            for ch in cameras:
-                stats[ch] = write_camera_frames(
-                    w, sensors[ch], frame_ns[ch], [root / sd["filename"] for sd in cam_sd[ch]],
-                    original.T_world_from_sensor(ch, frame_ns[ch]), c, dynamic, progress, f"{ch} image")
-            stats[LIDAR] = write_lidar_frames(
-                w, lidar, frame_ns[LIDAR], [root / sd["filename"] for sd in lidar_sd],
-                lambda p: read_scan(p, 5, "LIDAR_TOP scan"), original.T_world_from_sensor(LIDAR, frame_ns[LIDAR]),
-                c, dynamic, progress)
+            stats = write_frames(w, c, root, sensors, frames, frame_ns, original, dynamic, progress)
             if len(boxes):
                 w.set_boxes(boxes)
             subs, sub_info = make_subsequences(c, "nuscenes", original, frame_ns[LIDAR], progress)
@@ -222,70 +131,11 @@ class NuScenesAdapter:
                 "frames": {ch: [sd["token"] for sd in sds] for ch, sds in frames.items()},
                 "instance_tokens": instance_tokens,
             })
-            w.metadata["nuscenes"] = {
-                "version": c.version, "scene": name, "scene_token": scene_rec["token"],
-                "description": scene_rec.get("description"),
-                "log": {k: log.get(k) for k in ("logfile", "vehicle", "date_captured", "location")} if log else None,
-                "frames": "sweeps (every sample_data)" if c.sweeps else "keyframes",
-                "rig_frame": "nuScenes ego frame (x forward, y left, z up)",
-                "trajectory": {"source": "ego_pose of every sample_data (all channels, keyframes and sweeps) in "
-                                         "the converted span, merged by sample_data timestamp",
-                               "samples": int(len(rig_ns)), "ego_poses": len(ego_records),
-                               "duplicate_timestamps_with_different_poses": conflicts,
-                               "se2": recover_info is None},
-                "recover_z": recover_info,
-                "boxes": box_info, "instance_tokens_file": SIDECAR, "tokens_file": SIDECAR,
-                "subsequences": sub_info, "conversion": stats,
-            }
-        progress.log(f"nuscenes: {name}, {len(lidar_sd)} {LIDAR} frames, cameras {', '.join(cameras)}, "
+            w.metadata["nuscenes"] = scene_metadata(c, scene_rec, log, rig_ns, ego_records, conflicts,
+                                                    recover_info, box_info, sub_info, stats)
+        progress.log(f"nuscenes: {name}, {len(frames[LIDAR])} {LIDAR} frames, cameras {', '.join(cameras)}, "
                      f"{len(rig_ns)} ego poses, {len(subs)} subsequences")
         return out
-
-    @staticmethod
-    def _find_scene(tables: Tables, scene: str | None) -> dict:
-        records = tables["scene"]
-        names = [str(s.get("name")) for s in records]
-        if scene is None:
-            if len(records) == 1:
-                return records[0]
-            raise DriveposeError("no --scene given", str(tables.path("scene")),
-                                 f"choose one of {', '.join(sorted(names)[:10])}{' ...' if len(names) > 10 else ''}")
-        for s in records:
-            if s.get("name") == scene or s.get("token") == scene:
-                return s
-        close = difflib.get_close_matches(str(scene), names, n=1)
-        raise DriveposeError(f"no scene {scene!r} in {tables.version}", str(tables.path("scene")),
-                             (f"did you mean {close[0]!r}? " if close else "")
-                             + f"{len(names)} scenes, e.g. {', '.join(sorted(names)[:5])}")
-
-    @staticmethod
-    def _boxes(tables: Tables, samples: list[dict]) -> tuple[Boxes, list[str], dict]:
-        sample_ts = {s["token"]: int(s["timestamp"]) for s in samples}
-        anns = sorted((a for a in tables["sample_annotation"] if a.get("sample_token") in sample_ts),
-                      key=lambda a: (sample_ts[a["sample_token"]], a["token"]))
-        if not anns:
-            return Boxes.empty(), [], {"annotations": 0}
-        attributes = {a["token"]: str(a.get("name", "")) for a in tables["attribute"]}
-        instance_ids: dict[str, int] = {}
-        t, ids, T, size, moving, category = [], [], [], [], [], []
-        where = str(tables.path("sample_annotation"))
-        for a in anns:
-            inst_token = tables.field(a, "instance_token", "sample_annotation")
-            instance = tables.get("instance", inst_token, f"sample_annotation {a['token']}")
-            cat = tables.get("category", tables.field(instance, "category_token", "instance"), f"instance {inst_token}")
-            ids.append(instance_ids.setdefault(inst_token, len(instance_ids)))
-            t.append(sample_ts[a["sample_token"]] * 1000)
-            T.append(T_from_record(a, where))
-            w, l, h = (float(x) for x in tables.field(a, "size", "sample_annotation"))
-            size.append((l, w, h))
-            names = {attributes.get(tok, "") for tok in a.get("attribute_tokens") or []}
-            moving.append(bool(names & set(MOVING_ATTRIBUTES)))
-            category.append(str(cat.get("name", "")))
-        boxes = Boxes(np.asarray(t, np.int64), np.asarray(ids, np.int64), np.stack(T), np.asarray(size),
-                      np.asarray(moving, bool), np.asarray(category, dtype=str))
-        return boxes, list(instance_ids), {"annotations": len(anns), "instances": len(instance_ids),
-                                           "moving_annotations": int(boxes.moving.sum()),
-                                           "moving_attributes": list(MOVING_ATTRIBUTES)}
 
     # --- export --------------------------------------------------------------------------------------------------
     def export(self, scene, pose_set: PoseSet, out: Path, progress: Progress) -> Path:
@@ -295,5 +145,220 @@ class NuScenesAdapter:
 
         return export_pose_set(scene, pose_set, Path(out), progress, self.config.export_source)
 
+
+# --- the steps of convert ----------------------------------------------------------------------------------------
+def find_scene(tables: Tables, scene: str | None) -> dict:
+    """The scene record named (or with the token) `scene`; the only one if `scene` is None."""
+    records = tables["scene"]
+    names = [str(s.get("name")) for s in records]
+    if scene is None:
+        if len(records) == 1:
+            return records[0]
+        raise DriveposeError("no --scene given", str(tables.path("scene")),
+                             f"choose one of {', '.join(sorted(names)[:10])}{' ...' if len(names) > 10 else ''}")
+    for s in records:
+        if s.get("name") == scene or s.get("token") == scene:
+            return s
+    close = difflib.get_close_matches(str(scene), names, n=1)
+    raise DriveposeError(f"no scene {scene!r} in {tables.version}", str(tables.path("scene")),
+                         (f"did you mean {close[0]!r}? " if close else "")
+                         + f"{len(names)} scenes, e.g. {', '.join(sorted(names)[:5])}")
+
+
+def scene_samples(tables: Tables, scene_rec: dict) -> list[dict]:
+    """The scene's sample records in time order."""
+    samples = sorted((s for s in tables["sample"] if s.get("scene_token") == scene_rec["token"]),
+                     key=lambda s: (int(s["timestamp"]), s["token"]))
+    if not samples:
+        raise DriveposeError(f"scene {scene_rec['name']} has no samples", str(tables.path("sample")),
+                             "re-extract the metadata")
+    return samples
+
+
+def sample_data_streams(tables: Tables, samples: list[dict],
+                        name: str) -> tuple[dict[str, list[dict]], dict[str, str], dict[str, str]]:
+    """The scene's sample_data per channel in time order, each channel's modality and calibrated_sensor token."""
+    sample_tokens = {s["token"] for s in samples}
+    streams: dict[str, list[dict]] = {}
+    modality: dict[str, str] = {}
+    calib_token: dict[str, str] = {}
+    for sd in tables["sample_data"]:
+        if sd.get("sample_token") not in sample_tokens:
+            continue
+        cs = tables.get("calibrated_sensor", tables.field(sd, "calibrated_sensor_token", "sample_data"),
+                        f"sample_data {sd['token']}")
+        sensor = tables.get("sensor", tables.field(cs, "sensor_token", "calibrated_sensor"),
+                            f"calibrated_sensor {cs['token']}")
+        channel = str(tables.field(sensor, "channel", "sensor"))
+        streams.setdefault(channel, []).append(sd)
+        modality[channel] = str(sensor.get("modality", ""))
+        if calib_token.setdefault(channel, cs["token"]) != cs["token"]:
+            raise DriveposeError(f"channel {channel} has two calibrated_sensor records in scene {name}",
+                                 str(tables.path("calibrated_sensor")), "not supported: one calibration per sensor")
+    for channel in streams:
+        streams[channel].sort(key=lambda sd: (int(sd["timestamp"]), sd["token"]))
+    if LIDAR not in streams:
+        raise DriveposeError(f"scene {name} has no {LIDAR} sample_data", str(tables.path("sample_data")),
+                             "re-extract the metadata")
+    return streams, modality, calib_token
+
+
+def select_frames(c: Config, root: Path, streams: dict[str, list[dict]], cameras: list[str],
+                  name: str) -> dict[str, list[dict]]:
+    """The converted sample_data per channel: LIDAR_TOP keyframes (or all sweeps) cut by `frames`, and each
+    camera's frames within half a LiDAR period of that span; their files are checked to exist."""
+    def selected(channel: str) -> list[dict]:
+        return [sd for sd in streams[channel] if c.sweeps or sd.get("is_key_frame")]
+
+    lidar_all = selected(LIDAR)
+    start, end = c.frame_range()
+    lidar_sd = lidar_all[start:end]
+    if not lidar_sd:
+        raise DriveposeError(f"--frames {c.frames} selects none of the {len(lidar_all)} {LIDAR} frames",
+                             f"scene {name}", f"use START < {len(lidar_all)}")
+    lidar_us = np.array([int(sd["timestamp"]) for sd in lidar_all], dtype=np.int64)
+    half = int(np.median(np.diff(lidar_us)) // 2) if len(lidar_us) > 1 else 250_000
+    lo = int(lidar_sd[0]["timestamp"]) - half if start > 0 else -np.inf
+    hi = int(lidar_sd[-1]["timestamp"]) + half if end is not None and end < len(lidar_all) else np.inf
+    cam_sd = {ch: [sd for sd in selected(ch) if lo <= int(sd["timestamp"]) <= hi] for ch in cameras}
+    for ch in cameras:
+        if not cam_sd[ch]:
+            raise DriveposeError(f"camera {ch} has no frame in the selected span", f"scene {name}",
+                                 "widen --frames or leave the camera out")
+    frames = {LIDAR: lidar_sd, **cam_sd}
+    for ch, sds in frames.items():
+        check_files_exist([root / sd["filename"] for sd in sds], f"{ch} files of scene {name}",
+                          "restore the files (samples/ and sweeps/ of the dataroot)")
+    return frames
+
+
+def ego_trajectory(tables: Tables, streams: dict[str, list[dict]],
+                   frames: dict[str, list[dict]]) -> tuple[np.ndarray, np.ndarray, list[dict], int]:
+    """The rig trajectory: the ego poses of every sample_data of the scene in the converted span, one per distinct
+    timestamp (the first by token order). Returns times (ns), poses, the ego_pose records used and the number of
+    duplicated timestamps whose poses disagree."""
+    used_us = np.array([int(sd["timestamp"]) for sds in frames.values() for sd in sds], dtype=np.int64)
+    t_min, t_max = int(used_us.min()), int(used_us.max())
+    entries = sorted(((int(sd["timestamp"]), sd["token"], ch, sd) for ch, sds in streams.items() for sd in sds
+                      if t_min <= int(sd["timestamp"]) <= t_max), key=lambda e: (e[0], e[1]))
+    traj_us, traj_T, ego_records, conflicts = [], [], [], 0
+    for ts, _, ch, sd in entries:
+        ego = tables.get("ego_pose", tables.field(sd, "ego_pose_token", "sample_data"), f"sample_data {sd['token']}")
+        T = T_from_record(ego, str(tables.path("ego_pose")))
+        ego_records.append({"token": ego["token"], "timestamp": int(ego.get("timestamp", ts)),
+                            "sample_data_token": sd["token"], "sample_data_timestamp": ts, "channel": ch})
+        if traj_us and traj_us[-1] == ts:
+            if np.abs(traj_T[-1] - T).max() > 1e-6:
+                conflicts += 1
+            continue
+        traj_us.append(ts)
+        traj_T.append(T)
+    return np.asarray(traj_us, dtype=np.int64) * 1000, np.stack(traj_T), ego_records, conflicts
+
+
+def sensor_calibration(tables: Tables, calib_token: dict[str, str],
+                       channels: list[str]) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+    """T_rig_from_sensor and the calibrated_sensor record of each channel."""
+    extrinsics, calibrated = {}, {}
+    for ch in channels:
+        cs = tables.index("calibrated_sensor")[calib_token[ch]]
+        calibrated[ch] = cs
+        extrinsics[ch] = T_from_record(cs, str(tables.path("calibrated_sensor")))
+    return extrinsics, calibrated
+
+
+def camera_sensors(tables: Tables, root: Path, calibrated: dict[str, dict], frames: dict[str, list[dict]],
+                   cameras: list[str]) -> dict[str, Sensor]:
+    """Each camera's pinhole model: camera_intrinsic and the image size (from sample_data, else the first image)."""
+    sensors = {}
+    for ch in cameras:
+        K = np.asarray(calibrated[ch].get("camera_intrinsic") or [], dtype=np.float64)
+        if K.shape != (3, 3):
+            raise DriveposeError(f"calibrated_sensor of {ch} has no 3x3 camera_intrinsic",
+                                 str(tables.path("calibrated_sensor")), "re-extract the metadata")
+        sizes = {(int(sd.get("width") or 0), int(sd.get("height") or 0)) for sd in frames[ch]}
+        if len(sizes) != 1 or (0, 0) in sizes:
+            sizes = {open_image(root / frames[ch][0]["filename"], None, f"{ch} image").size}
+        (w, h), = sizes
+        sensors[ch] = Sensor(ch, "camera", w, h, K, "pinhole")
+    return sensors
+
+
+def original_pose_set(extrinsics: dict[str, np.ndarray], rig_ns: np.ndarray, T_world_from_rig: np.ndarray,
+                      name: str, recover_info: dict | None) -> PoseSet:
+    """The dataset's poses: calibrated_sensor extrinsics and the ego trajectory (z recovered if asked)."""
+    source_note = ("nuScenes ego_pose (ego -> global) of every sample_data, merged by timestamp, and "
+                   "calibrated_sensor (sensor -> ego)")
+    return PoseSet("original", LIDAR, extrinsics, Trajectory(rig_ns, T_world_from_rig, f"scene {name}: ego poses"),
+                   metadata={"source": source_note, "rig_frame": "nuScenes ego frame",
+                             **({"recover_z": recover_info} if recover_info else {})})
+
+
+def read_boxes(tables: Tables, samples: list[dict]) -> tuple[Boxes, list[str], dict]:
+    """sample_annotation boxes of the scene's samples, the instance tokens (index = id) and a summary."""
+    sample_ts = {s["token"]: int(s["timestamp"]) for s in samples}
+    anns = sorted((a for a in tables["sample_annotation"] if a.get("sample_token") in sample_ts),
+                  key=lambda a: (sample_ts[a["sample_token"]], a["token"]))
+    if not anns:
+        return Boxes.empty(), [], {"annotations": 0}
+    attributes = {a["token"]: str(a.get("name", "")) for a in tables["attribute"]}
+    instance_ids: dict[str, int] = {}
+    t, ids, T, size, moving, category = [], [], [], [], [], []
+    where = str(tables.path("sample_annotation"))
+    for a in anns:
+        inst_token = tables.field(a, "instance_token", "sample_annotation")
+        instance = tables.get("instance", inst_token, f"sample_annotation {a['token']}")
+        cat = tables.get("category", tables.field(instance, "category_token", "instance"), f"instance {inst_token}")
+        ids.append(instance_ids.setdefault(inst_token, len(instance_ids)))
+        t.append(sample_ts[a["sample_token"]] * 1000)
+        T.append(T_from_record(a, where))
+        w, l, h = (float(x) for x in tables.field(a, "size", "sample_annotation"))
+        size.append((l, w, h))
+        names = {attributes.get(tok, "") for tok in a.get("attribute_tokens") or []}
+        moving.append(bool(names & set(MOVING_ATTRIBUTES)))
+        category.append(str(cat.get("name", "")))
+    boxes = Boxes(np.asarray(t, np.int64), np.asarray(ids, np.int64), np.stack(T), np.asarray(size),
+                  np.asarray(moving, bool), np.asarray(category, dtype=str))
+    return boxes, list(instance_ids), {"annotations": len(anns), "instances": len(instance_ids),
+                                       "moving_annotations": int(boxes.moving.sum()),
+                                       "moving_attributes": list(MOVING_ATTRIBUTES)}
+
+
+def write_frames(w: SceneWriter, c: Config, root: Path, sensors: dict[str, Sensor], frames: dict[str, list[dict]],
+                 frame_ns: dict[str, np.ndarray], original: PoseSet, dynamic: DynamicObjects,
+                 progress: Progress) -> dict[str, Any]:
+    """Write every camera's images and masks, then the LiDAR scans; the per-sensor statistics."""
+    stats: dict[str, Any] = {}
+    for ch in sensors:
+        stats[ch] = write_camera_frames(
+            w, sensors[ch], frame_ns[ch], [root / sd["filename"] for sd in frames[ch]],
+            original.T_world_from_sensor(ch, frame_ns[ch]), c, dynamic, progress, f"{ch} image")
+    stats[LIDAR] = write_lidar_frames(
+        w, Sensor(LIDAR, "lidar", point_columns=POINT_COLUMNS), frame_ns[LIDAR],
+        [root / sd["filename"] for sd in frames[LIDAR]],
+        lambda p: read_scan(p, 5, "LIDAR_TOP scan"), original.T_world_from_sensor(LIDAR, frame_ns[LIDAR]),
+        c, dynamic, progress)
+    return stats
+
+
+def scene_metadata(c: Config, scene_rec: dict, log: dict | None, rig_ns: np.ndarray, ego_records: list[dict],
+                   conflicts: int, recover_info: dict | None, box_info: dict, sub_info: Any,
+                   stats: dict[str, Any]) -> dict[str, Any]:
+    """The scene's `nuscenes` metadata: scene and log, how the trajectory was built, boxes and statistics."""
+    return {
+        "version": c.version, "scene": str(scene_rec["name"]), "scene_token": scene_rec["token"],
+        "description": scene_rec.get("description"),
+        "log": {k: log.get(k) for k in ("logfile", "vehicle", "date_captured", "location")} if log else None,
+        "frames": "sweeps (every sample_data)" if c.sweeps else "keyframes",
+        "rig_frame": "nuScenes ego frame (x forward, y left, z up)",
+        "trajectory": {"source": "ego_pose of every sample_data (all channels, keyframes and sweeps) in "
+                                 "the converted span, merged by sample_data timestamp",
+                       "samples": int(len(rig_ns)), "ego_poses": len(ego_records),
+                       "duplicate_timestamps_with_different_poses": conflicts,
+                       "se2": recover_info is None},
+        "recover_z": recover_info,
+        "boxes": box_info, "instance_tokens_file": SIDECAR, "tokens_file": SIDECAR,
+        "subsequences": sub_info, "conversion": stats,
+    }
 
 __all__ = ["NuScenesAdapter", "list_versions"]
