@@ -393,164 +393,258 @@ def _check_existing(entry: OptimizerEntry, scene: Any, log: Callable[[str], None
 def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Executor | None = None) -> dict[str, Any]:
     """Run the benchmark `spec`; write leaderboard/vote/selection files and plots into `spec.out`; return the
     leaderboard document (the JSON written to `out/leaderboard.json`)."""
-    from .. import __version__
-    from ..config import git_commit
-
     progress = progress or NullProgress()
     executor = executor or SequentialExecutor()
     started = time.perf_counter()
     context = JobContext(spec.metrics, spec.metric_config, spec.metric_overrides, spec.force, progress)
-    prepared = list(context.metrics.values())  # unknown metric names fail here, before any work
+    prepared = _prepare_metrics(context)
+    plan = _plan(spec, context, progress)
+    optimizer_runs = _run_optimizers(plan, context, executor, progress)
+    plan.find_references()
+    scores = _score(plan, prepared, context, executor, progress)
+    tables = _leaderboards(plan, prepared, scores, progress)
+    doc = _document(plan, context, tables, optimizer_runs, scores, executor)
+    _write_outputs(doc, spec, plan.scenes, progress)
+    doc["stats"]["wall_time_s"] = round(time.perf_counter() - started, 3)
+    return _write_leaderboard(doc, spec)
+
+
+@dataclass
+class _BenchPlan:
+    """What the bench scores: its scenes, the pose set columns, whether the reference is shown; the warnings."""
+
+    spec: BenchSpec
+    scenes: list[_ScenePlan]
+    columns: list[str]
+    include_reference: bool
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def shown(self) -> list[str]:
+        """The leaderboard's pose set columns: the scored ones, then the reference if it is shown."""
+        return list(self.columns) + ([self.spec.reference] if self.include_reference else [])
+
+    def scored(self, scene: _ScenePlan) -> list[str]:
+        """The pose sets scored on `scene`: the columns, and the reference where the scene has it (correlations)."""
+        reference = self.spec.reference
+        return list(self.columns) + ([reference] if scene.has_reference and reference not in self.columns else [])
+
+    def find_references(self) -> None:
+        """Note which scenes have the reference pose set (once the optimizers have written theirs)."""
+        for scene in self.scenes:
+            scene.has_reference = self.spec.reference in scene.scene.pose_sets()
+
+
+@dataclass
+class _Scores:
+    """The metric results by (scene path, subsequence, pose set, metric), with the job counts."""
+
+    results: dict[tuple[str, str, str, str], Any] = field(default_factory=dict)
+    jobs: int = 0
+    computed: int = 0
+    cached: int = 0
+
+
+@dataclass
+class _Tables:
+    """The per-dataset leaderboard documents and the metrics they show (proxy ones, true errors)."""
+
+    proxy: dict[str, MetricInfo]
+    truth: dict[str, MetricInfo]
+    datasets: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _prepare_metrics(context: JobContext) -> list[Any]:
+    """The bench's metrics, prepared once here: unknown metric names fail before any work."""
+    prepared = list(context.metrics.values())
     if not prepared:
         raise ConfigError("no metric to run", "metrics", "name metrics or use all")
+    return prepared
 
-    # 1. scenes (convert adapter datasets), columns and what to optimize
-    paths = _convert(spec.datasets, progress)
-    plans: list[_ScenePlan] = []
+
+def _plan(spec: BenchSpec, context: JobContext, progress: Progress) -> _BenchPlan:
+    """Convert adapter datasets, open every scene, name the columns and what each scene must optimize."""
+    scenes = _open_scenes(spec, _convert(spec.datasets, progress), context)
+    columns, entries, include_reference = _columns(spec, [p.scene for p in scenes])
+    plan = _BenchPlan(spec, scenes, columns, include_reference)
+
+    def warn(message: str) -> None:
+        plan.warnings.append(message)
+        progress.log(message)
+
+    for scene in scenes:
+        scene.subsequences = list(evaluation_runner.select_subsequences(scene.scene, spec.subsequences)) or [None]
+        for e in entries:
+            if e.name in scene.scene.pose_sets():
+                scene.reused.append(e.name)
+                _check_existing(e, scene.scene, warn)
+            else:
+                scene.to_run.append(e)
+    return plan
+
+
+def _open_scenes(spec: BenchSpec, paths: dict[str, list[Path]], context: JobContext) -> list[_ScenePlan]:
+    """One `_ScenePlan` per scene folder of every dataset, each with a label unique in the bench."""
+    scenes: list[_ScenePlan] = []
     labels: set[str] = set()
     for d in spec.datasets:
         for p in paths[d.name]:
             scene = context.scene(p)
-            plans.append(_ScenePlan(d.name, Path(scene.path).resolve(), scene, _scene_label(scene, labels)))
-    if not plans:
+            scenes.append(_ScenePlan(d.name, Path(scene.path).resolve(), scene, _scene_label(scene, labels)))
+    if not scenes:
         raise ConfigError("the benchmark has no scenes", "datasets", "add scene folders")
-    columns, entries, include_reference = _columns(spec, [p.scene for p in plans])
-    warnings: list[str] = []
+    return scenes
 
-    def warn(message: str) -> None:
-        warnings.append(message)
-        progress.log(message)
 
-    for plan in plans:
-        plan.subsequences = list(evaluation_runner.select_subsequences(plan.scene, spec.subsequences)) or [None]
-        for e in entries:
-            if e.name in plan.scene.pose_sets():
-                plan.reused.append(e.name)
-                _check_existing(e, plan.scene, warn)
-            else:
-                plan.to_run.append(e)
-    # 2. optimizers without a result yet
+def _run_optimizers(plan: _BenchPlan, context: JobContext, executor: Executor,
+                    progress: Progress) -> list[dict[str, Any]]:
+    """Run the optimizer entries whose pose set a scene lacks; reopen the scenes they wrote to. Returns one record
+    (scene, pose set, method, wall time) per run."""
+    spec = plan.spec
     jobs = [OptimizerJob(p.dataset, str(p.path), e, e.subsequences if e.subsequences is not None else
-                         spec.subsequences) for p in plans for e in p.to_run]
-    optimizer_runs = []
-    if jobs:
-        parallel = not executor.in_process
-        with progress.task("optimize", total=len(jobs)) as task:
-            if parallel:  # the workers' progress is relayed here by executors given a progress
-                progress.log(f"optimizing {len(jobs)} pose set(s) with the {executor.name} executor: "
-                             + ", ".join(j.label for j in jobs))
-            for job, summary in executor.map(functools.partial(run_optimizer_job, context=context), jobs):
-                optimizer_runs.append({"scene": job.scene_path, "pose_set": job.entry.name,
-                                       "method": job.entry.method, "wall_time_s": summary["wall_time_s"]})
-                if parallel:
-                    progress.log(f"optimized {job.label} in {summary['wall_time_s']:.0f} s")
-                task.advance(1)
-        context.forget_scenes()
-        for plan in plans:
-            plan.scene = context.scene(plan.path)
-    for plan in plans:
-        plan.has_reference = spec.reference in plan.scene.pose_sets()
+                         spec.subsequences) for p in plan.scenes for e in p.to_run]
+    runs: list[dict[str, Any]] = []
+    if not jobs:
+        return runs
+    parallel = not executor.in_process
+    with progress.task("optimize", total=len(jobs)) as task:
+        if parallel:  # the workers' progress is relayed here by executors given a progress
+            progress.log(f"optimizing {len(jobs)} pose set(s) with the {executor.name} executor: "
+                         + ", ".join(j.label for j in jobs))
+        for job, summary in executor.map(functools.partial(run_optimizer_job, context=context), jobs):
+            runs.append({"scene": job.scene_path, "pose_set": job.entry.name, "method": job.entry.method,
+                         "wall_time_s": summary["wall_time_s"]})
+            if parallel:
+                progress.log(f"optimized {job.label} in {summary['wall_time_s']:.0f} s")
+            task.advance(1)
+    context.forget_scenes()
+    for scene in plan.scenes:
+        scene.scene = context.scene(scene.path)
+    return runs
 
-    # 3. metric jobs: (scene, subsequence, pose set, metric), the reference too where present (for correlations),
-    # each with its cache key computed here, once
-    metric_jobs: list[MetricJob] = []
-    for plan in plans:
-        scored = list(columns) + ([spec.reference] if plan.has_reference and spec.reference not in columns else [])
-        metric_jobs += plan_metric_jobs(plan.dataset, plan.scene, plan.sub_ids, scored, prepared)
-    results: dict[tuple[str, str, str, str], Any] = {}
-    computed = cached = 0
+
+def _score(plan: _BenchPlan, prepared: Sequence[Any], context: JobContext, executor: Executor,
+           progress: Progress) -> _Scores:
+    """Run (or reuse) every metric job: (scene, subsequence, pose set, metric), the reference too where a scene has
+    it, each with its cache key computed here, once."""
+    metric_jobs = [job for p in plan.scenes
+                   for job in plan_metric_jobs(p.dataset, p.scene, p.sub_ids, plan.scored(p), prepared)]
+    scores = _Scores(jobs=len(metric_jobs))
     seconds: dict[str, list[float]] = {}
     remaining: dict[str, int] = {}
     for j in metric_jobs:
         remaining[j.metric] = remaining.get(j.metric, 0) + 1
     with progress.task("metrics", total=len(metric_jobs)) as task:
         for job, result in _metric_results(executor, context, metric_jobs, progress):
-            results[(job.scene_path, job.subsequence, job.pose_set, job.metric)] = result
+            scores.results[(job.scene_path, job.subsequence, job.pose_set, job.metric)] = result
             remaining[job.metric] -= 1
             if result.cached:
-                cached += 1
+                scores.cached += 1
             else:
-                computed += 1
+                scores.computed += 1
                 seconds.setdefault(job.metric, []).append(result.wall_time_s)
             eta = _eta(remaining, seconds)
             if eta is not None:  # jobs run `parallelism` at a time
                 eta /= executor.parallelism
-            task.advance(1, computed=computed, reused=cached,
-                         **({"eta_s": round(eta, 1)} if eta is not None and computed else {}))
+            task.advance(1, computed=scores.computed, reused=scores.cached,
+                         **({"eta_s": round(eta, 1)} if eta is not None and scores.computed else {}))
+    return scores
 
-    # 4. tables, ground truth, vote, selection
-    from .truth import true_errors, true_metrics
 
+def _leaderboards(plan: _BenchPlan, prepared: Sequence[Any], scores: _Scores, progress: Progress) -> _Tables:
+    """Per dataset: the score table (proxy metrics, true errors where there is a reference), the vote and the
+    `selected` pose sets."""
+    from .truth import true_metrics
+
+    spec = plan.spec
     proxy = {pm.name: MetricInfo(pm.name, pm.unit, pm.higher_is_better, family_of(pm.name, pm.cls), "proxy")
              for pm in prepared}
-    truth_infos = true_metrics(spec.rotation_weight_m_per_deg, spec.true_error)
-    shown = list(columns) + ([spec.reference] if include_reference else [])
-    dataset_docs = []
+    tables = _Tables(proxy, true_metrics(spec.rotation_weight_m_per_deg, spec.true_error))
     with progress.task("leaderboard", total=len(spec.datasets)) as task:
         for d in spec.datasets:
-            dplans = [p for p in plans if p.dataset == d.name]
-            any_ref = any(p.has_reference for p in dplans)
-            metrics = dict(proxy)
-            if any_ref:
-                metrics.update(truth_infos)
-            values: dict[tuple[str, str, str, str], float | None] = {}
-            reasons: dict[tuple[str, str, str, str], str] = {}
-            truth: dict[tuple[str, str, str], dict[str, float | None]] = {}
-            rows = []
-            for plan in dplans:
-                scored = list(columns) + ([spec.reference] if plan.has_reference and spec.reference not in columns
-                                          else [])
-                for sub, sub_id in zip(plan.subsequences, plan.sub_ids):
-                    rows.append((plan.label, sub_id))
-                    for pose in scored:
-                        for m in proxy:
-                            r = results[(str(plan.path), sub_id, pose, m)]
-                            values[(plan.label, sub_id, pose, m)] = r.value
-                            if r.value is None and r.reason:
-                                reasons[(plan.label, sub_id, pose, m)] = r.reason
-                        if plan.has_reference:
-                            errs = true_errors(plan.scene, plan.scene.pose_set(pose),
-                                               plan.scene.pose_set(spec.reference), sub,
-                                               spec.rotation_weight_m_per_deg, spec.true_error)
-                            truth[(plan.label, sub_id, pose)] = errs
-                            for k, v in errs.items():
-                                values[(plan.label, sub_id, pose, k)] = v
-            table = ScoreTable(d.name, metrics, shown, rows, values, reasons, spec.reference)
-            doc = table_document(table, BASELINE)
-            doc["scenes"] = [{"label": p.label, "name": p.scene.name, "path": str(p.path), "subsequences": p.sub_ids,
-                              "has_reference": p.has_reference, "optimized": [e.name for e in p.to_run],
-                              "reused": p.reused} for p in dplans]
-            _vote_and_select(doc, table, dplans, proxy, spec, progress)
-            if any_ref:
-                doc["ground_truth"] = _ground_truth(doc, table, proxy, truth, spec, truth_infos)
-            else:
-                doc["ground_truth"] = None
-            dataset_docs.append(doc)
+            tables.datasets.append(_dataset_document(plan, d, tables, scores, progress))
             task.advance(1)
+    return tables
 
+
+def _dataset_document(plan: _BenchPlan, dataset: DatasetEntry, tables: _Tables, scores: _Scores,
+                      progress: Progress) -> dict[str, Any]:
+    """The leaderboard document of one dataset, with its vote, selection and ground-truth section."""
+    spec = plan.spec
+    scenes = [p for p in plan.scenes if p.dataset == dataset.name]
+    any_reference = any(p.has_reference for p in scenes)
+    metrics = {**tables.proxy, **(tables.truth if any_reference else {})}
+    values, reasons, truth = _dataset_values(plan, scenes, tables.proxy, scores)
+    rows = [(p.label, sub_id) for p in scenes for sub_id in p.sub_ids]
+    table = ScoreTable(dataset.name, metrics, plan.shown, rows, values, reasons, spec.reference)
+    doc = table_document(table, BASELINE)
+    doc["scenes"] = [{"label": p.label, "name": p.scene.name, "path": str(p.path), "subsequences": p.sub_ids,
+                      "has_reference": p.has_reference, "optimized": [e.name for e in p.to_run],
+                      "reused": p.reused} for p in scenes]
+    _vote_and_select(doc, table, scenes, tables.proxy, spec, progress)
+    doc["ground_truth"] = (_ground_truth(doc, table, tables.proxy, truth, spec, tables.truth) if any_reference
+                           else None)
+    return doc
+
+
+def _dataset_values(plan: _BenchPlan, scenes: Sequence[_ScenePlan], proxy: dict[str, MetricInfo],
+                    scores: _Scores) -> tuple[dict, dict, dict]:
+    """The cells of these scenes' rows, keyed (label, subsequence, pose set, metric): proxy values from the metric
+    results, with the reason of each missing one, and the true errors where a scene has the reference (also
+    returned by (label, subsequence, pose set))."""
+    from .truth import true_errors
+
+    spec = plan.spec
+    values: dict[tuple[str, str, str, str], float | None] = {}
+    reasons: dict[tuple[str, str, str, str], str] = {}
+    truth: dict[tuple[str, str, str], dict[str, float | None]] = {}
+    for p in scenes:
+        for sub, sub_id in zip(p.subsequences, p.sub_ids):
+            for pose in plan.scored(p):
+                for m in proxy:
+                    r = scores.results[(str(p.path), sub_id, pose, m)]
+                    values[(p.label, sub_id, pose, m)] = r.value
+                    if r.value is None and r.reason:
+                        reasons[(p.label, sub_id, pose, m)] = r.reason
+                if p.has_reference:
+                    errs = true_errors(p.scene, p.scene.pose_set(pose), p.scene.pose_set(spec.reference), sub,
+                                       spec.rotation_weight_m_per_deg, spec.true_error)
+                    truth[(p.label, sub_id, pose)] = errs
+                    for k, v in errs.items():
+                        values[(p.label, sub_id, pose, k)] = v
+    return values, reasons, truth
+
+
+def _document(plan: _BenchPlan, context: JobContext, tables: _Tables, optimizer_runs: list[dict[str, Any]],
+              scores: _Scores, executor: Executor) -> dict[str, Any]:
+    """The leaderboard document: what ran (spec, versions, metrics, executor), the datasets' tables and the summary."""
+    from .. import __version__
+    from ..config import git_commit
+
+    spec, shown, proxy = plan.spec, plan.shown, tables.proxy
     all_metrics = dict(proxy)
-    if any(d["ground_truth"] for d in dataset_docs):
-        all_metrics.update(truth_infos)
-    doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "name": spec.name, "out": str(spec.out),
-           "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "drivepose_version": __version__,
-           "git_commit": git_commit(), "spec": spec.to_dict(),
-           "metrics": {m: {**i.to_dict(), **({"config_hash": context.metrics[m].config_hash,
-                                              "unavailable": context.metrics[m].unavailable} if m in proxy else {})}
-                       for m, i in all_metrics.items()},
-           "pose_sets": shown, "ranked": [c for c in shown if c != spec.reference], "baseline": BASELINE,
-           "reference": spec.reference if any(p.has_reference for p in plans) else None,
-           "include_reference": include_reference,
-           "datasets": dataset_docs,
-           "summary": summary_document(dataset_docs, shown, spec.reference, all_metrics),
-           "warnings": warnings,
-           "stats": {"scenes": len(plans), "optimizers_run": len(optimizer_runs),
-                     "optimizers_reused": sum(len(p.reused) for p in plans), "optimizer_runs": optimizer_runs,
-                     "metric_jobs": len(metric_jobs), "computed": computed, "cached": cached,
-                     "executor": executor.describe()}}
+    if any(d["ground_truth"] for d in tables.datasets):
+        all_metrics.update(tables.truth)
+    return {"format": FORMAT, "format_version": FORMAT_VERSION, "name": spec.name, "out": str(spec.out),
+            "created_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "drivepose_version": __version__,
+            "git_commit": git_commit(), "spec": spec.to_dict(),
+            "metrics": {m: {**i.to_dict(), **({"config_hash": context.metrics[m].config_hash,
+                                               "unavailable": context.metrics[m].unavailable} if m in proxy else {})}
+                        for m, i in all_metrics.items()},
+            "pose_sets": shown, "ranked": [c for c in shown if c != spec.reference], "baseline": BASELINE,
+            "reference": spec.reference if any(p.has_reference for p in plan.scenes) else None,
+            "include_reference": plan.include_reference,
+            "datasets": tables.datasets,
+            "summary": summary_document(tables.datasets, shown, spec.reference, all_metrics),
+            "warnings": plan.warnings,
+            "stats": {"scenes": len(plan.scenes), "optimizers_run": len(optimizer_runs),
+                      "optimizers_reused": sum(len(p.reused) for p in plan.scenes), "optimizer_runs": optimizer_runs,
+                      "metric_jobs": scores.jobs, "computed": scores.computed, "cached": scores.cached,
+                      "executor": executor.describe()}}
 
-    # 5. files and plots
-    _write_outputs(doc, spec, plans, progress)
-    doc["stats"]["wall_time_s"] = round(time.perf_counter() - started, 3)
+
+def _write_leaderboard(doc: dict[str, Any], spec: BenchSpec) -> dict[str, Any]:
+    """Write `out/leaderboard.json`, after every other file of the bench; return the document (JSON-able)."""
     from ..atomic import write_json
 
     write_json(Path(spec.out) / "leaderboard.json", evaluation_runner.jsonable(doc))
@@ -604,38 +698,59 @@ def _vote_and_select(doc: dict[str, Any], table: ScoreTable, plans: Sequence[_Sc
 def _ground_truth(doc: dict[str, Any], table: ScoreTable, proxy: dict[str, MetricInfo],
                   truth: dict[tuple[str, str, str], dict[str, float | None]], spec: BenchSpec,
                   truth_infos: dict[str, MetricInfo]) -> dict[str, Any]:
-    from .truth import TRUE_ERROR, spearman
+    """How the proxy metrics follow the true error (rank correlations) and how often the vote and each metric
+    pick the truly best pose set; adds `truly_best` and `true_error_of_winner` to the votes of `doc`."""
+    from .truth import TRUE_ERROR
 
-    candidates = table.ranked
-    pool = list(dict.fromkeys(candidates + [spec.reference]))
+    pool = list(dict.fromkeys(table.ranked + [spec.reference]))
     rows = [r for r in table.rows if (r[0], r[1], spec.reference) in truth]
 
     def err(row: tuple[str, str], pose: str) -> float | None:
         return (truth.get((row[0], row[1], pose)) or {}).get(TRUE_ERROR)
 
-    correlation = {}
-    for m, info in proxy.items():
-        xs, ys = [], []
-        within = []
-        for row in rows:
-            rx, ry = [], []
-            for pose in pool:
-                v, e = table.value(row, pose, m), err(row, pose)
-                if v is not None and e is not None:
-                    rx.append(v)
-                    ry.append(e)
-            xs += rx
-            ys += ry
-            w = spearman(rx, ry)
-            if w["rho"] is not None:
-                within.append(w["rho"])
-        c = spearman(xs, ys)
-        sign = "-" if info.higher_is_better else "+"
-        c.update(expected_sign=sign,
-                 agrees=None if c["rho"] is None else bool(c["rho"] * (1 if sign == "+" else -1) > 0),
-                 within_subsequence_mean=(sum(within) / len(within)) if within else None,
-                 within_subsequences=len(within))
-        correlation[m] = c
+    correlation = {m: _correlation(table, rows, pool, m, info, err) for m, info in proxy.items()}
+    hits, total, metric_hits = _vote_accuracy(doc, table, rows, proxy, err)
+    return {"reference": spec.reference, "definition": truth_infos[TRUE_ERROR].description,
+            "mode": spec.true_error, "rotation_weight_m_per_deg": spec.rotation_weight_m_per_deg,
+            "pose_sets": pool, "correlation": correlation,
+            "vote_accuracy": {"hits": hits, "total": total, "rate": hits / total if total else None},
+            "metric_accuracy": metric_hits}
+
+
+def _correlation(table: ScoreTable, rows: Sequence[tuple[str, str]], pool: Sequence[str], metric: str,
+                 info: MetricInfo, err: Callable[[tuple[str, str], str], float | None]) -> dict[str, Any]:
+    """Spearman correlation of `metric` with the true error over every (row, pose set), and its mean within rows."""
+    from .truth import spearman
+
+    xs, ys = [], []
+    within = []
+    for row in rows:
+        rx, ry = [], []
+        for pose in pool:
+            v, e = table.value(row, pose, metric), err(row, pose)
+            if v is not None and e is not None:
+                rx.append(v)
+                ry.append(e)
+        xs += rx
+        ys += ry
+        w = spearman(rx, ry)
+        if w["rho"] is not None:
+            within.append(w["rho"])
+    c = spearman(xs, ys)
+    sign = "-" if info.higher_is_better else "+"
+    c.update(expected_sign=sign,
+             agrees=None if c["rho"] is None else bool(c["rho"] * (1 if sign == "+" else -1) > 0),
+             within_subsequence_mean=(sum(within) / len(within)) if within else None,
+             within_subsequences=len(within))
+    return c
+
+
+def _vote_accuracy(doc: dict[str, Any], table: ScoreTable, rows: Sequence[tuple[str, str]],
+                   proxy: dict[str, MetricInfo], err: Callable[[tuple[str, str], str], float | None]
+                   ) -> tuple[int, int, dict[str, dict[str, int]]]:
+    """(hits, rows with a true error, per-metric hits and totals): how often the vote's winner, and each metric's
+    winners, are the truly best candidate (ties within rounding count for all of them)."""
+    candidates = table.ranked
     votes = {(v["scene"], v["subsequence"]): v for v in doc["vote"]}
     hits = total = 0
     metric_hits = {m: {"hits": 0, "total": 0} for m in proxy}
@@ -655,37 +770,46 @@ def _ground_truth(doc: dict[str, Any], table: ScoreTable, proxy: dict[str, Metri
             if m in v["metric_winners"]:
                 metric_hits[m]["total"] += 1
                 metric_hits[m]["hits"] += any(w in best for w in v["metric_winners"][m])
-    return {"reference": spec.reference, "definition": truth_infos[TRUE_ERROR].description,
-            "mode": spec.true_error, "rotation_weight_m_per_deg": spec.rotation_weight_m_per_deg,
-            "pose_sets": pool, "correlation": correlation,
-            "vote_accuracy": {"hits": hits, "total": total, "rate": hits / total if total else None},
-            "metric_accuracy": metric_hits}
+    return hits, total, metric_hits
 
 
 def _write_outputs(doc: dict[str, Any], spec: BenchSpec, plans: Sequence[_ScenePlan], progress: Progress) -> None:
-    import csv
-    import io
-
+    """Write the resolved benchmark file, the leaderboard and vote tables, the selection and the plots into
+    `spec.out`; record their paths in `doc["files"]` and `doc["plots"]`."""
     import yaml
 
+    from .. import __version__
     from ..atomic import write_text
     from ..config import git_commit
-    from .. import __version__
-    from .leaderboard import to_csv, to_markdown, vote_markdown
+    from .leaderboard import to_csv, to_markdown
 
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
-    files = {"leaderboard_json": str(out / "leaderboard.json"), "leaderboard_md": str(out / "leaderboard.md"),
-             "leaderboard_csv": str(out / "leaderboard.csv"), "vote_md": str(out / "vote.md"),
-             "vote_csv": str(out / "vote.csv"), "selection": str(out / "selection.json"),
-             "spec": str(out / "bench.yaml"), "plots": []}
-    doc["files"] = files
+    doc["files"] = {"leaderboard_json": str(out / "leaderboard.json"), "leaderboard_md": str(out / "leaderboard.md"),
+                    "leaderboard_csv": str(out / "leaderboard.csv"), "vote_md": str(out / "vote.md"),
+                    "vote_csv": str(out / "vote.csv"), "selection": str(out / "selection.json"),
+                    "spec": str(out / "bench.yaml"), "plots": []}
     # The resolved benchmark, reusable as a benchmark file (`drivepose bench out/bench.yaml`).
     write_text(out / "bench.yaml", yaml.safe_dump({"drivepose_version": __version__, "git_commit": git_commit(),
                                                    "config": spec.to_file_dict()}, sort_keys=False,
                                                   allow_unicode=True))
     write_text(out / "leaderboard.md", to_markdown(doc))
     write_text(out / "leaderboard.csv", to_csv(doc))
+    vote_csv, vote_md = _vote_tables(doc)
+    write_text(out / "vote.csv", vote_csv)
+    write_text(out / "vote.md", vote_md)
+    write_text(out / "selection.json", json.dumps(evaluation_runner.jsonable(
+        {d["name"]: d["selection"] for d in doc["datasets"]}), indent=2) + "\n")
+    _write_plots(doc, spec, plans, progress)
+
+
+def _vote_tables(doc: dict[str, Any]) -> tuple[str, str]:
+    """vote.csv (one line per subsequence and candidate) and vote.md (one table per dataset)."""
+    import csv
+    import io
+
+    from .leaderboard import vote_markdown
+
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["dataset", "scene", "subsequence", "winner", "decided_by", "voting_metrics", "pose_set", "votes",
@@ -699,24 +823,26 @@ def _write_outputs(doc: dict[str, Any], spec: BenchSpec, plans: Sequence[_SceneP
                 w.writerow([d["name"], v["scene"], v["subsequence"], v["winner"], v["decided_by"],
                             " ".join(v["voting_metrics"]), c, v["votes"][c], v["rank_sum"][c], " ".join(won),
                             v.get("truly_best", "")])
-    write_text(out / "vote.csv", buf.getvalue())
-    write_text(out / "vote.md", f"# Majority vote: {doc['name']}\n\n" + "\n".join(md))
-    write_text(out / "selection.json", json.dumps(evaluation_runner.jsonable(
-        {d["name"]: d["selection"] for d in doc["datasets"]}), indent=2) + "\n")
-    doc["plots"] = {"written": [], "skipped": None}
-    if spec.plots:
-        from .plots import write_plots
+    return buf.getvalue(), f"# Majority vote: {doc['name']}\n\n" + "\n".join(md)
 
-        with progress.task("plots", total=None):
-            try:
-                written, reused = write_plots(doc, [(p.dataset, p.label, p.scene) for p in plans], out / "plots",
-                                              spec.reference)
-            except ModuleNotFoundError as e:
-                doc["plots"]["skipped"] = f"matplotlib is not installed ({e.name}): pip install 'drivepose[plots]'"
-                progress.log(f"plots skipped: {doc['plots']['skipped']}")
-            else:
-                doc["plots"].update(written=[str(p) for p in written], reused=reused)
-                files["plots"] = [str(p) for p in written]
+
+def _write_plots(doc: dict[str, Any], spec: BenchSpec, plans: Sequence[_ScenePlan], progress: Progress) -> None:
+    """The PNG figures under `out/plots/` when `spec.plots` (skipped, with the reason, without matplotlib)."""
+    doc["plots"] = {"written": [], "skipped": None}
+    if not spec.plots:
+        return
+    from .plots import write_plots
+
+    with progress.task("plots", total=None):
+        try:
+            written, reused = write_plots(doc, [(p.dataset, p.label, p.scene) for p in plans], Path(spec.out) / "plots",
+                                          spec.reference)
+        except ModuleNotFoundError as e:
+            doc["plots"]["skipped"] = f"matplotlib is not installed ({e.name}): pip install 'drivepose[plots]'"
+            progress.log(f"plots skipped: {doc['plots']['skipped']}")
+        else:
+            doc["plots"].update(written=[str(p) for p in written], reused=reused)
+            doc["files"]["plots"] = [str(p) for p in written]
 
 
 __all__ = ["run_bench", "Executor", "SequentialExecutor", "ProcessExecutor", "RayExecutor", "JobContext",

@@ -27,7 +27,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Literal, Optional, Sequence
+from typing import Any, Callable, Dict, List, Literal, Optional, Sequence
 
 from ..errors import ConfigError
 
@@ -216,9 +216,23 @@ def load_bench_file(path: Path | str, out: Path | None = None) -> BenchSpec:
     def rel(p: str | None) -> Path | None:
         return None if p in (None, "") else (base / Path(p).expanduser()).resolve()
 
-    name = raw.name or path.stem
     file_out = rel(raw.out) or base / f"{safe_name(path.stem)}-bench"
     out_dir = Path(out).resolve() if out is not None else file_out  # converted scenes stay under the file's out
+    datasets = _file_datasets(raw, path, rel, file_out)
+    optimizers = _file_optimizers(raw, path, rel)
+    metrics, overrides = _file_metrics(raw.metrics, path)
+    spec = BenchSpec(raw.name or path.stem, datasets, out_dir, _file_poses(raw.poses, path), optimizers,
+                     _subsequence_spec(raw.subsequences, f"{path}: subsequences"), metrics, rel(raw.metric_config),
+                     overrides + list(raw.metric_overrides), raw.reference, raw.include_reference, raw.true_error,
+                     raw.rotation_weight_m_per_deg, raw.plots, raw.select, source_file=path)
+    check_spec(spec, str(path))
+    return spec
+
+
+def _file_datasets(raw: BenchFile, path: Path, rel: Callable[[str | None], Path | None],
+                   file_out: Path) -> list[DatasetEntry]:
+    """The datasets of a benchmark file (`scenes:` first, as one dataset), checked: each has scenes or an adapter,
+    and a distinct name."""
     datasets: list[DatasetEntry] = []
     if raw.scenes:
         datasets.append(DatasetEntry("scenes", [rel(s) for s in raw.scenes]))
@@ -246,7 +260,11 @@ def load_bench_file(path: Path | str, out: Path | None = None) -> BenchSpec:
     dupes = sorted({n for n in labels if labels.count(n) > 1})
     if dupes:
         raise ConfigError(f"two datasets are named {dupes[0]!r}", f"{path}: datasets", "give each a distinct name")
+    return datasets
 
+
+def _file_optimizers(raw: BenchFile, path: Path, rel: Callable[[str | None], Path | None]) -> list[OptimizerEntry]:
+    """The optimizer entries of a benchmark file; each needs a `method`."""
     optimizers = []
     for i, o in enumerate(raw.optimizers):
         where = f"{path}: optimizers[{i}]"
@@ -255,33 +273,33 @@ def load_bench_file(path: Path | str, out: Path | None = None) -> BenchSpec:
         optimizers.append(OptimizerEntry(o.name or o.method, o.method, o.init, rel(o.config_file),
                                          flatten_options("", o.config) + list(o.overrides),
                                          _subsequence_spec(o.subsequences, f"{where}.subsequences")))
-    metrics: Any = raw.metrics
+    return optimizers
+
+
+def _file_metrics(metrics: Any, path: Path) -> tuple[Any, list[str]]:
+    """(`all` or metric names, `metric.key=value` overrides) of a file's `metrics:` ('all', a list, or a mapping
+    metric -> options)."""
     overrides: list[str] = []
     if isinstance(metrics, dict):
         for metric, options in metrics.items():
             if options is not None and not isinstance(options, dict):
                 raise ConfigError(f"options of metric {metric!r} must be a mapping", f"{path}: metrics.{metric}")
             overrides += flatten_options(str(metric), options or {})
-        metrics = [str(m) for m in metrics]
-    elif isinstance(metrics, str):
-        metrics = "all" if metrics.strip() == "all" else split_names(metrics)
-    elif isinstance(metrics, list):
-        metrics = [str(m) for m in metrics]
-    else:
-        raise ConfigError(f"metrics must be 'all', a list or a mapping, got {metrics!r}", f"{path}: metrics")
-    poses = raw.poses
+        return [str(m) for m in metrics], overrides
+    if isinstance(metrics, str):
+        return ("all" if metrics.strip() == "all" else split_names(metrics)), overrides
+    if isinstance(metrics, list):
+        return [str(m) for m in metrics], overrides
+    raise ConfigError(f"metrics must be 'all', a list or a mapping, got {metrics!r}", f"{path}: metrics")
+
+
+def _file_poses(poses: Any, path: Path) -> list[str]:
+    """The pose set columns of a file's `poses:` (default: the baseline alone)."""
     if poses is None:
-        poses = [BASELINE]
-    elif isinstance(poses, (str, list)):
-        poses = split_names(poses)
-    else:
-        raise ConfigError(f"poses must be a list of pose set names, got {poses!r}", f"{path}: poses")
-    spec = BenchSpec(name, datasets, out_dir, poses, optimizers, _subsequence_spec(raw.subsequences,
-                     f"{path}: subsequences"), metrics, rel(raw.metric_config),
-                     overrides + list(raw.metric_overrides), raw.reference, raw.include_reference, raw.true_error,
-                     raw.rotation_weight_m_per_deg, raw.plots, raw.select, source_file=path)
-    check_spec(spec, str(path))
-    return spec
+        return [BASELINE]
+    if isinstance(poses, (str, list)):
+        return split_names(poses)
+    raise ConfigError(f"poses must be a list of pose set names, got {poses!r}", f"{path}: poses")
 
 
 def from_cli(scenes: Sequence[Path], poses: str = "all", metrics: str = "all", subsequences: str = "all",
