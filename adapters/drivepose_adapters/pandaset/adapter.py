@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -23,13 +23,21 @@ from drivepose.geometry import se3
 from drivepose.model import PoseSet, Sensor, Trajectory
 from drivepose.progress import Progress
 
-from ..common import (DynamicObjects, check_output, make_subsequences, open_image, select_cameras,
-                      write_camera_frames, write_lidar_frames)
+from ..common import (
+    DynamicObjects,
+    check_output,
+    make_subsequences,
+    open_image,
+    prepare_export_dir,
+    select_cameras,
+    write_camera_frames,
+    write_lidar_frames,
+)
 from . import reader
-from ..common import prepare_export_dir
 from ._util import format_spread, link_tree, robust_mean_transform, spread
 from .config import Config
 
+WHERE = "pandaset config"
 POINT_COLUMNS = ("x", "y", "z", "intensity", "time_offset_s", "device")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
@@ -89,89 +97,25 @@ class PandaSetAdapter:
             return [source.name]
         return reader.find_sequences(source)
 
-    # --- convert -------------------------------------------------------------------------------------------
     def convert(self, source: Path | None, scene: str | None, out: Path, progress: Progress) -> Path:
+        """Read the sequence, average the per-frame camera poses into a rig on the LiDAR frame, write the scene."""
         c = self.config
-        where = "pandaset config"
         seq_dir, seq = reader.resolve_sequence(source, scene)
         out = check_output(Path(out), c.overwrite)
         started = time.perf_counter()
-
         with progress.task(f"reading PandaSet {seq}", total=None):
-            lidar_dir = seq_dir / "lidar"
-            lidar_T = reader.read_poses(lidar_dir / "poses.json")
-            lidar_ns = reader.read_timestamps(lidar_dir / "timestamps.json")
-            scans = reader.frame_files(lidar_dir, (".pkl.gz", ".pkl"), "LiDAR")
-            _check_count(len(lidar_T), "poses.json", len(lidar_ns), "timestamps.json", str(lidar_dir))
-            _check_count(len(scans), "the scan folder", len(lidar_ns), "timestamps.json", str(lidar_dir))
-            _check_increasing(lidar_ns, str(lidar_dir / "timestamps.json"))
-            n = len(lidar_ns)
-            start, end = c.frame_range()
-            end = n if end is None else min(end, n)
-            if start >= end:
-                raise DriveposeError(f"frames {c.frames!r} selects none of the sequence's {n} frames",
-                                     f"{where}: frames", f"use frame numbers in 0..{n - 1}")
-            selected = np.arange(start, end)
-            # The trajectory keeps one LiDAR pose beyond each end of the selection, so that the selected camera
-            # frames (taken around the LiDAR's) lie inside it, except at the ends of the sequence itself.
-            traj_idx = np.arange(max(start - 1, 0), min(end, n - 1) + 1)
-            trajectory = Trajectory(lidar_ns[traj_idx], lidar_T[traj_idx], where=f"{lidar_dir / 'poses.json'}")
-            t_lo, t_hi = trajectory.start_ns, trajectory.end_ns
-
+            lidar = _Lidar(seq_dir)
+            selected, traj_idx, trajectory = _select_frames(c, lidar)
             available = _camera_folders(seq_dir)
-            names = select_cameras(c.cameras, available, available, where=f"{where}: cameras")
-            cameras, kept, dropped, sensors, extrinsics, rig, per_frame = {}, {}, {}, {}, {}, {}, {}
-            for name in names:
-                cam = cameras[name] = _Camera(seq_dir, name)
-                idx = selected[selected < len(cam.timestamps_ns)]
-                t_all = cam.timestamps_ns[idx]
-                inside = idx[(t_all >= t_lo) & (t_all <= t_hi)]
-                dropped[name] = [int(i) for i in idx if i not in set(inside.tolist())]
-                if len(inside) == 0:
-                    raise DriveposeError(f"no selected frame of camera {name} lies inside the LiDAR's time range",
-                                         str(cam.folder / "timestamps.json"), "select more frames (--frames)")
-                kept[name] = inside
-                first = open_image(cam.images[inside[0]])
-                sensors[name] = Sensor(name, "camera", first.width, first.height, cam.K, "pinhole")
-                t = cam.timestamps_ns[inside]
-                T_wc = cam.T_world_from_camera[inside]
-                T_lc = se3.inverse(trajectory.at(t)) @ T_wc
-                extrinsics[name], inliers = robust_mean_transform(T_lc, c.rig_outlier_sigma)
-                rig[name] = {"frames": int(len(T_lc)), "outliers": int((~inliers).sum()),
-                             **spread(T_lc, extrinsics[name])}
-                per_frame[name] = Trajectory(t, T_wc, where=str(cam.folder / "poses.json"))
-
-            boxes, box_info = None, {"cuboids": 0, "note": "no annotations/cuboids folder"}
-            cuboid_dir = seq_dir / "annotations" / "cuboids"
-            if cuboid_dir.is_dir():
-                cuboid_files = reader.frame_files(cuboid_dir, (".pkl.gz", ".pkl"), "cuboid")
-                frames = [(int(lidar_ns[i]), reader.read_dataframe(cuboid_files[i], reader.CUBOID_COLUMNS))
-                          for i in traj_idx if i < len(cuboid_files)]
-                boxes, box_info = reader.build_boxes(frames)
-
-        original = PoseSet(
-            "original", reader.LIDAR, {reader.LIDAR: np.eye(4), **extrinsics}, trajectory,
-            per_frame if c.camera_poses == "per_frame" else {},
-            metadata={"source": f"PandaSet {seq}: lidar/poses.json (rig = LiDAR frame); camera extrinsics = robust "
-                                "average of the per-frame T_lidar_from_camera"
-                                + ("; per-frame camera poses from camera/*/poses.json"
-                                   if c.camera_poses == "per_frame" else "")})
+            names = select_cameras(c.cameras, available, available, where=f"{WHERE}: cameras")
+            rig = _CameraRig(c, seq_dir, names, selected, trajectory)
+            boxes, box_info = _read_boxes(seq_dir, lidar, traj_idx)
+        original = _original_pose_set(c, seq, trajectory, rig)
         dynamic = DynamicObjects(boxes, c.dynamic_mask_margin_m) if boxes is not None else None
         source_info = {"adapter": "pandaset", "root": str(seq_dir.parent.resolve()), "sequence": seq,
                        "sequence_dir": str(seq_dir.resolve()), "config": config_to_dict(c)}
-        lidar_sel_ns = lidar_ns[selected]
+        lidar_sel_ns = lidar.ns[selected]
         T_world_from_lidar = original.T_world_from_sensor(reader.LIDAR, lidar_sel_ns)
-        frame_of_scan = {scans[i]: j for j, i in enumerate(selected)}
-
-        def read_scan(path: Path) -> np.ndarray:
-            j = frame_of_scan[path]
-            xyz, extra = reader.read_scan(path, c.lidar_device)
-            local = se3.transform_points(se3.inverse(T_world_from_lidar[j]), xyz)
-            # per-point time relative to the frame's, in float64 (seconds since the epoch do not fit float32)
-            seconds, fraction = divmod(int(lidar_sel_ns[j]), 1_000_000_000)
-            offset = (extra[:, 1] - float(seconds)) - fraction * 1e-9
-            return np.column_stack([local, extra[:, 0], offset, extra[:, 2]])
-
         with SceneWriter(out, name=f"pandaset-{seq}", reference_sensor=reader.LIDAR, overwrite=c.overwrite,
                          source=source_info) as w:
             w.add_pose_set(original)
@@ -179,43 +123,23 @@ class PandaSetAdapter:
                 w.set_boxes(boxes)
             lidar_stats = write_lidar_frames(
                 w, Sensor(reader.LIDAR, "lidar", point_columns=POINT_COLUMNS), lidar_sel_ns,
-                [scans[i] for i in selected], read_scan, T_world_from_lidar, c, dynamic, progress)
+                [lidar.scans[i] for i in selected], _scan_reader(c, lidar, selected, T_world_from_lidar),
+                T_world_from_lidar, c, dynamic, progress)
             camera_stats = {}
             for name in names:
-                times = cameras[name].timestamps_ns[kept[name]]
+                times = rig.cameras[name].timestamps_ns[rig.kept[name]]
                 camera_stats[name] = write_camera_frames(
-                    w, sensors[name], times, [cameras[name].images[i] for i in kept[name]],
+                    w, rig.sensors[name], times, [rig.cameras[name].images[i] for i in rig.kept[name]],
                     original.T_world_from_sensor(name, times), c, dynamic, progress)
-            overrides = {}
-            if c.subsequence_preset == "auto" and c.subsequence_length_m is None:
-                # the paper uses each PandaSet sequence whole
-                total = float(Trajectory(lidar_sel_ns, T_world_from_lidar).travelled_distance()[-1])
-                overrides = dict(length_m=total + 1.0, max_count=1, min_length_m=0.0)
-            subs, sub_info = make_subsequences(c, "pandaset", original, lidar_sel_ns, progress, **overrides)
+            subs, sub_info = _subsequences(c, original, lidar_sel_ns, T_world_from_lidar, progress)
             w.set_subsequences(subs)
-            w.metadata["pandaset"] = {
-                "sequence": seq,
-                "in_paper": seq in reader.PAPER_SEQUENCES,
-                "rig_frame": "lidar: PandaSet has no vehicle frame; the rig frame is the LiDAR's (T_rig_from_lidar "
-                             "= I) and the rig trajectory is lidar/poses.json",
-                "rig": rig,
-                "rig_note": "spread of the per-frame T_lidar_from_camera (LiDAR pose interpolated at each camera "
-                            "timestamp) around the fixed extrinsic: rotation deg, translation cm",
-                "camera_poses": c.camera_poses,
-                "frames": {"lidar": selected.tolist(), **{name: kept[name].tolist() for name in names}},
-                "dropped_camera_frames": {k: v for k, v in dropped.items() if v},
-                "lidar_device": c.lidar_device,
-                "lidar_point_columns": {"intensity": "i (0-255)", "time_offset_s": "t - frame timestamp (s)",
-                                        "device": "d: " + "; ".join(f"{k} = {v}" for k, v in reader.DEVICES.items())},
-                "dynamic": {**box_info, "margin_m": c.dynamic_mask_margin_m, "lidar": lidar_stats,
-                            "cameras": camera_stats},
-                "subsequences": sub_info,
-            }
+            w.metadata["pandaset"] = _scene_metadata(c, seq, selected, rig, box_info, lidar_stats, camera_stats,
+                                                     sub_info)
         seconds = time.perf_counter() - started
         progress.log(f"pandaset {seq}: {len(selected)} LiDAR frames, {len(names)} cameras in {seconds:.1f} s; "
                      "rig rigidity (per-frame T_lidar_from_camera around the fixed rig, median (max)): "
-                     + ", ".join(format_spread(name, rig[name]) for name in names))
-        for name, frames in dropped.items():
+                     + ", ".join(format_spread(name, rig.spread[name]) for name in names))
+        for name, frames in rig.dropped.items():
             if frames:
                 progress.log(f"pandaset {seq}: {name} frames {frames} lie outside the LiDAR's time range and were "
                              "left out")
@@ -235,55 +159,19 @@ class PandaSetAdapter:
 
         scene = scene if isinstance(scene, Scene) else open_scene(scene)
         ps = scene.pose_set(pose_set) if isinstance(pose_set, str) else pose_set
-        src = scene.meta.get("source") or {}
-        if src.get("adapter") != "pandaset":
-            raise DriveposeError(f"scene was converted by {src.get('adapter')!r}, not pandaset", str(scene.path),
-                                 "export it with its own dataset's format")
-        seq = str(src.get("sequence", ""))
-        if self.config.export_source:  # the PandaSet root, or the sequence folder itself
-            given = Path(self.config.export_source)
-            seq_dir = given if reader.is_sequence_dir(given) and not reader.is_sequence_dir(given / seq) else given / seq
-        else:
-            seq_dir = Path(src.get("sequence_dir", ""))
-        if not reader.is_sequence_dir(seq_dir):
-            raise DriveposeError("the original PandaSet sequence is not there", str(seq_dir),
-                                 "pass the PandaSet root with --set export_source=/path/to/pandaset")
+        seq, seq_dir = self._original_sequence(scene)
         out = Path(out)
         prepare_export_dir(out)
-        traj = ps.trajectory
         written = []
         with progress.task(f"exporting PandaSet {seq}", total=1 + len(scene.cameras())) as task, \
                 atomic_directory(out) as tmp:
-            lidar_dir = seq_dir / "lidar"
-            T = reader.read_poses(lidar_dir / "poses.json")
-            ns = reader.read_timestamps(lidar_dir / "timestamps.json")
-            _check_count(len(T), "poses.json", len(ns), "timestamps.json", str(lidar_dir))
-            inside = (ns >= traj.start_ns) & (ns <= traj.end_ns)
-            if reader.LIDAR in ps.sensor_trajectories:
-                st = ps.sensor_trajectories[reader.LIDAR]
-                inside &= (ns >= st.start_ns) & (ns <= st.end_ns)
-            idx = np.flatnonzero(inside)
             rel = Path(seq) / "lidar" / "poses.json"
-            write_text(tmp / rel, reader.updated_poses_json(lidar_dir / "poses.json", idx,
-                                                            _poses_at(ps, reader.LIDAR, ns[idx])))
+            write_text(tmp / rel, _lidar_poses_json(seq_dir / "lidar", ps))
             written.append(rel)
             task.advance(1)
             for cam in scene.cameras():
-                folder = seq_dir / "camera" / cam
-                T = reader.read_poses(folder / "poses.json")
-                ns = reader.read_timestamps(folder / "timestamps.json")
-                _check_count(len(T), "poses.json", len(ns), "timestamps.json", str(folder))
-                scene_ns = scene.frames(cam).timestamps_ns
-                idx = np.searchsorted(ns, scene_ns)
-                ok = (idx < len(ns)) & (ns[np.minimum(idx, len(ns) - 1)] == scene_ns)
-                if not ok.all():
-                    bad = int(scene_ns[~ok][0])
-                    raise DriveposeError(f"camera {cam}: scene frame at {bad} ns is not in the dataset's "
-                                         "timestamps.json", str(folder / "timestamps.json"),
-                                         "export to the PandaSet root the scene was converted from")
                 rel = Path(seq) / "camera" / cam / "poses.json"
-                write_text(tmp / rel, reader.updated_poses_json(folder / "poses.json", idx,
-                                                                _poses_at(ps, cam, scene_ns)))
+                write_text(tmp / rel, _camera_poses_json(seq_dir / "camera" / cam, cam, scene, ps))
                 written.append(rel)
                 task.advance(1)
             if self.config.export_link_unchanged:
@@ -291,3 +179,185 @@ class PandaSetAdapter:
                 link_tree(seq_dir, tmp / seq, [p.relative_to(seq) for p in written])
         progress.log(f"pandaset export: pose set {ps.name!r} -> {len(written)} poses.json files under {out / seq}")
         return out
+
+    def _original_sequence(self, scene: Any) -> tuple[str, Path]:
+        """The sequence the scene was converted from and its folder (`export_source`, else the recorded one)."""
+        src = scene.meta.get("source") or {}
+        if src.get("adapter") != "pandaset":
+            raise DriveposeError(f"scene was converted by {src.get('adapter')!r}, not pandaset", str(scene.path),
+                                 "export it with its own dataset's format")
+        seq = str(src.get("sequence", ""))
+        if self.config.export_source:  # the PandaSet root, or the sequence folder itself
+            given = Path(self.config.export_source)
+            inside = reader.is_sequence_dir(given) and not reader.is_sequence_dir(given / seq)
+            seq_dir = given if inside else given / seq
+        else:
+            seq_dir = Path(src.get("sequence_dir", ""))
+        if not reader.is_sequence_dir(seq_dir):
+            raise DriveposeError("the original PandaSet sequence is not there", str(seq_dir),
+                                 "pass the PandaSet root with --set export_source=/path/to/pandaset")
+        return seq, seq_dir
+
+
+# --- the steps of convert ----------------------------------------------------------------------------------------
+class _Lidar:
+    """lidar/ of a sequence: T_world_from_lidar, timestamps and scan file of every frame."""
+
+    def __init__(self, seq_dir: Path):
+        self.dir = seq_dir / "lidar"
+        self.T = reader.read_poses(self.dir / "poses.json")
+        self.ns = reader.read_timestamps(self.dir / "timestamps.json")
+        self.scans = reader.frame_files(self.dir, (".pkl.gz", ".pkl"), "LiDAR")
+        _check_count(len(self.T), "poses.json", len(self.ns), "timestamps.json", str(self.dir))
+        _check_count(len(self.scans), "the scan folder", len(self.ns), "timestamps.json", str(self.dir))
+        _check_increasing(self.ns, str(self.dir / "timestamps.json"))
+
+
+def _select_frames(c: Config, lidar: _Lidar) -> tuple[np.ndarray, np.ndarray, Trajectory]:
+    """The selected frames, the trajectory's frames and the rig trajectory (lidar/poses.json)."""
+    n = len(lidar.ns)
+    start, end = c.frame_range()
+    end = n if end is None else min(end, n)
+    if start >= end:
+        raise DriveposeError(f"frames {c.frames!r} selects none of the sequence's {n} frames",
+                             f"{WHERE}: frames", f"use frame numbers in 0..{n - 1}")
+    selected = np.arange(start, end)
+    # The trajectory keeps one LiDAR pose beyond each end of the selection, so that the selected camera
+    # frames (taken around the LiDAR's) lie inside it, except at the ends of the sequence itself.
+    traj_idx = np.arange(max(start - 1, 0), min(end, n - 1) + 1)
+    trajectory = Trajectory(lidar.ns[traj_idx], lidar.T[traj_idx], where=f"{lidar.dir / 'poses.json'}")
+    return selected, traj_idx, trajectory
+
+
+class _CameraRig:
+    """The selected cameras on the LiDAR rig: each one's frames inside the trajectory, sensor model, extrinsic
+    (robust average of the per-frame T_lidar_from_camera), its spread, and the per-frame poses."""
+
+    def __init__(self, c: Config, seq_dir: Path, names: list[str], selected: np.ndarray, trajectory: Trajectory):
+        t_lo, t_hi = trajectory.start_ns, trajectory.end_ns
+        self.cameras, self.kept, self.dropped, self.sensors = {}, {}, {}, {}
+        self.extrinsics, self.spread, self.per_frame = {}, {}, {}
+        for name in names:
+            cam = self.cameras[name] = _Camera(seq_dir, name)
+            idx = selected[selected < len(cam.timestamps_ns)]
+            t_all = cam.timestamps_ns[idx]
+            inside = idx[(t_all >= t_lo) & (t_all <= t_hi)]
+            self.dropped[name] = [int(i) for i in idx if i not in set(inside.tolist())]
+            if len(inside) == 0:
+                raise DriveposeError(f"no selected frame of camera {name} lies inside the LiDAR's time range",
+                                     str(cam.folder / "timestamps.json"), "select more frames (--frames)")
+            self.kept[name] = inside
+            first = open_image(cam.images[inside[0]])
+            self.sensors[name] = Sensor(name, "camera", first.width, first.height, cam.K, "pinhole")
+            t = cam.timestamps_ns[inside]
+            T_wc = cam.T_world_from_camera[inside]
+            T_lc = se3.inverse(trajectory.at(t)) @ T_wc
+            self.extrinsics[name], inliers = robust_mean_transform(T_lc, c.rig_outlier_sigma)
+            self.spread[name] = {"frames": int(len(T_lc)), "outliers": int((~inliers).sum()),
+                                 **spread(T_lc, self.extrinsics[name])}
+            self.per_frame[name] = Trajectory(t, T_wc, where=str(cam.folder / "poses.json"))
+
+
+def _read_boxes(seq_dir: Path, lidar: _Lidar, traj_idx: np.ndarray) -> tuple[Any, dict[str, Any]]:
+    """Boxes of annotations/cuboids at the trajectory's frames (None without that folder) and a summary."""
+    cuboid_dir = seq_dir / "annotations" / "cuboids"
+    if not cuboid_dir.is_dir():
+        return None, {"cuboids": 0, "note": "no annotations/cuboids folder"}
+    cuboid_files = reader.frame_files(cuboid_dir, (".pkl.gz", ".pkl"), "cuboid")
+    frames = [(int(lidar.ns[i]), reader.read_dataframe(cuboid_files[i], reader.CUBOID_COLUMNS))
+              for i in traj_idx if i < len(cuboid_files)]
+    return reader.build_boxes(frames)
+
+
+def _original_pose_set(c: Config, seq: str, trajectory: Trajectory, rig: _CameraRig) -> PoseSet:
+    """The dataset's poses: the LiDAR trajectory, the averaged camera extrinsics (and per-frame camera poses)."""
+    return PoseSet(
+        "original", reader.LIDAR, {reader.LIDAR: np.eye(4), **rig.extrinsics}, trajectory,
+        rig.per_frame if c.camera_poses == "per_frame" else {},
+        metadata={"source": f"PandaSet {seq}: lidar/poses.json (rig = LiDAR frame); camera extrinsics = robust "
+                            "average of the per-frame T_lidar_from_camera"
+                            + ("; per-frame camera poses from camera/*/poses.json"
+                               if c.camera_poses == "per_frame" else "")})
+
+
+def _scan_reader(c: Config, lidar: _Lidar, selected: np.ndarray,
+                 T_world_from_lidar: np.ndarray) -> Callable[[Path], np.ndarray]:
+    """A reader of selected scans: world points -> the LiDAR frame, time relative to the frame's."""
+    lidar_sel_ns = lidar.ns[selected]
+    frame_of_scan = {lidar.scans[i]: j for j, i in enumerate(selected)}
+
+    def read_scan(path: Path) -> np.ndarray:
+        j = frame_of_scan[path]
+        xyz, extra = reader.read_scan(path, c.lidar_device)
+        local = se3.transform_points(se3.inverse(T_world_from_lidar[j]), xyz)
+        # per-point time relative to the frame's, in float64 (seconds since the epoch do not fit float32)
+        seconds, fraction = divmod(int(lidar_sel_ns[j]), 1_000_000_000)
+        offset = (extra[:, 1] - float(seconds)) - fraction * 1e-9
+        return np.column_stack([local, extra[:, 0], offset, extra[:, 2]])
+
+    return read_scan
+
+
+def _subsequences(c: Config, original: PoseSet, lidar_sel_ns: np.ndarray, T_world_from_lidar: np.ndarray,
+                  progress: Progress) -> tuple[list, dict[str, Any]]:
+    """The subsequences; with the dataset's preset, one covering the whole selection."""
+    overrides = {}
+    if c.subsequence_preset == "auto" and c.subsequence_length_m is None:
+        # the paper uses each PandaSet sequence whole
+        total = float(Trajectory(lidar_sel_ns, T_world_from_lidar).travelled_distance()[-1])
+        overrides = dict(length_m=total + 1.0, max_count=1, min_length_m=0.0)
+    return make_subsequences(c, "pandaset", original, lidar_sel_ns, progress, **overrides)
+
+
+def _scene_metadata(c: Config, seq: str, selected: np.ndarray, rig: _CameraRig, box_info: dict[str, Any],
+                    lidar_stats: Any, camera_stats: dict[str, Any], sub_info: Any) -> dict[str, Any]:
+    """The scene's `pandaset` metadata: frames, the rig and its rigidity, LiDAR columns, dynamic objects."""
+    return {
+        "sequence": seq,
+        "in_paper": seq in reader.PAPER_SEQUENCES,
+        "rig_frame": "lidar: PandaSet has no vehicle frame; the rig frame is the LiDAR's (T_rig_from_lidar "
+                     "= I) and the rig trajectory is lidar/poses.json",
+        "rig": rig.spread,
+        "rig_note": "spread of the per-frame T_lidar_from_camera (LiDAR pose interpolated at each camera "
+                    "timestamp) around the fixed extrinsic: rotation deg, translation cm",
+        "camera_poses": c.camera_poses,
+        "frames": {"lidar": selected.tolist(), **{name: rig.kept[name].tolist() for name in rig.cameras}},
+        "dropped_camera_frames": {k: v for k, v in rig.dropped.items() if v},
+        "lidar_device": c.lidar_device,
+        "lidar_point_columns": {"intensity": "i (0-255)", "time_offset_s": "t - frame timestamp (s)",
+                                "device": "d: " + "; ".join(f"{k} = {v}" for k, v in reader.DEVICES.items())},
+        "dynamic": {**box_info, "margin_m": c.dynamic_mask_margin_m, "lidar": lidar_stats,
+                    "cameras": camera_stats},
+        "subsequences": sub_info,
+    }
+
+
+# --- the steps of export -----------------------------------------------------------------------------------------
+def _lidar_poses_json(lidar_dir: Path, ps: PoseSet) -> str:
+    """lidar/poses.json with the pose set's LiDAR pose at every frame inside its trajectory."""
+    traj = ps.trajectory
+    T = reader.read_poses(lidar_dir / "poses.json")
+    ns = reader.read_timestamps(lidar_dir / "timestamps.json")
+    _check_count(len(T), "poses.json", len(ns), "timestamps.json", str(lidar_dir))
+    inside = (ns >= traj.start_ns) & (ns <= traj.end_ns)
+    if reader.LIDAR in ps.sensor_trajectories:
+        st = ps.sensor_trajectories[reader.LIDAR]
+        inside &= (ns >= st.start_ns) & (ns <= st.end_ns)
+    idx = np.flatnonzero(inside)
+    return reader.updated_poses_json(lidar_dir / "poses.json", idx, _poses_at(ps, reader.LIDAR, ns[idx]))
+
+
+def _camera_poses_json(folder: Path, cam: str, scene: Any, ps: PoseSet) -> str:
+    """camera/<cam>/poses.json with the pose set's camera pose at every frame of the scene."""
+    T = reader.read_poses(folder / "poses.json")
+    ns = reader.read_timestamps(folder / "timestamps.json")
+    _check_count(len(T), "poses.json", len(ns), "timestamps.json", str(folder))
+    scene_ns = scene.frames(cam).timestamps_ns
+    idx = np.searchsorted(ns, scene_ns)
+    ok = (idx < len(ns)) & (ns[np.minimum(idx, len(ns) - 1)] == scene_ns)
+    if not ok.all():
+        bad = int(scene_ns[~ok][0])
+        raise DriveposeError(f"camera {cam}: scene frame at {bad} ns is not in the dataset's "
+                             "timestamps.json", str(folder / "timestamps.json"),
+                             "export to the PandaSet root the scene was converted from")
+    return reader.updated_poses_json(folder / "poses.json", idx, _poses_at(ps, cam, scene_ns))
