@@ -176,7 +176,7 @@ def make_kitti360(root: Path, precision: str = "repr", seed: int = 0, sequence: 
 
     T_world_from_rig = {f: rig_pose(velodyne_ns[f]) for f in POSED}
 
-    def car_pose(t_ns: int) -> np.ndarray:  # drives ahead in the same lane, slower than us
+    def car_pose(t_ns: int) -> np.ndarray:  # drives ahead in the same lane, slower than the ego vehicle
         s = (t_ns - velodyne_ns[2]) * 1e-9
         ground_z = origin[2] - 1.0
         p = origin + _rot(yaw0) @ np.array([10.5 + 4.0 * s, 0.0, 0.0])

@@ -26,8 +26,16 @@ from drivepose.geometry import se3
 from drivepose.model import Boxes, PoseSet, Sensor, Trajectory
 from drivepose.progress import Progress
 
-from ..common import (DynamicObjects, check_files_exist, check_output, make_subsequences, read_scan, select_cameras,
-                      write_camera_frames, write_lidar_frames)
+from ..common import (
+    DynamicObjects,
+    check_files_exist,
+    check_output,
+    make_subsequences,
+    read_scan,
+    select_cameras,
+    write_camera_frames,
+    write_lidar_frames,
+)
 from . import files
 from .config import Config
 
@@ -91,8 +99,8 @@ class Kitti360Adapter:
             raise DriveposeError("no KITTI-360 root given", "convert kitti360", files.ROOT_FIX)
         return files.list_sequences(Path(source))
 
-    # --- convert -------------------------------------------------------------------------------------------------
     def convert(self, source: Path | None, scene: str | None, out: Path, progress: Progress) -> Path:
+        """Read calibration, poses and boxes of the sequence's posed frames, check every file, write the scene."""
         c = self.config
         if source is None:
             raise DriveposeError("no KITTI-360 root given", "convert kitti360", files.ROOT_FIX)
@@ -102,124 +110,38 @@ class Kitti360Adapter:
         out = check_output(Path(out), c.overwrite)
         cameras = select_cameras(c.cameras, files.CAMERAS, files.PERSPECTIVE,
                                  {cam: MEI_REASON for cam in files.FISHEYE}, "kitti360 --cameras")
-
         with progress.task("reading calibration and poses", total=None):
-            cam_to_pose = files.read_cam_to_pose(L.cam_to_pose)
-            for cam in {"image_00", *cameras}:
-                if cam not in cam_to_pose:
-                    raise DriveposeError(f"no {cam}: line", str(L.cam_to_pose), "restore the calibration file")
-            T_velo_from_cam0 = files.read_cam_to_velo(L.cam_to_velo)
-            perspective = files.read_perspective(L.perspective)
-            rect = {cam: files.rectified_camera(perspective, cam, L.perspective) for cam in cameras}
-            R_rect_all = {}  # both perspective cameras' R_rect when present, for exports
-            for cam in files.PERSPECTIVE:
-                try:
-                    R_rect_all[cam] = files.rectified_camera(perspective, cam, L.perspective).R_rect[:3, :3].tolist()
-                except DriveposeError:
-                    pass
-            fisheye = {}
-            for cam in files.FISHEYE:
-                if L.fisheye_yaml(cam).exists():
-                    try:
-                        fisheye[cam] = files.read_fisheye_yaml(L.fisheye_yaml(cam))
-                    except DriveposeError as e:  # not converted: report, don't fail
-                        fisheye[cam] = {"error": e.one_line()}
-                        progress.log(f"warning: {e.one_line()}")
-
-            all_ids, all_T = files.read_pose_file(L.poses, 12)
-            start, end = c.frame_range()
-            keep = (all_ids >= start) & ((all_ids < end) if end is not None else True)
-            if not keep.any():
-                raise DriveposeError(f"no posed frame in --frames {c.frames} (posed frames: {all_ids[0]}.."
-                                     f"{all_ids[-1]}, {len(all_ids)} of them)", str(L.poses),
-                                     "choose a range that contains posed frames")
-            frame_ids, T_world_from_rig = all_ids[keep], all_T[keep]
-            span = np.arange(frame_ids[0], frame_ids[-1] + 1)
-            unposed = int(len(np.setdiff1d(span, frame_ids)))
-            velodyne_ns = files.read_timestamps(L.velodyne_timestamps)
-            frame_ns = files.timestamps_of(velodyne_ns, frame_ids, L.velodyne_timestamps)
-            native = {"velodyne": frame_ns}
-            for cam in cameras:
-                if L.image_timestamps(cam).is_file():
-                    cam_ns = files.read_timestamps(L.image_timestamps(cam))
-                    pad = np.full(max(0, int(frame_ids[-1]) + 1 - len(cam_ns)), -1, np.int64)
-                    native[cam] = np.concatenate([cam_ns, pad])[frame_ids]
-
-        # every file of every frame exists before anything is written
-        fix = "restore the file, or restrict the frames with --frames START:END"
-        check_files_exist([L.velodyne(f) for f in frame_ids], "Velodyne scans of posed frames", fix)
-        for cam in cameras:
-            check_files_exist([L.image(cam, f) for f in frame_ids], f"{cam} images of posed frames", fix)
-
-        T_rig_from_cam0 = cam_to_pose["image_00"]
-        extrinsics = {LIDAR: T_rig_from_cam0 @ se3.inverse(T_velo_from_cam0)}
-        sensors = {}
-        for cam in cameras:
-            extrinsics[cam] = se3.orthonormalize(cam_to_pose[cam] @ se3.inverse(rect[cam].R_rect))
-            sensors[cam] = Sensor(cam, "camera", rect[cam].width, rect[cam].height, rect[cam].K, "pinhole")
-        lidar = Sensor(LIDAR, "lidar", point_columns=("x", "y", "z", "reflectance"))
-        original = PoseSet("original", LIDAR, extrinsics,
-                           Trajectory(frame_ns, T_world_from_rig, f"{L.poses}"),
-                           metadata={"source": f"KITTI-360 {sequence}: data_poses poses.txt (IMU/GPS -> world) "
-                                               "and calibration/", "rig_frame": "KITTI-360 IMU/GPS 'pose' frame"})
-
-        boxes, box_info = Boxes.empty(), {"file": None}
-        box_path = L.bboxes(c.boxes)
-        if box_path is not None:
-            boxes, counts = _boxes(files.read_bboxes(box_path), frame_ids, frame_ns, velodyne_ns)
-            box_info = {"file": str(box_path.relative_to(root)), **counts}
-        else:
-            progress.log(f"kitti360: no 3D boxes for {sequence}: no dynamic masks, no point removal")
+            calib = _Calibration(L, cameras, progress)
+            frames = _Frames(c, L, cameras)
+        _check_frame_files(L, cameras, frames.ids)
+        original, sensors = _original_pose_set(sequence, L, calib, cameras, frames)
+        boxes, box_info = _read_boxes(c, L, root, sequence, frames, progress)
         dynamic = DynamicObjects(boxes, c.dynamic_mask_margin_m)
-
-        cross_check = self._cross_check(L, original, frame_ids, frame_ns) if "image_00" in cameras else None
+        cross_check = self._cross_check(L, original, frames.ids, frames.ns) if "image_00" in cameras else None
         source_info = {"adapter": self.name, "root": str(root.resolve()), "scene": sequence,
                        "config": config_to_dict(c)}
         with SceneWriter(out, name=sequence, reference_sensor=LIDAR, overwrite=c.overwrite, source=source_info) as w:
             w.add_pose_set(original)
-            stats = {}
-            for cam in cameras:
-                stats[cam] = write_camera_frames(
-                    w, sensors[cam], frame_ns, [L.image(cam, f) for f in frame_ids],
-                    original.T_world_from_sensor(cam, frame_ns), c, dynamic, progress, f"{cam} image")
-            stats[LIDAR] = write_lidar_frames(
-                w, lidar, frame_ns, [L.velodyne(f) for f in frame_ids], lambda p: read_scan(p, 4, "Velodyne scan"),
-                original.T_world_from_sensor(LIDAR, frame_ns), c, dynamic, progress)
+            stats = _write_frames(w, c, L, sensors, frames, original, dynamic, progress)
             if len(boxes):
                 w.set_boxes(boxes)
-            first = int(np.searchsorted(frame_ids, c.subsequence_first_frame))
-            subs, sub_info = make_subsequences(c, "kitti360", original, frame_ns, progress, first_index=first)
+            first = int(np.searchsorted(frames.ids, c.subsequence_first_frame))
+            subs, sub_info = make_subsequences(c, "kitti360", original, frames.ns, progress, first_index=first)
             if subs:
                 w.set_subsequences(subs)
             sidecar = w.dir / SIDECAR
             sidecar.parent.mkdir(parents=True, exist_ok=True)
-            np.savez(sidecar, frame_ids=frame_ids, frame_timestamps_ns=frame_ns,
-                     **{f"{k}.native_timestamps_ns": v for k, v in native.items()})
-            w.metadata["kitti360"] = {
-                "sequence": sequence,
-                "rig_frame": "IMU/GPS 'pose' frame of data_poses/{seq}/poses.txt",
-                "frames": {"first_id": int(frame_ids[0]), "last_id": int(frame_ids[-1]), "count": len(frame_ids),
-                           "unposed_skipped": unposed, "ids_file": SIDECAR,
-                           "clock": "all sensors of frame f at the Velodyne timestamp of f"},
-                "calibration": {
-                    "calib_cam_to_pose": {k: v[:3].tolist() for k, v in cam_to_pose.items()},
-                    "calib_cam_to_velo": T_velo_from_cam0[:3].tolist(),
-                    "R_rect": R_rect_all,
-                    "P_rect": {cam: rect[cam].P.tolist() for cam in cameras},
-                    "fisheye_mei": fisheye,
-                },
-                "boxes": box_info,
-                "subsequences": {**sub_info, "first_frame_id": int(c.subsequence_first_frame)},
-                "cam0_to_world_check": cross_check,
-                "conversion": stats,
-            }
-        progress.log(f"kitti360: {sequence}, {len(frame_ids)} posed frames ({unposed} unposed skipped), "
+            np.savez(sidecar, frame_ids=frames.ids, frame_timestamps_ns=frames.ns,
+                     **{f"{k}.native_timestamps_ns": v for k, v in frames.native.items()})
+            w.metadata["kitti360"] = _scene_metadata(c, sequence, cameras, calib, frames, box_info, sub_info,
+                                                     cross_check, stats)
+        progress.log(f"kitti360: {sequence}, {len(frames.ids)} posed frames ({frames.unposed} unposed skipped), "
                      f"cameras {', '.join(cameras)}, {len(subs)} subsequences")
         return out
 
     @staticmethod
     def _cross_check(L: files.Layout, original: PoseSet, frame_ids: np.ndarray, frame_ns: np.ndarray):
-        """Largest difference between our image_00 poses and the dataset's cam0_to_world.txt (same frames)."""
+        """Largest difference between the converted image_00 poses and the dataset's cam0_to_world.txt (same frames)."""
         if not L.cam0_to_world.is_file():
             return None
         try:
@@ -231,7 +153,8 @@ class Kitti360Adapter:
             return {"frames": 0}
         ours = original.T_world_from_sensor("image_00", frame_ns[ia])
         rot, trans = se3.relative_error(ours, T[ib])
-        return {"frames": int(len(common)), "max_rotation_deg": float(rot.max()), "max_translation_m": float(trans.max())}
+        return {"frames": int(len(common)), "max_rotation_deg": float(rot.max()),
+                "max_translation_m": float(trans.max())}
 
     # --- export --------------------------------------------------------------------------------------------------
     def export(self, scene, pose_set: PoseSet, out: Path, progress: Progress) -> Path:
@@ -240,3 +163,130 @@ class Kitti360Adapter:
         from .export import export_pose_set
 
         return export_pose_set(scene, pose_set, Path(out), progress)
+
+
+# --- the steps of convert ----------------------------------------------------------------------------------------
+class _Calibration:
+    """calibration/: camera -> pose, camera 0 -> Velodyne, the rectified perspective cameras and the fisheye
+    (MEI) parameters, which are kept in the metadata only."""
+
+    def __init__(self, L: files.Layout, cameras: list[str], progress: Progress):
+        self.cam_to_pose = files.read_cam_to_pose(L.cam_to_pose)
+        for cam in {"image_00", *cameras}:
+            if cam not in self.cam_to_pose:
+                raise DriveposeError(f"no {cam}: line", str(L.cam_to_pose), "restore the calibration file")
+        self.T_velo_from_cam0 = files.read_cam_to_velo(L.cam_to_velo)
+        perspective = files.read_perspective(L.perspective)
+        self.rect = {cam: files.rectified_camera(perspective, cam, L.perspective) for cam in cameras}
+        self.R_rect_all = {}  # both perspective cameras' R_rect when present, for exports
+        for cam in files.PERSPECTIVE:
+            try:
+                self.R_rect_all[cam] = files.rectified_camera(perspective, cam, L.perspective).R_rect[:3, :3].tolist()
+            except DriveposeError:
+                pass
+        self.fisheye = {}
+        for cam in files.FISHEYE:
+            if L.fisheye_yaml(cam).exists():
+                try:
+                    self.fisheye[cam] = files.read_fisheye_yaml(L.fisheye_yaml(cam))
+                except DriveposeError as e:  # not converted: report, don't fail
+                    self.fisheye[cam] = {"error": e.one_line()}
+                    progress.log(f"warning: {e.one_line()}")
+
+
+class _Frames:
+    """The posed frames inside `frames`: ids, rig poses, their Velodyne times, and each sensor's own times."""
+
+    def __init__(self, c: Config, L: files.Layout, cameras: list[str]):
+        all_ids, all_T = files.read_pose_file(L.poses, 12)
+        start, end = c.frame_range()
+        keep = (all_ids >= start) & ((all_ids < end) if end is not None else True)
+        if not keep.any():
+            raise DriveposeError(f"no posed frame in --frames {c.frames} (posed frames: {all_ids[0]}.."
+                                 f"{all_ids[-1]}, {len(all_ids)} of them)", str(L.poses),
+                                 "choose a range that contains posed frames")
+        self.ids, self.T_world_from_rig = all_ids[keep], all_T[keep]
+        span = np.arange(self.ids[0], self.ids[-1] + 1)
+        self.unposed = int(len(np.setdiff1d(span, self.ids)))
+        self.velodyne_ns = files.read_timestamps(L.velodyne_timestamps)
+        self.ns = files.timestamps_of(self.velodyne_ns, self.ids, L.velodyne_timestamps)
+        self.native = {"velodyne": self.ns}
+        for cam in cameras:
+            if L.image_timestamps(cam).is_file():
+                cam_ns = files.read_timestamps(L.image_timestamps(cam))
+                pad = np.full(max(0, int(self.ids[-1]) + 1 - len(cam_ns)), -1, np.int64)
+                self.native[cam] = np.concatenate([cam_ns, pad])[self.ids]
+
+
+def _check_frame_files(L: files.Layout, cameras: list[str], frame_ids: np.ndarray) -> None:
+    """Every file of every frame exists before anything is written."""
+    fix = "restore the file, or restrict the frames with --frames START:END"
+    check_files_exist([L.velodyne(f) for f in frame_ids], "Velodyne scans of posed frames", fix)
+    for cam in cameras:
+        check_files_exist([L.image(cam, f) for f in frame_ids], f"{cam} images of posed frames", fix)
+
+
+def _original_pose_set(sequence: str, L: files.Layout, calib: _Calibration, cameras: list[str],
+                       frames: _Frames) -> tuple[PoseSet, dict[str, Sensor]]:
+    """The dataset's poses (poses.txt, extrinsics from calibration/) and the cameras' pinhole models."""
+    T_rig_from_cam0 = calib.cam_to_pose["image_00"]
+    extrinsics = {LIDAR: T_rig_from_cam0 @ se3.inverse(calib.T_velo_from_cam0)}
+    sensors = {}
+    for cam in cameras:
+        rect = calib.rect[cam]
+        extrinsics[cam] = se3.orthonormalize(calib.cam_to_pose[cam] @ se3.inverse(rect.R_rect))
+        sensors[cam] = Sensor(cam, "camera", rect.width, rect.height, rect.K, "pinhole")
+    original = PoseSet("original", LIDAR, extrinsics,
+                       Trajectory(frames.ns, frames.T_world_from_rig, f"{L.poses}"),
+                       metadata={"source": f"KITTI-360 {sequence}: data_poses poses.txt (IMU/GPS -> world) "
+                                           "and calibration/", "rig_frame": "KITTI-360 IMU/GPS 'pose' frame"})
+    return original, sensors
+
+
+def _read_boxes(c: Config, L: files.Layout, root: Path, sequence: str, frames: _Frames,
+                progress: Progress) -> tuple[Boxes, dict]:
+    """The sequence's 3D boxes in the converted frames (none, with a message, without a bboxes file)."""
+    box_path = L.bboxes(c.boxes)
+    if box_path is None:
+        progress.log(f"kitti360: no 3D boxes for {sequence}: no dynamic masks, no point removal")
+        return Boxes.empty(), {"file": None}
+    boxes, counts = _boxes(files.read_bboxes(box_path), frames.ids, frames.ns, frames.velodyne_ns)
+    return boxes, {"file": str(box_path.relative_to(root)), **counts}
+
+
+def _write_frames(w: SceneWriter, c: Config, L: files.Layout, sensors: dict[str, Sensor], frames: _Frames,
+                  original: PoseSet, dynamic: DynamicObjects, progress: Progress) -> dict:
+    """Write every camera's images and masks, then the Velodyne scans; the per-sensor statistics."""
+    stats = {}
+    for cam in sensors:
+        stats[cam] = write_camera_frames(
+            w, sensors[cam], frames.ns, [L.image(cam, f) for f in frames.ids],
+            original.T_world_from_sensor(cam, frames.ns), c, dynamic, progress, f"{cam} image")
+    lidar = Sensor(LIDAR, "lidar", point_columns=("x", "y", "z", "reflectance"))
+    stats[LIDAR] = write_lidar_frames(
+        w, lidar, frames.ns, [L.velodyne(f) for f in frames.ids], lambda p: read_scan(p, 4, "Velodyne scan"),
+        original.T_world_from_sensor(LIDAR, frames.ns), c, dynamic, progress)
+    return stats
+
+
+def _scene_metadata(c: Config, sequence: str, cameras: list[str], calib: _Calibration, frames: _Frames,
+                    box_info: dict, sub_info: dict, cross_check: dict | None, stats: dict) -> dict:
+    """The scene's `kitti360` metadata: frames, the dataset's calibration, boxes and the cam0_to_world check."""
+    return {
+        "sequence": sequence,
+        "rig_frame": "IMU/GPS 'pose' frame of data_poses/{seq}/poses.txt",
+        "frames": {"first_id": int(frames.ids[0]), "last_id": int(frames.ids[-1]), "count": len(frames.ids),
+                   "unposed_skipped": frames.unposed, "ids_file": SIDECAR,
+                   "clock": "all sensors of frame f at the Velodyne timestamp of f"},
+        "calibration": {
+            "calib_cam_to_pose": {k: v[:3].tolist() for k, v in calib.cam_to_pose.items()},
+            "calib_cam_to_velo": calib.T_velo_from_cam0[:3].tolist(),
+            "R_rect": calib.R_rect_all,
+            "P_rect": {cam: calib.rect[cam].P.tolist() for cam in cameras},
+            "fisheye_mei": calib.fisheye,
+        },
+        "boxes": box_info,
+        "subsequences": {**sub_info, "first_frame_id": int(c.subsequence_first_frame)},
+        "cam0_to_world_check": cross_check,
+        "conversion": stats,
+    }
