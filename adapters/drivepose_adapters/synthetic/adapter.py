@@ -197,6 +197,7 @@ class SyntheticAdapter:
         return [scene_name(resolve(self.config))]
 
     def convert(self, source: Path | None, scene: str | None, out: Path, progress: Progress) -> Path:
+        """Build the street and the drive, render the LiDAR sweeps and the camera images, write the scene."""
         c = resolve(self.config)
         name = scene_name(c)
         if scene is not None and scene != name:
@@ -211,80 +212,100 @@ class SyntheticAdapter:
         t0 = time.perf_counter()
         with progress.task("building street", total=None):
             model = build(c)
-            V, F, L, O = model.geometry.arrays()
-            static = render.MeshScene(V, F, L, O)
-            kinds, colours, params = model.table.arrays()
-            renderer = render.Renderer(static, model.shader.extend(kinds, colours, params), shadows=c.shadows)
+            renderer = _renderer(model)
         timings["build"] = time.perf_counter() - t0
-        gt = model.ground_truth
-
         with SceneWriter(out, name=name, reference_sensor=LIDAR_NAME,
                          source={"adapter": "synthetic", "preset": c.preset, "seed": int(c.seed)}) as w:
             for s in model.sensors:
                 w.add_sensor(s, model.lidar_ns if s.kind == "lidar" else model.camera_ns[s.name])
-            w.add_pose_set(gt)
+            w.add_pose_set(model.ground_truth)
             w.add_pose_set(model.original)
-
             t1 = time.perf_counter()
-            directions = render.lidar_directions(c.lidar_beams, c.lidar_azimuth_steps, c.lidar_min_elevation_deg,
-                                                 c.lidar_max_elevation_deg)
-            T_lidar = gt.T_world_from_sensor(LIDAR_NAME, model.lidar_ns)
-
-            def sweep(i: int) -> np.ndarray:
-                t_ns = int(model.lidar_ns[i])
-                dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
-                pts = renderer.render_lidar(directions, T_lidar[i], c.lidar_max_range_m, dyn, c.lidar_range_noise_m,
-                                            _rng(c.seed, "lidar_noise", i))
-                if c.remove_dynamic_points and model.moving:
-                    pts = dynamic.filter_scan(pts, T_lidar[i], dynamic.boxes_at(model.boxes, t_ns),
-                                              c.dynamic_mask_margin_m)
-                return pts
-
-            with progress.task("rendering LiDAR", total=len(model.lidar_ns)) as task:
-                for i, pts in enumerate(_ordered_map(sweep, range(len(model.lidar_ns)), threads)):
-                    w.write_points(LIDAR_NAME, i, pts)
-                    task.advance(1)
+            _write_lidar_sweeps(w, model, renderer, dynamic, threads, progress)
             timings["lidar"] = time.perf_counter() - t1
-
             t2 = time.perf_counter()
-            cameras = {s.name: (s.camera, render.CameraRays.of(s.camera, c.supersample),
-                                gt.T_world_from_sensor(s.name, model.camera_ns[s.name]))
-                       for s in model.sensors if s.kind == "camera"}
-            jobs = [(name, i) for name in cameras for i in range(len(model.camera_ns[name]))]
-
-            def image(job: tuple[str, int]) -> tuple[np.ndarray, np.ndarray | None]:
-                name, i = job
-                cam, rays, T_cam = cameras[name]
-                t_ns = int(model.camera_ns[name][i])
-                dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
-                rgb = renderer.render_camera(rays, T_cam[i], dyn, c.adaptive_supersampling)
-                mask = None
-                if model.moving:
-                    mask = dynamic.camera_mask(cam, T_cam[i], dynamic.boxes_at(model.boxes, t_ns),
-                                               c.dynamic_mask_margin_m)
-                return rgb, mask
-
-            with progress.task("rendering cameras", total=len(jobs)) as task:
-                for (name, i), (rgb, mask) in zip(jobs, _ordered_map(image, jobs, threads)):
-                    w.write_image(name, i, rgb)
-                    if mask is not None:
-                        w.write_mask(name, i, mask)
-                    task.advance(1)
+            _write_camera_images(w, model, renderer, dynamic, threads, progress)
             timings["cameras"] = time.perf_counter() - t2
-
-            if len(model.boxes):
-                w.set_boxes(model.boxes)
-            subs = _subsequences(model.original, model.lidar_ns, c.subsequence_length_m)
-            if subs is not None:
-                w.set_subsequences(subs)
-            triangles = _export_mesh(w.dir / MESH_PATH, model.geometry) if c.export_mesh else None
-            p = model.trajectory_perturbation
-            (w.dir / PERTURBATION_PATH).parent.mkdir(parents=True, exist_ok=True)
-            np.savez(w.dir / PERTURBATION_PATH, timestamps_ns=model.lidar_ns, drift_m=p.drift_m,
-                     rotation_drift_rotvec=p.rotation_drift_rotvec, jitter_m=p.jitter_m)
-            w.metadata["synthetic"] = _metadata(model, triangles)
-            if subs is None:
-                w.metadata["synthetic"]["subsequences"] = "not written: drivepose.subsequences is missing"
+            _write_ground_truth_extras(w, model)
         timings["total"] = time.perf_counter() - t0
         progress.log("synthetic: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
         return out
+
+
+def _renderer(model: SceneModel) -> render.Renderer:
+    """The ray caster of the static street with its shading."""
+    V, F, L, O = model.geometry.arrays()
+    static = render.MeshScene(V, F, L, O)
+    kinds, colours, params = model.table.arrays()
+    return render.Renderer(static, model.shader.extend(kinds, colours, params), shadows=model.config.shadows)
+
+
+def _write_lidar_sweeps(w: SceneWriter, model: SceneModel, renderer: render.Renderer, dynamic, threads: int,
+                        progress: Progress) -> None:
+    """Render and write every LiDAR sweep at the ground-truth poses (moving cars' points removed if asked)."""
+    c, gt = model.config, model.ground_truth
+    directions = render.lidar_directions(c.lidar_beams, c.lidar_azimuth_steps, c.lidar_min_elevation_deg,
+                                         c.lidar_max_elevation_deg)
+    T_lidar = gt.T_world_from_sensor(LIDAR_NAME, model.lidar_ns)
+
+    def sweep(i: int) -> np.ndarray:
+        t_ns = int(model.lidar_ns[i])
+        dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
+        pts = renderer.render_lidar(directions, T_lidar[i], c.lidar_max_range_m, dyn, c.lidar_range_noise_m,
+                                    _rng(c.seed, "lidar_noise", i))
+        if c.remove_dynamic_points and model.moving:
+            pts = dynamic.filter_scan(pts, T_lidar[i], dynamic.boxes_at(model.boxes, t_ns),
+                                      c.dynamic_mask_margin_m)
+        return pts
+
+    with progress.task("rendering LiDAR", total=len(model.lidar_ns)) as task:
+        for i, pts in enumerate(_ordered_map(sweep, range(len(model.lidar_ns)), threads)):
+            w.write_points(LIDAR_NAME, i, pts)
+            task.advance(1)
+
+
+def _write_camera_images(w: SceneWriter, model: SceneModel, renderer: render.Renderer, dynamic, threads: int,
+                         progress: Progress) -> None:
+    """Render and write every camera image at the ground-truth poses, with its dynamic mask when cars move."""
+    c, gt = model.config, model.ground_truth
+    cameras = {s.name: (s.camera, render.CameraRays.of(s.camera, c.supersample),
+                        gt.T_world_from_sensor(s.name, model.camera_ns[s.name]))
+               for s in model.sensors if s.kind == "camera"}
+    jobs = [(name, i) for name in cameras for i in range(len(model.camera_ns[name]))]
+
+    def image(job: tuple[str, int]) -> tuple[np.ndarray, np.ndarray | None]:
+        name, i = job
+        cam, rays, T_cam = cameras[name]
+        t_ns = int(model.camera_ns[name][i])
+        dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
+        rgb = renderer.render_camera(rays, T_cam[i], dyn, c.adaptive_supersampling)
+        mask = None
+        if model.moving:
+            mask = dynamic.camera_mask(cam, T_cam[i], dynamic.boxes_at(model.boxes, t_ns),
+                                       c.dynamic_mask_margin_m)
+        return rgb, mask
+
+    with progress.task("rendering cameras", total=len(jobs)) as task:
+        for (name, i), (rgb, mask) in zip(jobs, _ordered_map(image, jobs, threads)):
+            w.write_image(name, i, rgb)
+            if mask is not None:
+                w.write_mask(name, i, mask)
+            task.advance(1)
+
+
+def _write_ground_truth_extras(w: SceneWriter, model: SceneModel) -> None:
+    """Boxes, subsequences, the street mesh, the trajectory perturbation and the `synthetic` metadata."""
+    c = model.config
+    if len(model.boxes):
+        w.set_boxes(model.boxes)
+    subs = _subsequences(model.original, model.lidar_ns, c.subsequence_length_m)
+    if subs is not None:
+        w.set_subsequences(subs)
+    triangles = _export_mesh(w.dir / MESH_PATH, model.geometry) if c.export_mesh else None
+    p = model.trajectory_perturbation
+    (w.dir / PERTURBATION_PATH).parent.mkdir(parents=True, exist_ok=True)
+    np.savez(w.dir / PERTURBATION_PATH, timestamps_ns=model.lidar_ns, drift_m=p.drift_m,
+             rotation_drift_rotvec=p.rotation_drift_rotvec, jitter_m=p.jitter_m)
+    w.metadata["synthetic"] = _metadata(model, triangles)
+    if subs is None:
+        w.metadata["synthetic"]["subsequences"] = "not written: drivepose.subsequences is missing"
