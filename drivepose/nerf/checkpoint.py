@@ -41,7 +41,7 @@ def run_key(config: Any, init: PoseSet, subsequences: list[Subsequence], scene_n
 class Checkpointer:
     """Loads and saves one run's checkpoint `workdir/filename` (no workdir: nothing is kept)."""
 
-    def __init__(self, workdir: Path | None, key: str, filename: str = checkpoint_filename("moisst")):
+    def __init__(self, workdir: Path | None, key: str, filename: str):
         self.path = Path(workdir) / filename if workdir is not None else None
         self.key = key
 
