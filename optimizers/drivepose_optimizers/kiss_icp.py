@@ -20,9 +20,9 @@ For each subsequence (the whole scene when there is none), in time order:
      `log(inv(T_odometry) @ T_init)`, is low-passed (Gaussian-weighted local-linear fit over `anchor_window_s`) and
      applied: the result follows the odometry's short-term motion (no frame jitter) and the init's long-term course
      (no odometry drift beyond the window; the init's own slow drift is kept).
-   Why `smooth` with a 0.1 s window is the default (benchmarks/README.md "KISS-ICP", `kiss_icp_drift.py`): on the
-   synthetic scenes KISS-ICP drifts more than the injected error (pitch ~0.05-0.07 deg per sweep with 32 beams,
-   40-65 cm over a 22 m subsequence, against 5-13 cm injected), because scan-to-scan ICP of two scans with the same
+   Why `smooth` with a 0.1 s window is the default (docs/experiments.md, "kiss-icp anchoring"): on the
+   synthetic scenes KISS-ICP drifts more than the injected error (pitch ~0.06 deg per sweep with 32 beams,
+   20-72 cm over a 22 m subsequence, 2-8x the injected drift), because scan-to-scan ICP of two scans with the same
    sparse beam pattern is biased (a 128-beam target removes it; the scans sit exactly on the mesh at the true
    poses, so no frame, timestamp or deskew mistake). Rigid anchoring (`se3`) then makes the trajectory worse (ATE
    5.1 -> 7.3 cm on `default`), `smooth` 0.1 s better (5.1 -> 4.4 cm; `tiny` 4.8 -> 4.6 cm); with a denser or less
@@ -156,117 +156,216 @@ def _residual(T_a: np.ndarray, T_b: np.ndarray) -> Dict[str, float]:
 
 
 def _run(c: Config, scene: Any, init: Any, subsequences: list, progress: Any):
+    """The kiss-icp pose set of `scene` from `init`: register and anchor each subsequence, blend the corrections
+    into the init trajectory, then assemble the pose set and its record."""
     from drivepose import odometry
-    from drivepose.errors import DriveposeError, OptimizerDivergedError
-    from drivepose.geometry import se3
-    from drivepose.geometry.interpolation import interpolate_poses
-    from drivepose.model import PoseSet, Trajectory
     from drivepose.plugin_api import OptimizerResult
     from drivepose.progress import NullProgress
 
     progress = progress or NullProgress()
     started = time.perf_counter()
     odometry.require_kiss_icp("optimizer 'kiss-icp'", "drivepose_optimizers.kiss_icp")
+    setup = _setup(c, scene, init)
+    corrections = _Corrections(setup.rig_t, setup.T_init_rig)
+    per_piece = {sub_id: _register_piece(c, scene, setup, start, end, sub_id, corrections, progress)
+                 for start, end, sub_id in _pieces(subsequences, setup)}
+    T_out = _corrected_trajectory(scene, setup, per_piece, corrections)
+    record = _record(c, setup, per_piece, corrections, time.perf_counter() - started)
+    return OptimizerResult(_pose_set(c, init, setup, T_out, record["kiss_icp_version"]), record)
+
+
+@dataclass
+class _Setup:
+    """What every subsequence's registration reads: the LiDAR, the kiss-icp settings, scan and rig times."""
+
+    lidar: str
+    time_index: Optional[int]  # the point column of per-point times used to deskew (None: no deskewing)
+    kiss_config: Any  # the effective kiss-icp settings (KISSConfig)
+    T_rig_from_lidar: np.ndarray  # the init extrinsic of the LiDAR
+    lidar_t: np.ndarray  # scan timestamps (ns)
+    rig_t: np.ndarray  # init rig timestamps (ns)
+    T_init_rig: np.ndarray  # init T_world_from_rig at rig_t
+
+
+def _setup(c: Config, scene: Any, init: Any) -> _Setup:
+    """The LiDAR to register, whether its scans are deskewed, the kiss-icp settings and the times involved."""
+    from drivepose import odometry
+
     lidar = _choose_lidar(c, scene, init)
     columns = tuple(scene.sensors[lidar].point_columns)
     time_index = columns.index(c.time_column) if c.deskew and c.time_column in columns else None
-    # the effective kiss-icp settings (validates `kiss_icp` options before any scan is read)
+    # validates the `kiss_icp` options before any scan is read
     kiss_config = odometry.kiss_icp_config(c.max_range, c.min_range, c.voxel_size, time_index is not None,
                                            c.threads, c.kiss_icp)
-    T_rig_from_lidar = init.T_rig_from_sensor(lidar)
-    lidar_t = scene.frames(lidar).timestamps_ns
-    rig_t = init.trajectory.timestamps_ns
-    T_init_rig = init.trajectory.T_world_from_x
-    # (start, end, id) of each piece; none given: the whole scene
-    pieces = [(int(s.start_ns), int(s.end_ns), str(s.id)) for s in subsequences] or \
-             [(int(min(lidar_t[0], rig_t[0])), int(max(lidar_t[-1], rig_t[-1])), "all")]
+    return _Setup(lidar, time_index, kiss_config, init.T_rig_from_sensor(lidar), scene.frames(lidar).timestamps_ns,
+                  init.trajectory.timestamps_ns, init.trajectory.T_world_from_x)
 
-    twist_sum = np.zeros((len(rig_t), 6))
-    weight_sum = np.zeros(len(rig_t))
-    per_piece: Dict[str, Any] = {}
-    scans_total = 0
-    for start, end, sub_id in pieces:
-        sel = np.flatnonzero((lidar_t >= start) & (lidar_t <= end) & (lidar_t >= rig_t[0]) & (lidar_t <= rig_t[-1]))
-        if len(sel) < 2:
-            per_piece[sub_id] = {"scans": int(len(sel)), "skipped": "fewer than 2 LiDAR scans inside the init "
-                                                                    "trajectory; init poses kept"}
-            continue
-        t_sel = lidar_t[sel]
-        # One scan in memory at a time, read once: the odometry takes scan k, then its per-point times.
-        pending: list = []
 
-        def scans(sel=sel, pending=pending):
-            for i in sel:
-                points = scene.load_points(lidar, int(i))
-                if time_index is not None:
-                    pending.append(points[:, time_index])
-                yield points
+def _pieces(subsequences: list, setup: _Setup) -> list:
+    """(start, end, id) of each subsequence; none given: the whole scene, 'all'."""
+    lidar_t, rig_t = setup.lidar_t, setup.rig_t
+    return [(int(s.start_ns), int(s.end_ns), str(s.id)) for s in subsequences] or \
+           [(int(min(lidar_t[0], rig_t[0])), int(max(lidar_t[-1], rig_t[-1])), "all")]
 
-        times = (pending.pop() for _ in sel) if time_index is not None else None
-        T_odo = odometry.kiss_icp_odometry(
-            scans(), t_sel, times, max_range_m=c.max_range, min_range_m=c.min_range, voxel_size_m=c.voxel_size,
-            max_threads=c.threads, options=c.kiss_icp, progress=progress,
-            description=f"KISS-ICP {lidar} [{sub_id}]", where=f"kiss-icp, subsequence {sub_id}")
-        scans_total += len(sel)
-        T_init_lidar = interpolate_poses(rig_t, T_init_rig, t_sel, "clamp", "init trajectory") @ T_rig_from_lidar
-        # The alignment residual (odometry vs init after the best rigid alignment) is recorded for every anchor
-        # and tells a failed odometry from a working one.
-        T_world_from_lidar = _anchor_rigid(T_odo, T_init_lidar, "se3") @ T_odo
-        rigid = _residual(T_world_from_lidar, T_init_lidar)
-        entry: Dict[str, Any] = {"scans": int(len(sel)), "start_ns": int(t_sel[0]), "end_ns": int(t_sel[-1]),
-                                 "alignment": rigid}
-        if rigid["translation_rms_m"] > c.max_alignment_rms_m:
-            raise OptimizerDivergedError(
-                f"KISS-ICP odometry disagrees with the init trajectory by {rigid['translation_rms_m']:.2f} m RMS "
-                f"after the best rigid alignment (limit {c.max_alignment_rms_m} m): the odometry failed",
-                f"kiss-icp, subsequence {sub_id}",
-                "check the LiDAR scans and extrinsic, adjust max_range/voxel_size, or raise max_alignment_rms_m")
-        if c.anchor == "first":
-            T_world_from_lidar = _anchor_rigid(T_odo, T_init_lidar, "first") @ T_odo
-        elif c.anchor == "smooth":
-            t_s = (t_sel - t_sel[0]).astype(np.float64) * 1e-9
-            d = se3.log(se3.inverse(T_world_from_lidar) @ T_init_lidar)
-            T_world_from_lidar = T_world_from_lidar @ se3.exp(_local_linear(t_s, d, c.anchor_window_s))
-        if c.anchor != "se3":
-            entry["anchored"] = _residual(T_world_from_lidar, T_init_lidar)
-        T_world_from_rig = se3.orthonormalize(T_world_from_lidar @ se3.inverse(T_rig_from_lidar))
+
+def _register_piece(c: Config, scene: Any, setup: _Setup, start: int, end: int, sub_id: str,
+                    corrections: "_Corrections", progress: Any) -> Dict[str, Any]:
+    """Register one subsequence's scans, anchor them to the init and add the rig pose corrections; return its
+    record entry (scans, span, residuals, rig poses), or a `skipped` one with fewer than 2 scans."""
+    from drivepose.geometry import se3
+    from drivepose.geometry.interpolation import interpolate_poses
+
+    lidar_t, rig_t = setup.lidar_t, setup.rig_t
+    sel = np.flatnonzero((lidar_t >= start) & (lidar_t <= end) & (lidar_t >= rig_t[0]) & (lidar_t <= rig_t[-1]))
+    if len(sel) < 2:
+        return {"scans": int(len(sel)), "skipped": "fewer than 2 LiDAR scans inside the init trajectory; "
+                                                   "init poses kept"}
+    t_sel = lidar_t[sel]
+    T_odo = _odometry(c, scene, setup, sel, sub_id, progress)
+    T_init_lidar = interpolate_poses(rig_t, setup.T_init_rig, t_sel, "clamp", "init trajectory") @ \
+        setup.T_rig_from_lidar
+    entry: Dict[str, Any] = {"scans": int(len(sel)), "start_ns": int(t_sel[0]), "end_ns": int(t_sel[-1])}
+    T_world_from_lidar = _anchor(c, T_odo, T_init_lidar, t_sel, sub_id, entry)
+    T_world_from_rig = se3.orthonormalize(T_world_from_lidar @ se3.inverse(setup.T_rig_from_lidar))
+    entry["rig_poses"] = corrections.add(t_sel, T_world_from_rig)
+    return entry
+
+
+def _odometry(c: Config, scene: Any, setup: _Setup, sel: np.ndarray, sub_id: str, progress: Any) -> np.ndarray:
+    """KISS-ICP's `T_first_from_lidar` at the scans `sel` (deskewed with their per-point times if any)."""
+    from drivepose import odometry
+
+    lidar, time_index = setup.lidar, setup.time_index
+    # One scan in memory at a time, read once: the odometry takes scan k, then its per-point times.
+    pending: list = []
+
+    def scans():
+        for i in sel:
+            points = scene.load_points(lidar, int(i))
+            if time_index is not None:
+                pending.append(points[:, time_index])
+            yield points
+
+    times = (pending.pop() for _ in sel) if time_index is not None else None
+    return odometry.kiss_icp_odometry(
+        scans(), setup.lidar_t[sel], times, max_range_m=c.max_range, min_range_m=c.min_range,
+        voxel_size_m=c.voxel_size, max_threads=c.threads, options=c.kiss_icp, progress=progress,
+        description=f"KISS-ICP {lidar} [{sub_id}]", where=f"kiss-icp, subsequence {sub_id}")
+
+
+def _anchor(c: Config, T_odo: np.ndarray, T_init_lidar: np.ndarray, t_sel: np.ndarray, sub_id: str,
+            entry: Dict[str, Any]) -> np.ndarray:
+    """`T_world_from_lidar`: the odometry anchored to the init LiDAR poses as `c.anchor` says. Records the
+    alignment residual (and the anchored one) in `entry`; raises when the alignment shows a failed odometry."""
+    from drivepose.errors import OptimizerDivergedError
+    from drivepose.geometry import se3
+
+    # The alignment residual (odometry vs init after the best rigid alignment) is recorded for every anchor
+    # and tells a failed odometry from a working one.
+    T_world_from_lidar = _anchor_rigid(T_odo, T_init_lidar, "se3") @ T_odo
+    rigid = _residual(T_world_from_lidar, T_init_lidar)
+    entry["alignment"] = rigid
+    if rigid["translation_rms_m"] > c.max_alignment_rms_m:
+        raise OptimizerDivergedError(
+            f"KISS-ICP odometry disagrees with the init trajectory by {rigid['translation_rms_m']:.2f} m RMS "
+            f"after the best rigid alignment (limit {c.max_alignment_rms_m} m): the odometry failed",
+            f"kiss-icp, subsequence {sub_id}",
+            "check the LiDAR scans and extrinsic, adjust max_range/voxel_size, or raise max_alignment_rms_m")
+    if c.anchor == "first":
+        T_world_from_lidar = _anchor_rigid(T_odo, T_init_lidar, "first") @ T_odo
+    elif c.anchor == "smooth":
+        t_s = (t_sel - t_sel[0]).astype(np.float64) * 1e-9
+        d = se3.log(se3.inverse(T_world_from_lidar) @ T_init_lidar)
+        T_world_from_lidar = T_world_from_lidar @ se3.exp(_local_linear(t_s, d, c.anchor_window_s))
+    if c.anchor != "se3":
+        entry["anchored"] = _residual(T_world_from_lidar, T_init_lidar)
+    return T_world_from_lidar
+
+
+class _Corrections:
+    """Body-frame corrections of the init rig poses, summed over subsequences with weights that blend overlapping
+    subsequences continuously."""
+
+    def __init__(self, rig_t: np.ndarray, T_init_rig: np.ndarray):
+        self.rig_t = rig_t
+        self.T_init_rig = T_init_rig
+        self.twist_sum = np.zeros((len(rig_t), 6))
+        self.weight_sum = np.zeros(len(rig_t))
+
+    @property
+    def corrected(self) -> np.ndarray:
+        """Which rig poses some subsequence corrects."""
+        return self.weight_sum > 0
+
+    def add(self, t_sel: np.ndarray, T_world_from_rig: np.ndarray) -> int:
+        """Add the correction toward `T_world_from_rig` (at scan times `t_sel`) of the rig poses inside the scans'
+        span; return how many they are."""
+        from drivepose.geometry import se3
+        from drivepose.geometry.interpolation import interpolate_poses
+
+        rig_t = self.rig_t
         inside = (rig_t >= t_sel[0]) & (rig_t <= t_sel[-1])
         if inside.any():
             T_new = interpolate_poses(t_sel, T_world_from_rig, rig_t[inside], "raise", "kiss-icp odometry")
-            twist = se3.log(se3.inverse(T_init_rig[inside]) @ T_new)  # body-frame correction of the init
+            twist = se3.log(se3.inverse(self.T_init_rig[inside]) @ T_new)  # body-frame correction of the init
             # weight: distance to this piece's nearest edge (+1 ms), so overlapping pieces blend continuously
             w = np.minimum(rig_t[inside] - t_sel[0], t_sel[-1] - rig_t[inside]).astype(np.float64) * 1e-9 + 1e-3
-            twist_sum[inside] += w[:, None] * twist
-            weight_sum[inside] += w
-        entry["rig_poses"] = int(inside.sum())
-        per_piece[sub_id] = entry
+            self.twist_sum[inside] += w[:, None] * twist
+            self.weight_sum[inside] += w
+        return int(inside.sum())
 
-    if scans_total == 0:
-        raise DriveposeError(f"no subsequence has 2 or more {lidar} scans inside the init trajectory",
+    def trajectory(self) -> np.ndarray:
+        """The init rig poses with their mean corrections applied."""
+        from drivepose.geometry import se3
+
+        corrected = self.corrected
+        T_out = self.T_init_rig.copy()  # rig times outside every subsequence keep their init pose bit-for-bit
+        twist = self.twist_sum[corrected] / self.weight_sum[corrected, None]
+        T_out[corrected] = se3.orthonormalize(self.T_init_rig[corrected] @ se3.exp(twist))
+        return T_out
+
+
+def _registered_scans(per_piece: Dict[str, Any]) -> int:
+    return sum(e["scans"] for e in per_piece.values() if "alignment" in e)
+
+
+def _corrected_trajectory(scene: Any, setup: _Setup, per_piece: Dict[str, Any],
+                          corrections: _Corrections) -> np.ndarray:
+    """The output `T_world_from_rig` at the init rig times; raises when nothing was registered or it is not
+    finite."""
+    from drivepose.errors import DriveposeError, OptimizerDivergedError
+
+    if _registered_scans(per_piece) == 0:
+        raise DriveposeError(f"no subsequence has 2 or more {setup.lidar} scans inside the init trajectory",
                              str(scene.path), "choose other --subsequences or check the LiDAR frames")
-    corrected = weight_sum > 0
-    T_out = T_init_rig.copy()  # rig times outside every subsequence keep their init pose bit-for-bit
-    twist = twist_sum[corrected] / weight_sum[corrected, None]
-    T_out[corrected] = se3.orthonormalize(T_init_rig[corrected] @ se3.exp(twist))
+    T_out = corrections.trajectory()
     if not np.isfinite(T_out).all():
         raise OptimizerDivergedError("the KISS-ICP trajectory is not finite", "kiss-icp output",
                                      "check the LiDAR scans")
+    return T_out
 
-    seconds = time.perf_counter() - started
+
+def _record(c: Config, setup: _Setup, per_piece: Dict[str, Any], corrections: _Corrections,
+            seconds: float) -> Dict[str, Any]:
+    """The run's record: settings, scans, wall time, residuals, how many rig poses changed, per subsequence."""
+    from drivepose import odometry
+
+    kiss_config, deskewed, lidar = setup.kiss_config, setup.time_index is not None, setup.lidar
     aligned = [e["alignment"] for e in per_piece.values() if "alignment" in e]
     weights = [e["scans"] for e in per_piece.values() if "alignment" in e]
-    record = {
+    corrected = corrections.corrected
+    return {
         "lidar": lidar,
         "anchor": c.anchor,
         "anchor_window_s": c.anchor_window_s if c.anchor == "smooth" else None,
-        "scans": int(scans_total),
+        "scans": int(_registered_scans(per_piece)),
         "wall_time_s": round(seconds, 3),
         "kiss_icp_version": odometry.kiss_icp_version(),
         "kiss_icp": {"max_range_m": float(kiss_config.data.max_range),
                      "min_range_m": float(kiss_config.data.min_range),
                      "voxel_size_m": float(kiss_config.mapping.voxel_size),
-                     "deskew": time_index is not None, "options": dict(c.kiss_icp)},
-        "deskew_note": (f"deskewed with per-point times from column {c.time_column!r}" if time_index is not None
+                     "deskew": deskewed, "options": dict(c.kiss_icp)},
+        "deskew_note": (f"deskewed with per-point times from column {c.time_column!r}" if deskewed
                         else "not deskewed: " + ("deskew is off" if not c.deskew else
                                                  f"{lidar} scans have no {c.time_column!r} column")),
         # scan-weighted RMS over subsequences of the alignment residual (rigidly aligned odometry vs init LiDAR poses)
@@ -279,9 +378,17 @@ def _run(c: Config, scene: Any, init: Any, subsequences: list, progress: Any):
         "rig_poses_kept_from_init": int((~corrected).sum()),
         "subsequences": per_piece,
     }
-    metadata = {"method": "kiss-icp", "anchor": c.anchor, "lidar": lidar,
-                "kiss_icp_version": record["kiss_icp_version"], "extrinsics": "unchanged from the init pose set"}
-    trajectory = Trajectory(rig_t.copy(), T_out, where="pose set kiss-icp")
+
+
+def _pose_set(c: Config, init: Any, setup: _Setup, T_out: np.ndarray, kiss_icp_version: str) -> Any:
+    """Pose set `kiss-icp`: the new trajectory, the init extrinsics, the init's per-frame sensor poses moved with
+    the rig."""
+    from drivepose.geometry import se3
+    from drivepose.model import PoseSet, Trajectory
+
+    metadata = {"method": "kiss-icp", "anchor": c.anchor, "lidar": setup.lidar,
+                "kiss_icp_version": kiss_icp_version, "extrinsics": "unchanged from the init pose set"}
+    trajectory = Trajectory(setup.rig_t.copy(), T_out, where="pose set kiss-icp")
     # Per-frame sensor poses of the init (if any) keep their pose relative to the rig and follow the new trajectory.
     sensor_trajectories = {}
     for sensor, tr in init.sensor_trajectories.items():
@@ -289,9 +396,8 @@ def _run(c: Config, scene: Any, init: Any, subsequences: list, progress: Any):
         sensor_trajectories[sensor] = Trajectory(
             tr.timestamps_ns.copy(), se3.orthonormalize(trajectory.at(tr.timestamps_ns, "clamp") @ T_rig_from_sensor),
             where=f"pose set kiss-icp: {sensor}")
-    pose_set = PoseSet("kiss-icp", init.reference_sensor, {k: v.copy() for k, v in init.extrinsics.items()},
-                       trajectory, sensor_trajectories, metadata)
-    return OptimizerResult(pose_set, record)
+    return PoseSet("kiss-icp", init.reference_sensor, {k: v.copy() for k, v in init.extrinsics.items()},
+                   trajectory, sensor_trajectories, metadata)
 
 
 __all__ = ["KissIcpOptimizer", "Config", "ANCHORS"]

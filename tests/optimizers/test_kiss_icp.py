@@ -3,8 +3,9 @@ the real odometry on the tiny synthetic scene, the CLI, and the missing-dependen
 
 The real KISS-ICP on the tiny scene's sparse 16-beam LiDAR drifts (~0.1-0.17 deg of pitch per sweep), so its
 rigidly anchored trajectory (`anchor=se3`) is *not* closer to the ground truth than `original` there; see
-benchmarks/README.md (KISS-ICP). The plumbing is checked with exact odometry instead, and the accuracy test uses the
-default `smooth` anchor (0.1 s), which keeps the odometry's short-term motion (removing the injected jitter) only.
+docs/experiments.md ("kiss-icp anchoring"). The plumbing is checked with exact odometry instead, and the accuracy
+test uses the default `smooth` anchor (0.1 s), which keeps the odometry's short-term motion (removing the injected
+jitter) only.
 """
 from __future__ import annotations
 
