@@ -97,6 +97,92 @@ BAND_PALETTE = np.array([[0.75, 0.10, 0.10], [0.10, 0.25, 0.60], [0.12, 0.45, 0.
                          [0.85, 0.55, 0.10], [0.55, 0.15, 0.45]], np.float32)
 
 
+def _facade_windows(rgb: np.ndarray, refl: np.ndarray, p: np.ndarray, u: np.ndarray, v: np.ndarray,
+                    cap: np.ndarray) -> None:
+    """Upper floors of a facade, in place: a window grid, each window with its own look."""
+    seed, height, ground = p[:, W.F_SEED], p[:, W.F_HEIGHT], p[:, W.F_GROUND_H]
+    up = np.flatnonzero((v > ground) & (v < height - 0.7) & ~cap & (u > 0.4))
+    if not len(up):
+        return
+    q, uu, vv, sd = p[up], u[up], v[up] - ground[up], seed[up]
+    fh, ww, wh = q[:, W.F_FLOOR_H], q[:, W.F_WIN_W], q[:, W.F_WIN_H]
+    sp, sill = q[:, W.F_SPACING], q[:, W.F_SILL]
+    f = np.floor(vv / fh)
+    fy = vv - f * fh
+    col = np.floor(uu / sp)
+    fx = uu - col * sp - (sp - ww) / 2
+    frame_box = _rect(fx, fy, -0.1, ww + 0.1, sill - 0.12, sill + wh + 0.1)
+    win = _rect(fx, fy, 0, ww, sill, sill + wh)
+    style = q[:, W.F_STYLE]
+    sub = rgb[up]
+    ledge = (style == 2) & (np.abs(fy) < 0.12)
+    sub[ledge] *= 0.78
+    _put(sub, frame_box & ~win, q[:, W.F_FRAME])
+    w = np.flatnonzero(win)
+    if len(w):
+        cw, fw, sw = col[w], f[w], sd[w]
+        hw = hash01(cw, fw, sw)
+        rel = (fy[w] - sill[w]) / np.maximum(wh[w], 1e-6)
+        wcol = C(0.15, 0.18, 0.24) + (0.12 * rel)[:, None]
+        wcol[hw < 0.12] = C(0.88, 0.78, 0.48)  # lit
+        curtain = (hw > 0.12) & (hw < 0.4) & (rel > 0.45 + 0.3 * hash01(cw, fw, sw + 2))
+        shade = 0.8 + 0.4 * hash01(cw[curtain], fw[curtain], sw[curtain] + 1)
+        wcol[curtain] = C(0.72, 0.66, 0.56) * shade[:, None]
+        mullion = (style[w] == 1) & (np.abs(fx[w] - ww[w] / 2) < 0.035)
+        wcol[mullion] = q[w][mullion][:, W.F_FRAME]
+        sub[w] = wcol
+        r = refl[up]
+        r[w] = 0.08
+        refl[up] = r
+    rgb[up] = sub
+
+
+def _facade_ground_floor(rgb: np.ndarray, refl: np.ndarray, p: np.ndarray, u: np.ndarray, v: np.ndarray,
+                         cap: np.ndarray) -> None:
+    """Ground floor of a facade, in place: modules with shop windows and sign bands, doors or posters."""
+    seed, ground = p[:, W.F_SEED], p[:, W.F_GROUND_H]
+    gfl = np.flatnonzero((v < ground) & ~cap)
+    if not len(gfl):
+        return
+    q, uu, vv, sd, gh = p[gfl], u[gfl], v[gfl], seed[gfl], ground[gfl]
+    mw = q[:, W.F_MODULE_W]
+    m = np.floor(uu / mw)
+    fm = uu - m * mw
+    hm = hash01(m, sd, 7)
+    sub = rgb[gfl]
+    sub[vv < 0.35] *= 0.72  # plinth
+    shop = hm < 0.55
+    band = shop & (vv > gh - 0.75) & (vv < gh - 0.15) & (fm > 0.15) & (fm < mw - 0.15)
+    door_x = 0.3 + (mw - 1.6) * hash01(m, sd, 9)
+    door = (hm < 0.75) & _rect(fm, vv, door_x, door_x + 1.05, 0.0, 2.25)
+    window = shop & _rect(fm, vv, 0.3, mw - 0.3, 0.55, gh - 1.0) & ~door
+    px0 = 0.4 + (mw - 1.4) * hash01(m, sd, 10)
+    poster = (hm >= 0.75) & (hm < 0.95) & _rect(fm, vv, px0, px0 + 0.9, 0.8, 2.0)
+    r = refl[gfl]
+    i = np.flatnonzero(band)
+    if len(i):
+        sub[i] = BAND_PALETTE[(hash01(m[i], sd[i], 8) * len(BAND_PALETTE)).astype(int)]
+        letter = (hash01(np.floor(fm[i] / 0.32), m[i], sd[i]) > 0.45) & (vv[i] > gh[i] - 0.62) \
+            & (vv[i] < gh[i] - 0.28) & (fm[i] > 0.4) & (fm[i] < mw[i] - 0.4) & (_frac(fm[i] / 0.32) < 0.7)
+        sub[i[letter]] = C(0.95, 0.95, 0.9)
+        r[i[letter]] = 0.6
+    i = np.flatnonzero(window)
+    if len(i):
+        sub[i] = C(0.12, 0.14, 0.17) + (0.25 * hash01(np.floor(fm[i] / 0.9), m[i], sd[i] + 3))[:, None] \
+            * C(0.9, 0.8, 0.6)
+        r[i] = 0.08
+    i = np.flatnonzero(door)
+    if len(i):
+        sub[i] = C(0.28, 0.18, 0.10) * (0.7 + 0.6 * hash01(m[i], sd[i], 12))[:, None]
+    i = np.flatnonzero(poster)
+    if len(i):
+        pc = hash01(np.floor((fm[i] - px0[i]) / 0.18), np.floor((vv[i] - 0.8) / 0.2), m[i] + sd[i])
+        sub[i] = POSTER_PALETTE[(pc * len(POSTER_PALETTE)).astype(int)]
+        r[i] = 0.6
+    rgb[gfl] = sub
+    refl[gfl] = r
+
+
 class Shader:
     """Colour and reflectivity of hit points, given the object table and the street layout (float32 throughout)."""
 
@@ -202,92 +288,17 @@ class Shader:
         return g[:, None].astype(np.float32) * C(1.0, 0.97, 0.92), np.full(len(obj), 0.25, np.float32)
 
     def _facade(self, obj, L, P):
+        """Facade: a noisy base colour with grime and a cornice, then its window grid and its ground floor."""
         p = self.params[obj]
         base = self.colours[obj]
         u, v, cap = L[:, 0], L[:, 1], L[:, 2] > 0.5
-        seed = p[:, W.F_SEED]
         rgb = base * (1 + 0.10 * self.noise(P, 8.0) + 0.04 * self.noise2(P, 2.5))[:, None]
         rgb *= (0.82 + 0.18 * np.clip(v / 2.5, 0, 1))[:, None]  # grime near the ground
         refl = np.full(len(obj), 0.3, np.float32)
-        height, ground = p[:, W.F_HEIGHT], p[:, W.F_GROUND_H]
-        cornice = (v > height - 0.5) & ~cap
+        cornice = (v > p[:, W.F_HEIGHT] - 0.5) & ~cap
         rgb[cornice] = base[cornice] * 0.62
-
-        # upper floors: a window grid, each window with its own look
-        up = np.flatnonzero((v > ground) & (v < height - 0.7) & ~cap & (u > 0.4))
-        if len(up):
-            q, uu, vv, sd = p[up], u[up], v[up] - ground[up], seed[up]
-            fh, ww, wh = q[:, W.F_FLOOR_H], q[:, W.F_WIN_W], q[:, W.F_WIN_H]
-            sp, sill = q[:, W.F_SPACING], q[:, W.F_SILL]
-            f = np.floor(vv / fh)
-            fy = vv - f * fh
-            col = np.floor(uu / sp)
-            fx = uu - col * sp - (sp - ww) / 2
-            frame_box = _rect(fx, fy, -0.1, ww + 0.1, sill - 0.12, sill + wh + 0.1)
-            win = _rect(fx, fy, 0, ww, sill, sill + wh)
-            style = q[:, W.F_STYLE]
-            sub = rgb[up]
-            ledge = (style == 2) & (np.abs(fy) < 0.12)
-            sub[ledge] *= 0.78
-            _put(sub, frame_box & ~win, q[:, W.F_FRAME])
-            w = np.flatnonzero(win)
-            if len(w):
-                cw, fw, sw = col[w], f[w], sd[w]
-                hw = hash01(cw, fw, sw)
-                rel = (fy[w] - sill[w]) / np.maximum(wh[w], 1e-6)
-                wcol = C(0.15, 0.18, 0.24) + (0.12 * rel)[:, None]
-                wcol[hw < 0.12] = C(0.88, 0.78, 0.48)  # lit
-                curtain = (hw > 0.12) & (hw < 0.4) & (rel > 0.45 + 0.3 * hash01(cw, fw, sw + 2))
-                shade = 0.8 + 0.4 * hash01(cw[curtain], fw[curtain], sw[curtain] + 1)
-                wcol[curtain] = C(0.72, 0.66, 0.56) * shade[:, None]
-                mullion = (style[w] == 1) & (np.abs(fx[w] - ww[w] / 2) < 0.035)
-                wcol[mullion] = q[w][mullion][:, W.F_FRAME]
-                sub[w] = wcol
-                r = refl[up]
-                r[w] = 0.08
-                refl[up] = r
-            rgb[up] = sub
-
-        # ground floor: modules with shop windows and sign bands, doors or posters
-        gfl = np.flatnonzero((v < ground) & ~cap)
-        if len(gfl):
-            q, uu, vv, sd, gh = p[gfl], u[gfl], v[gfl], seed[gfl], ground[gfl]
-            mw = q[:, W.F_MODULE_W]
-            m = np.floor(uu / mw)
-            fm = uu - m * mw
-            hm = hash01(m, sd, 7)
-            sub = rgb[gfl]
-            sub[vv < 0.35] *= 0.72  # plinth
-            shop = hm < 0.55
-            band = shop & (vv > gh - 0.75) & (vv < gh - 0.15) & (fm > 0.15) & (fm < mw - 0.15)
-            door_x = 0.3 + (mw - 1.6) * hash01(m, sd, 9)
-            door = (hm < 0.75) & _rect(fm, vv, door_x, door_x + 1.05, 0.0, 2.25)
-            window = shop & _rect(fm, vv, 0.3, mw - 0.3, 0.55, gh - 1.0) & ~door
-            px0 = 0.4 + (mw - 1.4) * hash01(m, sd, 10)
-            poster = (hm >= 0.75) & (hm < 0.95) & _rect(fm, vv, px0, px0 + 0.9, 0.8, 2.0)
-            r = refl[gfl]
-            i = np.flatnonzero(band)
-            if len(i):
-                sub[i] = BAND_PALETTE[(hash01(m[i], sd[i], 8) * len(BAND_PALETTE)).astype(int)]
-                letter = (hash01(np.floor(fm[i] / 0.32), m[i], sd[i]) > 0.45) & (vv[i] > gh[i] - 0.62) \
-                    & (vv[i] < gh[i] - 0.28) & (fm[i] > 0.4) & (fm[i] < mw[i] - 0.4) & (_frac(fm[i] / 0.32) < 0.7)
-                sub[i[letter]] = C(0.95, 0.95, 0.9)
-                r[i[letter]] = 0.6
-            i = np.flatnonzero(window)
-            if len(i):
-                sub[i] = C(0.12, 0.14, 0.17) + (0.25 * hash01(np.floor(fm[i] / 0.9), m[i], sd[i] + 3))[:, None] \
-                    * C(0.9, 0.8, 0.6)
-                r[i] = 0.08
-            i = np.flatnonzero(door)
-            if len(i):
-                sub[i] = C(0.28, 0.18, 0.10) * (0.7 + 0.6 * hash01(m[i], sd[i], 12))[:, None]
-            i = np.flatnonzero(poster)
-            if len(i):
-                pc = hash01(np.floor((fm[i] - px0[i]) / 0.18), np.floor((vv[i] - 0.8) / 0.2), m[i] + sd[i])
-                sub[i] = POSTER_PALETTE[(pc * len(POSTER_PALETTE)).astype(int)]
-                r[i] = 0.6
-            rgb[gfl] = sub
-            refl[gfl] = r
+        _facade_windows(rgb, refl, p, u, v, cap)
+        _facade_ground_floor(rgb, refl, p, u, v, cap)
         return rgb, refl
 
     def _pole(self, obj, L, P):
