@@ -190,6 +190,17 @@ def build_street(rng: np.random.Generator, road: Road, table: ObjectTable,
                  length_m: float) -> tuple[Geometry, StreetLayout]:
     """Build the static street along `road` between road.s_min and road.s_max."""
     geo = Geometry()
+    _ground_surfaces(geo, table, road)
+    _facades(geo, table, rng, road)
+    crosswalks = _crosswalk_positions(rng, length_m)
+    poles = _poles(geo, table, rng, road)
+    trees = _trees(geo, table, rng, road, poles)
+    parked = _parked_cars(geo, table, rng, road, crosswalks)
+    return geo, StreetLayout(crosswalks, parked, poles, trees)
+
+
+def _ground_surfaces(geo: Geometry, table: ObjectTable, road: Road) -> None:
+    """The road, both kerbs and both sidewalks, as ribbons sampled every metre along the road."""
     s0, s1 = road.s_min, road.s_max
     n = int(np.ceil((s1 - s0) / 1.0)) + 1
     s = np.linspace(s0, s1, n)
@@ -215,7 +226,11 @@ def build_street(rng: np.random.Generator, road: Road, table: ObjectTable,
         ribbon(curb_id, [y_k, y_k], [-0.05, CURB_HEIGHT], along_and_up)
         ribbon(sidewalk_id, [y_k, side * (FACADE_OFFSET + 2.0)], [CURB_HEIGHT, CURB_HEIGHT], along_and_across)
 
-    # facades: contiguous buildings with their own setback, height, colour and window grid
+
+def _facades(geo: Geometry, table: ObjectTable, rng: np.random.Generator, road: Road) -> None:
+    """Contiguous buildings on both sides (each with its own setback, height, colour and window grid), and the
+    end walls closing the street."""
+    s0, s1 = road.s_min, road.s_max
     for side in (-1.0, 1.0):
         sa = s0
         while sa < s1 - 1e-6:
@@ -224,7 +239,6 @@ def build_street(rng: np.random.Generator, road: Road, table: ObjectTable,
                 sb = s1
             _building(geo, table, rng, road, side, sa, sb)
             sa = sb
-    # end walls closing the street
     for s_end, direction in ((s0, 1.0), (s1, -1.0)):
         bid = _facade_object(table, rng, height=15.0)
         ys = np.linspace(-(FACADE_OFFSET + 2.5), FACADE_OFFSET + 2.5, 2) * direction
@@ -233,36 +247,49 @@ def build_street(rng: np.random.Generator, road: Road, table: ObjectTable,
         Lc = np.stack([[[y * direction + 30.0, z, 0.0] for y in ys] for z in dz])
         geo.add(bid, *grid_quads(P, Lc))
 
-    # crosswalks
+
+def _crosswalk_positions(rng: np.random.Generator, length_m: float) -> np.ndarray:
+    """Arc lengths of the zebra crossings: about one per 40 m inside the drive (one beyond its end if short)."""
     n_cross = max(1, int(round(length_m / 40.0)))
-    crosswalks = np.sort(rng.uniform(0.25 * length_m, 0.85 * length_m, n_cross)) if length_m > 15 else \
+    return np.sort(rng.uniform(0.25 * length_m, 0.85 * length_m, n_cross)) if length_m > 15 else \
         np.array([length_m + 6.0])
 
-    def clear_of_crossings(x, half):
-        return bool(np.all(np.abs(crosswalks - x) > half + 2.0))
 
-    # poles with signs
+def _poles(geo: Geometry, table: ObjectTable, rng: np.random.Generator, road: Road) -> list:
+    """Poles with signs on both sidewalks; their (s, side)."""
     poles = []
     for side in (-1.0, 1.0):
-        x = s0 + rng.uniform(3.0, 10.0)
-        while x < s1 - 3.0:
+        x = road.s_min + rng.uniform(3.0, 10.0)
+        while x < road.s_max - 3.0:
             poles.append((x, side))
             _pole(geo, table, rng, road, x, side)
             x += rng.uniform(11.0, 17.0)
-    # trees
+    return poles
+
+
+def _trees(geo: Geometry, table: ObjectTable, rng: np.random.Generator, road: Road, poles: list) -> list:
+    """Trees on both sidewalks, clear of the poles; their (s, side)."""
     trees = []
     for side in (-1.0, 1.0):
-        x = s0 + rng.uniform(2.0, 8.0)
-        while x < s1 - 3.0:
+        x = road.s_min + rng.uniform(2.0, 8.0)
+        while x < road.s_max - 3.0:
             if all(abs(x - p) > 2.5 for p, sd in poles if sd == side):
                 trees.append((x, side))
                 _tree(geo, table, rng, road, x, side)
             x += rng.uniform(8.0, 15.0)
-    # parked cars
+    return trees
+
+
+def _parked_cars(geo: Geometry, table: ObjectTable, rng: np.random.Generator, road: Road,
+                 crosswalks: np.ndarray) -> list:
+    """Cars parked along both kerbs, with gaps, clear of the crossings; their (CarShape, T_world_from_box)."""
+    def clear_of_crossings(x, half):
+        return bool(np.all(np.abs(crosswalks - x) > half + 2.0))
+
     parked = []
     for side in (-1.0, 1.0):
-        x = s0 + rng.uniform(4.0, 8.0)
-        while x < s1 - 6.0:
+        x = road.s_min + rng.uniform(4.0, 8.0)
+        while x < road.s_max - 6.0:
             shape = random_car(rng)
             xc = x + shape.length / 2
             if clear_of_crossings(xc, shape.length / 2) and rng.uniform() > 0.12:
@@ -273,7 +300,7 @@ def build_street(rng: np.random.Generator, road: Road, table: ObjectTable,
                     geo.add(object_id, transform(T, V), F, Lc)
                 parked.append((shape, T))
             x += shape.length + rng.uniform(0.8, 2.5) + (rng.uniform(4.0, 10.0) if rng.uniform() < 0.25 else 0.0)
-    return geo, StreetLayout(crosswalks, parked, poles, trees)
+    return parked
 
 
 def _facade_object(table: ObjectTable, rng: np.random.Generator, height: float) -> int:
