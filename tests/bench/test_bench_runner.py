@@ -221,7 +221,7 @@ def test_workers_use_the_cache_key_the_bench_planned(bench_plugins, small_scene,
     job = MetricJob("minimal", str(small_scene), "0000", "near", "gt_distance", planned, pose_hash)
     result = run_metric_job(job, worker)
     assert result.value == pytest.approx(0.01) and result.path.name == f"near-{planned}.json"
-    # a worker whose metrics differ from the plan, or a pose set changed since, stops instead of storing
+    # a worker whose metrics differ from the plan, or a pose set changed after planning, stops instead of storing
     fresh = JobContext(["gt_distance"], config, [], False)
     with pytest.raises(DriveposeError, match="config hash"):
         run_metric_job(job, fresh)
