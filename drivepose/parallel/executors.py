@@ -74,8 +74,7 @@ class Executor(Protocol):
         ...
 
     def map(self, fn: Callable[[J], R], jobs: Sequence[J]) -> Iterator[tuple[J, R]]:
-        """Run `fn` on every job; yield (job, result) as each finishes. An exception stops the run (finished
-        results are already stored, so a rerun resumes)."""
+        """Run `fn` on every job; yield (job, result) as each finishes, in any order; an exception stops the run."""
         ...
 
     def describe(self) -> dict[str, Any]:
