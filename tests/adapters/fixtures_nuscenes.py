@@ -312,7 +312,8 @@ def make_nuscenes(root: Path, version: str = VERSION, seed: int = 0, lidar: str 
                             (ped_box(rec["timestamp"]), np.array([0.6, 0.7, 1.8]))
                         static = []
                         while len(static) < 14:
-                            p = T_world_lidar[:3, :3] @ rng.uniform([-20, -20, -1.5], [20, 20, 3]) + T_world_lidar[:3, 3]
+                            offset = rng.uniform([-20, -20, -1.5], [20, 20, 3])
+                            p = T_world_lidar[:3, :3] @ offset + T_world_lidar[:3, 3]
                             M = _inv(mover[0])
                             if np.any(np.abs(M[:3, :3] @ p + M[:3, 3]) > mover[1] / 2 + 3.0):
                                 static.append(p)

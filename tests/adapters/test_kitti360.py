@@ -213,8 +213,8 @@ def test_export_round_trip_gives_back_the_pose_set(fixture, tmp_path):
     np.testing.assert_array_equal(again.trajectory.timestamps_ns, refined.trajectory.timestamps_ns)
     np.testing.assert_allclose(again.trajectory.T_world_from_x, refined.trajectory.T_world_from_x, atol=1e-9)
     # the fisheye lines are the dataset's, and cam0_to_world.txt follows the refined image_00
-    lines = dict(line.split(":", 1) for line in (root2 / "calibration" / "calib_cam_to_pose.txt").read_text().split("\n")
-                 if line)
+    calib_text = (root2 / "calibration" / "calib_cam_to_pose.txt").read_text()
+    lines = dict(line.split(":", 1) for line in calib_text.split("\n") if line)
     np.testing.assert_allclose(np.array(lines["image_02"].split(), float), truth.cam_to_pose["image_02"][:3].ravel())
     cam0 = np.loadtxt(root2 / "data_poses" / fx.SEQ / "cam0_to_world.txt")
     np.testing.assert_allclose(cam0[:, 1:].reshape(-1, 4, 4),
@@ -226,8 +226,8 @@ def test_export_of_the_original_reproduces_the_dataset_files(fixture, tmp_path):
 
     truth, scene = fixture
     export_scene(scene, "original", "kitti360", tmp_path / "out", NullProgress())
-    for rel, skip in ((f"data_poses/{fx.SEQ}/poses.txt", 0), (f"data_poses/{fx.SEQ}/cam0_to_world.txt", 0),
-                      ("calibration/calib_cam_to_velo.txt", 0)):
+    for rel in (f"data_poses/{fx.SEQ}/poses.txt", f"data_poses/{fx.SEQ}/cam0_to_world.txt",
+                "calibration/calib_cam_to_velo.txt"):
         np.testing.assert_allclose(np.loadtxt(tmp_path / "out" / rel), np.loadtxt(truth.root / rel), atol=1e-9)
 
 

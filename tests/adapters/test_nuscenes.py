@@ -266,7 +266,8 @@ BAD_INPUTS = {
     "corrupt_table": (lambda t, r: (r / fx.VERSION / "ego_pose.json").write_text("[{\"token\": "),
                       "corrupt table ego_pose.json", lambda t, r: r / fx.VERSION / "ego_pose.json"),
     "truncated_scan": (lambda t, r: (r / _first(t, "LIDAR_TOP").relative_to(t.root)).write_bytes(
-        _first(t, "LIDAR_TOP").read_bytes()[:-6]), "is truncated", lambda t, r: r / _first(t, "LIDAR_TOP").relative_to(t.root)),
+        _first(t, "LIDAR_TOP").read_bytes()[:-6]), "is truncated",
+        lambda t, r: r / _first(t, "LIDAR_TOP").relative_to(t.root)),
     "corrupt_jpeg": (lambda t, r: (r / _first(t, "CAM_BACK").relative_to(t.root)).write_bytes(
         _first(t, "CAM_BACK").read_bytes()[:40]), "corrupt CAM_BACK image",
         lambda t, r: r / _first(t, "CAM_BACK").relative_to(t.root)),

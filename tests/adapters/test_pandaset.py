@@ -14,14 +14,14 @@ import pytest
 
 pytest.importorskip("pandas")
 
-import drivepose  # noqa: E402
-from drivepose import dynamic  # noqa: E402
-from drivepose.errors import ConfigError, DriveposeError  # noqa: E402
-from drivepose.geometry import se3  # noqa: E402
-from drivepose.model import PoseSet, Trajectory  # noqa: E402
-from drivepose.progress import NullProgress  # noqa: E402
-from drivepose.testing import check_adapter, check_registered  # noqa: E402
-from drivepose_adapters.pandaset import Config, PandaSetAdapter  # noqa: E402
+import drivepose
+from drivepose import dynamic
+from drivepose.errors import ConfigError, DriveposeError
+from drivepose.geometry import se3
+from drivepose.model import PoseSet, Trajectory
+from drivepose.progress import NullProgress
+from drivepose.testing import check_adapter, check_registered
+from drivepose_adapters.pandaset import Config, PandaSetAdapter
 
 try:
     import fixtures_pandaset as fx

@@ -15,9 +15,8 @@ from drivepose.progress import NullProgress
 o3d = pytest.importorskip("open3d")
 pytest.importorskip("trimesh")
 
-from drivepose_adapters.synthetic import PRESETS, Config, SyntheticAdapter, build  # noqa: E402
+from drivepose_adapters.synthetic import PRESETS, Config, SyntheticAdapter, build, render  # noqa: E402
 from drivepose_adapters.synthetic import adapter as adapter_module  # noqa: E402
-from drivepose_adapters.synthetic import render  # noqa: E402
 from drivepose_adapters.synthetic.config import resolve  # noqa: E402
 
 
@@ -178,7 +177,7 @@ def test_se2_option_drops_z_roll_and_pitch_of_the_original():
 def test_perturbation_sizes_follow_the_config():
     m = build(resolve(Config(preset="tiny", extrinsic_rotation_deg=0.5, extrinsic_translation_m=0.03,
                              trajectory_drift_m=0.0, trajectory_jitter_m=0.0)))
-    for cam, delta in m.extrinsic_deltas.items():
+    for cam in m.extrinsic_deltas:
         rot, trans = se3.relative_error(m.original.T_rig_from_sensor(cam), m.ground_truth.T_rig_from_sensor(cam))
         assert abs(rot - 0.5) < 1e-9 and abs(trans - 0.03) < 1e-9
     np.testing.assert_allclose(m.original.trajectory.T_world_from_x, m.ground_truth.trajectory.T_world_from_x,

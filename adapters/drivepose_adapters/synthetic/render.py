@@ -131,7 +131,7 @@ class Renderer:
             rgb[hits.hit] = self.shader.shade(albedo, hits.normals, lit)
         return rgb
 
-    def render_camera(self, rays: "CameraRays", T_world_from_camera: np.ndarray, dynamic: MeshScene | None = None,
+    def render_camera(self, rays: CameraRays, T_world_from_camera: np.ndarray, dynamic: MeshScene | None = None,
                       adaptive: bool = True) -> np.ndarray:
         """(H, W, 3) uint8 image, each pixel the mean of its S x S sub-pixel samples (box filter).
 
@@ -207,7 +207,7 @@ class CameraRays:
     sub: np.ndarray  # (H * W, S * S, 3)
 
     @classmethod
-    def of(cls, camera: CameraModel, samples: int) -> "CameraRays":
+    def of(cls, camera: CameraModel, samples: int) -> CameraRays:
         H, Wd, S = camera.height, camera.width, samples
         centre = camera.unproject(camera.pixel_centers()).astype(np.float32)
         offsets = (np.arange(S) + 0.5) / S - 0.5

@@ -199,7 +199,7 @@ class Shader:
         self.dash_offset = float(rng.uniform(0, 9.0))
         self.road_seed = int(rng.integers(1, 2**20))
 
-    def extend(self, kinds: np.ndarray, colours: np.ndarray, params: np.ndarray) -> "Shader":
+    def extend(self, kinds: np.ndarray, colours: np.ndarray, params: np.ndarray) -> Shader:
         """The same shader over a longer object table (static + moving objects)."""
         s = object.__new__(Shader)
         s.__dict__.update(self.__dict__)

@@ -9,9 +9,9 @@ from drivepose.geometry import se3
 from drivepose.geometry.interpolation import interpolate_poses
 from drivepose.model import Boxes
 
+from .render import MeshScene
 from .road import LANE_WIDTH, Road
 from .world import CarShape, ObjectTable, car_parts, random_car, transform
-from .render import MeshScene
 
 
 @dataclass
