@@ -268,12 +268,20 @@ class _Context:
         return path or "config"
 
 
+RENAMED_KEYS_ATTRIBUTE = "RENAMED_KEYS"
+
+
 def _unknown_key(cls: type, key: str, path: str, ctx: _Context) -> ConfigError:
     names = [f.name for f in dataclasses.fields(cls)]
-    close = difflib.get_close_matches(key, names, n=3, cutoff=0.5)
-    hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
     full = f"{path}.{key}" if path else key
     where = f"--set {full}" if full in ctx.overridden else (f"{ctx.file}" if ctx.file else "config")
+    renamed = (getattr(cls, RENAMED_KEYS_ATTRIBUTE, None) or {}).get(key)
+    if renamed is not None:  # a flat key of an earlier release, now in a section
+        new = f"{path}.{renamed}" if path else renamed
+        return ConfigError(f"config key {full!r} is now {new!r}", where,
+                           f"write --set {new}=... (YAML: the {renamed.split('.')[0]!r} section)")
+    close = difflib.get_close_matches(key, names, n=3, cutoff=0.5)
+    hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
     return ConfigError(f"unknown config key {full!r} for {cls.__name__}", where,
                        f"{hint}valid keys{' of ' + path if path else ''}: {', '.join(names) or '(none)'}")
 
@@ -391,6 +399,22 @@ def _deep_copy(d: Any) -> Any:
     if isinstance(d, list):
         return [_deep_copy(v) for v in d]
     return d
+
+
+def unflatten(settings: dict[str, Any]) -> dict[str, Any]:
+    """Dotted keys as nested mappings: `{"photometric.blur_px": [2, 1], "seed": 3}` ->
+    `{"photometric": {"blur_px": [2, 1]}, "seed": 3}` (what `build_config` reads)."""
+    out: dict[str, Any] = {}
+    for key, value in settings.items():
+        *sections, name = str(key).split(".")
+        node = out
+        for section in sections:
+            node = node.setdefault(section, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"config key {key!r} sets a field inside {section!r}, which is set to a value",
+                                  "config", f"set either {section} or its fields")
+        node[name] = value
+    return out
 
 
 def build_config(cls: type, data: dict | None = None, overrides: Iterable[str] = (),
@@ -515,7 +539,18 @@ class FieldInfo:
 
 
 def _field_docs(cls: type) -> dict[str, str]:
-    """Attribute docstrings and trailing `# comments` of a dataclass's fields, read from its source."""
+    """Help of each field of a dataclass, its base classes' included: the attribute docstring under a field, else
+    its trailing `# comment`, else the block of `# comment` lines right above it (a subclass's text wins)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if dataclasses.is_dataclass(klass):
+            docs.update(_own_field_docs(klass))
+    return docs
+
+
+@functools.lru_cache(maxsize=None)
+def _own_field_docs(cls: type) -> dict[str, str]:
+    """The help texts written in the class body of `cls` itself."""
     import ast
     import inspect
     import io
@@ -524,33 +559,40 @@ def _field_docs(cls: type) -> dict[str, str]:
 
     try:
         source = textwrap.dedent(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {}
-    try:
         tree = ast.parse(source)
-    except SyntaxError:
+    except (OSError, TypeError, SyntaxError):
         return {}
     if not tree.body or not isinstance(tree.body[0], ast.ClassDef):
         return {}
-    lines = source.splitlines()
-    comments: dict[int, str] = {}
+    comments: dict[int, str] = {}  # line -> comment text
+    code_lines: set[int] = set()  # lines holding code (a comment there trails code)
     try:
         for tok in tokenize.generate_tokens(io.StringIO(source).readline):
             if tok.type == tokenize.COMMENT:
                 comments[tok.start[0]] = tok.string.lstrip("#").strip()
+            elif tok.type not in (tokenize.NL, tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT):
+                code_lines.update(range(tok.start[0], tok.end[0] + 1))
     except (tokenize.TokenError, IndentationError):
         pass
     docs = {}
     body = tree.body[0].body
     for i, node in enumerate(body):
-        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
-            name = node.target.id
-            nxt = body[i + 1] if i + 1 < len(body) else None
-            if isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant) and \
-                    isinstance(nxt.value.value, str):
-                docs[name] = inspect.cleandoc(nxt.value.value)
-            elif node.end_lineno in comments and node.end_lineno <= len(lines):
-                docs[name] = comments[node.end_lineno]
+        if not (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)):
+            continue
+        name = node.target.id
+        nxt = body[i + 1] if i + 1 < len(body) else None
+        if isinstance(nxt, ast.Expr) and isinstance(getattr(nxt, "value", None), ast.Constant) and \
+                isinstance(nxt.value.value, str):
+            docs[name] = inspect.cleandoc(nxt.value.value)
+        elif node.end_lineno in comments:
+            docs[name] = comments[node.end_lineno]
+        else:
+            above, line = [], node.lineno - 1
+            while line in comments and line not in code_lines:
+                above.insert(0, comments[line])
+                line -= 1
+            if above:
+                docs[name] = " ".join(above)
     return docs
 
 
@@ -574,6 +616,6 @@ def describe_config(cls: type, prefix: str = "", defaults: Any = None) -> list[F
     return out
 
 
-__all__ = ["load_config", "build_config", "read_config_file", "parse_override", "apply_overrides", "config_to_dict",
+__all__ = ["load_config", "build_config", "unflatten", "read_config_file", "parse_override", "apply_overrides", "config_to_dict",
            "config_hash", "execution_fields", "result_config_dict", "save_config", "git_commit", "describe_config",
            "FieldInfo", "field_types", "type_name"]

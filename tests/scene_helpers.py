@@ -166,17 +166,17 @@ class InterruptingProgress:
 # --- short real runs ------------------------------------------------------------------------------------------
 # The paper's joint optimisation: the field stages alone, without MOISST's (and SOAC's) default photometric stages
 # and acceptance test, for the tests of the field stages (test_photometric.py tests the rest).
-FIELD_ONLY_SCHEDULE = dict(photometric_init=False, photometric_refine=False, pose_warmup=0.2, acceptance_check=False)
+FIELD_ONLY_SCHEDULE = dict(photometric__enabled=False, refine__enabled=False, schedule__pose_warmup=0.2, acceptance__enabled=False)
 # The default schedule (photometric alignment, stage 1, stage 2, refinement) at a few iterations of everything.
-SHORT_DEFAULT_SCHEDULE = dict(camera_rays=128, lidar_rays=64, trajectory_camera_rays=64, trajectory_lidar_rays=128,
-                              camera_samples=6, lidar_surface_samples=4, lidar_free_samples=2, cell_sizes_m=[1.6],
-                              plane_channels=4, hidden=16, calibration_iterations=6, trajectory_iterations=4,
-                              trajectory_iterations_cold=4, log_every=2, device="cpu", photometric_init=True,
-                              photometric_refine=True, photometric_iterations=4, photometric_blur_px=[2.0],
-                              photometric_refine_blur_px=[1.0], photometric_points=3000)
+SHORT_DEFAULT_SCHEDULE = dict(calibration__camera_rays=128, calibration__lidar_rays=64, trajectory__camera_rays=64, trajectory__lidar_rays=128,
+                              sampling__camera_samples=6, sampling__lidar_surface_samples=4, sampling__lidar_free_samples=2, field__cell_sizes_m=[1.6],
+                              field__plane_channels=4, field__hidden=16, calibration__iterations=6, trajectory__iterations=4,
+                              trajectory__iterations_cold=4, execution__log_every=2, device="cpu", photometric__enabled=True,
+                              refine__enabled=True, photometric__iterations=4, photometric__blur_px=[2.0],
+                              refine__blur_px=[1.0], photometric__points=3000)
 # The benchmark's tiny configuration of the two-stage optimizers (benchmarks/README.md "SOAC vs MOISST").
-TINY_CALIBRATION = dict(stage="calibration", device="cpu", calibration_iterations=300, camera_rays=1024,
-                        lidar_rays=512, camera_samples=16, subsequence_workers=1, **FIELD_ONLY_SCHEDULE)
+TINY_CALIBRATION = dict(stage="calibration", device="cpu", calibration__iterations=300, calibration__camera_rays=1024,
+                        calibration__lidar_rays=512, sampling__camera_samples=16, execution__subsequence_workers=1, **FIELD_ONLY_SCHEDULE)
 
 
 def tiny_calibration_run(optimizer_class, scene):
@@ -186,9 +186,17 @@ def tiny_calibration_run(optimizer_class, scene):
     from drivepose.progress import NullProgress
 
     init, gt = scene.pose_set("original"), scene.pose_set("ground_truth")
-    result = optimizer_class(optimizer_class.Config(**TINY_CALIBRATION)).run(scene, init, scene.subsequences(), None,
+    result = optimizer_class(configured(optimizer_class.Config, **TINY_CALIBRATION)).run(scene, init, scene.subsequences(), None,
                                                                              NullProgress())
     before = np.array([se3.relative_error(init.extrinsics[s], gt.extrinsics[s]) for s in scene.cameras()])
     after = np.array([se3.relative_error(result.pose_set.extrinsics[s], gt.extrinsics[s]) for s in scene.cameras()])
     return (result, (float(np.median(before[:, 0])), float(np.median(after[:, 0]))),
             (float(np.median(before[:, 1])), float(np.median(after[:, 1]))))
+
+
+def configured(config_class, **settings):
+    """An instance of `config_class` with `settings` in its sections: `section__key=value` stands for the dotted
+    key `section.key` (`configured(MoisstOptimizer.Config, calibration__iterations=30, device="cpu")`)."""
+    from drivepose.config import build_config, unflatten
+
+    return build_config(config_class, unflatten({k.replace("__", "."): v for k, v in settings.items()}))

@@ -1,55 +1,49 @@
-"""Configuration of the neural-field optimisation shared by `moisst`, `soac` and the NVS metrics (a dataclass;
-`--set key=value` overrides any field). Each plugin subclasses `NerfConfig` for its own defaults and docstring.
+"""Configuration of the neural-field machinery, in sections (`--set photometric.blur_px=[2,1]`, YAML sections).
+
+- `FieldFitConfig`: what any fit of a field to a subsequence reads (sampling, field, pose corrections, losses,
+  schedules, safety, execution); the NVS metrics subclass it.
+- `NerfConfig`: the two-stage optimizers (`moisst`, `soac`): photometric alignment (stage 0), calibration
+  (stage 1), trajectory (stage 2), refinement and the held-out acceptance test. Its defaults are the schedule
+  measured best on the synthetic ground truth (docs/experiments.md): the cameras' extrinsics come from the
+  LiDAR-anchored photometric alignment and stay frozen in the field stage 1 (`schedule.pose_warmup` = 1.0); the
+  refinement after stage 2 also moves the trajectory; the result is kept only if it passes the acceptance test.
+  The paper's field-only schedule: `photometric.enabled=false refine.enabled=false schedule.pose_warmup=0.2
+  acceptance.enabled=false`.
 
 No heavy imports and no `from __future__ import annotations`: the CLI's `--set` coercion reads the real types.
-Learning rates of the pose corrections are in *units* (`translation_unit_m`, `rotation_unit_rad`): an Adam step
-of lr 0.1 moves an extrinsic by ~0.1 unit.
+Learning rates of the pose corrections are in *units* (`pose.translation_unit_m`, `pose.rotation_unit_rad`): an
+Adam step of lr 0.1 moves an extrinsic by ~0.1 unit.
 """
-import dataclasses
-from dataclasses import dataclass, field
-from typing import List, Literal
+from dataclasses import dataclass
+from dataclasses import field as _field
+from typing import ClassVar, List, Literal
 
 from drivepose.errors import ConfigError
 
 
 @dataclass
-class NerfConfig:
-    """Neural-rendering refinement of extrinsics (stage 1) and trajectory (stage 2)."""
+class SamplingConfig:
+    """Where samples go along camera and LiDAR rays."""
 
-    stage: Literal["calibration", "trajectory", "both"] = "both"  # which stages to run
-    device: str = "auto"  # auto | cpu | cuda (cuda:N)
-    seed: int = 0  # seeds torch and numpy; a run is deterministic for a seed on one device
-    # --- subsequences
-    calibration_subsequences: int = 0  # how many subsequences stage 1 optimises together (0 = all), evenly spread
-    per_subsequence_calibration: bool = False  # one E_cor per subsequence (vehicles differ); output = median
-    warm_start_trajectory: bool = True  # stage 2 continues stage 1's field and T_cor where it has them
-    # with nothing coupling the subsequences in stage 1 (E_cor frozen there, or per-subsequence calibration): run
-    # it per subsequence (same iterations and rays per subsequence, their own random numbers), each followed by its
-    # stage 2, so subsequence_workers can run them side by side; false: one joint stage 1 (as before session 9)
-    calibration_split: bool = True
-    # --- iterations and batches
-    calibration_iterations: int = 1500  # stage 1 iterations (all its subsequences together)
-    trajectory_iterations: int = 300  # stage 2 iterations per subsequence
-    trajectory_iterations_cold: int = 1500  # stage 2 iterations for a subsequence without a stage 1 warm start
-    camera_rays: int = 2048  # camera rays per iteration, split over the subsequences of the stage
-    lidar_rays: int = 1024  # LiDAR rays per iteration, split likewise
-    trajectory_camera_rays: int = 1024  # stage 2 (one subsequence at a time) camera rays per iteration
-    trajectory_lidar_rays: int = 4096  # stage 2 LiDAR rays per iteration: scan alignment is what fixes jitter
-    # --- sampling
     camera_samples: int = 24  # samples per camera ray, stratified around the LiDAR occupancy hit
     surface_before_m: float = 0.3  # camera samples start this far before the first occupied voxel
     surface_after_m: float = 0.3  # ... and end this far behind the end of that run of occupied voxels
     lidar_surface_samples: int = 12  # LiDAR samples in [range - window, range + window]
     lidar_free_samples: int = 4  # LiDAR samples in the free space [near, range - window]
     lidar_window_m: float = 0.8  # half width of the LiDAR surface window
-    near_m: float = 0.3
+    near_m: float = 0.3  # no sample closer than this to a ray's origin
     far_m: float = 60.0  # field box: LiDAR points within this horizontal distance of the trajectory
     occupancy_voxel_m: float = 0.2  # LiDAR occupancy grid voxel size
     occupancy_dilation: int = 1  # voxels of dilation (covers initial pose errors of ~ this size)
     lidar_max_points_per_scan: int = 0  # random subset of each scan (0 = all); memory only
     dynamic_margin_m: float = 0.5  # LiDAR points inside moving boxes grown by this margin are dropped
-    # --- field
-    cell_sizes_m: List[float] = field(default_factory=lambda: [1.6, 0.4, 0.1])  # tri-plane levels, coarse to fine
+
+
+@dataclass
+class FieldConfig:
+    """The scene field (multi-resolution tri-planes + tiny MLP decoders) and its learning rates."""
+
+    cell_sizes_m: List[float] = _field(default_factory=lambda: [1.6, 0.4, 0.1])  # tri-plane levels, coarse to fine
     plane_channels: int = 8  # feature channels per plane
     plane_combine: Literal["product", "sum"] = "product"  # how a level's three plane samples combine
     max_plane_resolution: int = 1024  # cap of samples per plane axis
@@ -58,52 +52,45 @@ class NerfConfig:
     appearance: Literal["embedding", "affine"] = "embedding"  # per-camera appearance: decoder input or colour gain/bias
     appearance_dim: int = 8  # per-camera appearance embedding (appearance = embedding)
     density_bias: float = -1.0  # density = exp(raw + bias)
-    # --- pose model
+    grid_lr: float = 0.02  # tri-plane Adam learning rate
+    mlp_lr: float = 0.005  # decoders, sky, appearance
+    lr_final_ratio: float = 0.3  # field learning rates decay exponentially to this ratio
+
+
+@dataclass
+class PoseConfig:
+    """The pose corrections: per-sensor extrinsic `E_cor`, per-subsequence trajectory `T_cor`."""
+
     translation_unit_m: float = 0.05  # one parameter unit of translation (E_cor and T_cor)
     rotation_unit_rad: float = 0.01  # one parameter unit of E_cor rotation
     trajectory_rotation_unit_rad: float = 0.005  # one parameter unit of T_cor rotation
     trajectory_frequencies: int = 4  # Fourier bands of T_cor's time input (annealed coarse to fine)
-    trajectory_hidden: int = 64
-    trajectory_layers: int = 2
+    trajectory_hidden: int = 64  # width of T_cor's MLP
+    trajectory_layers: int = 2  # hidden layers of T_cor's MLP
     trajectory_residuals: bool = True  # per-sample residuals of T_cor at the rig timestamps (frame jitter)
-    calibration_trajectory_from_cameras: bool = False  # stage 1: camera rays also move T_cor (else LiDAR only)
-    # --- stage 0: LiDAR-anchored photometric alignment of the camera extrinsics (no field; drivepose/nerf/photometric.py)
-    photometric_init: bool = False  # run it before stage 1 (calibration)
-    photometric_solver: Literal["adam", "lbfgs"] = "adam"  # L-BFGS measured worse (docs/moisst.md, Session 3)
-    photometric_iterations: int = 400  # solver iterations over all pyramid levels
-    photometric_blur_px: List[float] = field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])  # pyramid, coarse to fine
-    photometric_points: int = 30000  # LiDAR points per subsequence
-    photometric_lr: float = 0.1  # Adam learning rate of E_cor (units)
-    photometric_refine: bool = False  # after stage 2: the same alignment again, with the refined trajectory
-    photometric_refine_blur_px: List[float] = field(default_factory=lambda: [1.0, 0.5])  # near the optimum: fine levels
-    photometric_refine_lr_scale: float = 0.3  # ... and smaller steps
-    photometric_refine_points: int = 0  # LiDAR points per subsequence in the refinement (0: photometric_points)
-    # Adam rate (units) of T_cor's per-sample residuals in the refinement: the trajectory moves with E_cor (cameras
-    # and scans together: a photometric bundle adjustment on the LiDAR points); 0 keeps stage 2's trajectory
-    photometric_refine_trajectory_lr: float = 0.0
-    photometric_refine_trajectory_prior: float = 1e-3  # L2 pull of the translation residuals to stage 2's (gauge)
-    photometric_refine_trajectory_rotation_prior: float = 1e-3  # ... of the rotation residuals
-    # --- held-out acceptance test after the last stage (drivepose/nerf/acceptance.py): the result is kept only if it
-    # explains held-out LiDAR points' colours better than the input, by `acceptance_min_z` standard errors
-    acceptance_check: bool = False  # MOISST turns it on
-    acceptance_min_z: float = 3.0
-    acceptance_points: int = 30000  # held-out LiDAR points per subsequence
-    # --- calibration rounds
-    calibration_rounds: int = 1  # stage 1 in rounds; each later round re-initialises the fields, keeps the poses
-    first_round_fraction: float = 0.4  # share of stage 1's iterations in the first round (the rest split evenly)
-    later_pose_warmup: float = 0.6  # later rounds: extrinsics frozen for this fraction of the round (field first)
-    later_extrinsic_lr_scale: float = 0.3  # later rounds: extrinsic_lr times this (smaller kicks near the optimum)
-    # --- image-space coarse-to-fine
-    image_blur_px: float = 0.0  # Gaussian sigma (px) of the photometric targets at the start of a stage (0 = off)
-    image_blur_end: float = 0.6  # ... decreasing linearly to sharp images at this fraction of the stage
-    # --- losses
+    extrinsic_lr: float = 0.1  # Adam learning rate of E_cor (units)
+    extrinsic_lr_final: float = 0.001  # ... cosine-decayed to this at the end of stage 1
+    trajectory_lr: float = 0.002  # Adam learning rate of T_cor's MLP
+    trajectory_residual_lr: float = 0.02  # Adam learning rate of T_cor's per-sample residuals (units)
+    trajectory_lr_final_ratio: float = 0.01  # T_cor's learning rates decay exponentially to this ratio
+    trajectory_prior_weight: float = 1e-3  # L2 on T_cor (units): holds directions the data does not fix
+
+
+@dataclass
+class LossConfig:
+    """Weights of the losses of a field stage."""
+
     rgb_weight: float = 1.0  # photometric MSE
     depth_weight: float = 0.05  # LiDAR expected-depth L1 (metres)
     line_of_sight_weight: float = 0.1  # URF-style free-space + surface term
     line_of_sight_eps_start_m: float = 0.4  # surface half width of the line-of-sight term, start ...
     line_of_sight_eps_end_m: float = 0.2  # ... and end of each stage (exponential decay)
-    trajectory_prior_weight: float = 1e-3  # L2 on T_cor (units): holds directions the data does not fix
-    # --- schedules (fractions of a stage's iterations)
+
+
+@dataclass
+class ScheduleConfig:
+    """Schedules inside a field stage, as fractions of its iterations."""
+
     geometry_warmup: float = 0.0  # LiDAR rays only (4x as many, no camera rays) until here: density first
     pose_warmup: float = 0.2  # extrinsics frozen until here (geometry + colour warm up first)
     trajectory_start: float = 0.1  # T_cor frozen until here
@@ -113,70 +100,236 @@ class NerfConfig:
     coarse_levels_always_on: int = 1  # levels with weight 1 from the start
     frequency_start: float = 0.1  # T_cor's Fourier bands ramp in from here ...
     frequency_end: float = 0.6  # ... to here
-    grid_lr: float = 0.02  # tri-plane Adam learning rate
-    mlp_lr: float = 0.005  # decoders, sky, appearance
-    field_lr_final_ratio: float = 0.3  # field learning rates decay exponentially to this ratio
-    extrinsic_lr: float = 0.1  # Adam learning rate of E_cor (units)
-    extrinsic_lr_final: float = 0.001  # ... cosine-decayed to this at the end of stage 1
-    trajectory_lr: float = 0.002  # Adam learning rate of T_cor's MLP
-    trajectory_residual_lr: float = 0.02  # Adam learning rate of T_cor's per-sample residuals (units)
-    trajectory_lr_final_ratio: float = 0.01
-    # --- safety and bookkeeping
+    image_blur_px: float = 0.0  # Gaussian sigma (px) of the photometric targets at the start of a stage (0 = off)
+    image_blur_end: float = 0.6  # ... decreasing linearly to sharp images at this fraction of the stage
+
+
+@dataclass
+class SafetyConfig:
+    """Divergence detection: a diverged run raises instead of writing poses."""
+
     divergence_factor: float = 20.0  # loss above this x its best running average = diverged
     max_correction_deg: float = 20.0  # a correction larger than this (or max_correction_m) = diverged
-    max_correction_m: float = 2.0
+    max_correction_m: float = 2.0  # a correction larger than this (or max_correction_deg) = diverged
+
+
+@dataclass
+class ExecutionConfig:
+    """How a run executes, not what it computes: checkpoint keys and result caches leave this section out."""
+
     checkpoint_every: int = 250  # iterations between checkpoints in the workdir (0 = only at stage ends)
+    log_every: int = 10  # iterations between progress updates / record entries
     # the per-subsequence stages (stage 2, and a split stage 1) in this many spawned processes sharing the cores;
     # 0 = auto: on a CPU one per torch thread of this process (so 1 with OMP_NUM_THREADS=1), at most one per
     # subsequence, on CUDA 1; 1 = in this process. The result is the same as in this process with one torch thread.
     subsequence_workers: int = 0
-    log_every: int = 10  # iterations between progress updates / record entries
-    deterministic: bool = True  # torch.use_deterministic_algorithms (warn-only on CUDA)
+
+
+@dataclass
+class CalibrationConfig:
+    """Stage 1: the field(s) and `E_cor` of the selected subsequences, optimised together."""
+
+    iterations: int = 1500  # stage 1 iterations (all its subsequences together)
+    camera_rays: int = 2048  # camera rays per iteration, split over the subsequences of the stage
+    lidar_rays: int = 1024  # LiDAR rays per iteration, split likewise
+    subsequences: int = 0  # how many subsequences stage 1 optimises together (0 = all), evenly spread
+    per_subsequence: bool = False  # one E_cor per subsequence (vehicles differ); the output is the median
+    # with nothing coupling the subsequences in stage 1 (E_cor frozen there, or per-subsequence calibration): run it
+    # per subsequence (same iterations and rays per subsequence, their own random numbers), each followed by its
+    # stage 2, so execution.subsequence_workers can run them side by side; false: one joint stage 1
+    split: bool = True
+    trajectory_from_cameras: bool = False  # camera rays also move T_cor in stage 1 (else LiDAR only)
+    rounds: int = 1  # stage 1 in rounds; each later round re-initialises the fields, keeps the poses
+    first_round_fraction: float = 0.4  # share of stage 1's iterations in the first round (the rest split evenly)
+    later_pose_warmup: float = 0.6  # later rounds: extrinsics frozen for this fraction of the round (field first)
+    later_extrinsic_lr_scale: float = 0.3  # later rounds: pose.extrinsic_lr times this (smaller kicks near the optimum)
+
+
+@dataclass
+class TrajectoryConfig:
+    """Stage 2: each subsequence's field and `T_cor` on its own, `E_cor` frozen."""
+
+    iterations: int = 300  # stage 2 iterations per subsequence warm-started from stage 1
+    iterations_cold: int = 1500  # stage 2 iterations for a subsequence without a stage 1 warm start
+    camera_rays: int = 1024  # camera rays per iteration
+    lidar_rays: int = 4096  # LiDAR rays per iteration: scan alignment is what fixes jitter
+    warm_start: bool = True  # continue stage 1's field and T_cor where it has them
     edge_blend_s: float = 1.0  # outside every subsequence, the nearest edge's correction fades out over this
 
 
-# Fields that change how a run executes, not what it computes: checkpoint keys and benchmark caches ignore them.
-EXECUTION_ONLY_FIELDS = ("checkpoint_every", "log_every", "subsequence_workers")
+@dataclass
+class PhotometricConfig:
+    """Stage 0: the camera extrinsics aligned to the LiDAR points' colours, no field (drivepose.nerf.photometric)."""
+
+    enabled: bool = True  # run it before stage 1
+    solver: Literal["adam", "lbfgs"] = "adam"  # L-BFGS measured worse (docs/experiments.md)
+    iterations: int = 400  # solver iterations over all pyramid levels
+    blur_px: List[float] = _field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])  # image pyramid, coarse to fine
+    points: int = 30000  # LiDAR points per subsequence
+    lr: float = 0.1  # Adam learning rate of E_cor (units)
 
 
-def validate(config: NerfConfig) -> NerfConfig:
-    def check(cond, name, what, fix):
+@dataclass
+class RefineConfig:
+    """After stage 2: the photometric alignment again, with each subsequence's refined trajectory applied."""
+
+    enabled: bool = True  # run the refinement
+    blur_px: List[float] = _field(default_factory=lambda: [1.0, 0.5])  # near the optimum: the fine levels only
+    lr_scale: float = 0.3  # photometric.lr times this (smaller steps)
+    points: int = 0  # LiDAR points per subsequence (0: photometric.points)
+    # Adam rate (units) of T_cor's per-sample residuals: the trajectory moves with E_cor (cameras and scans
+    # together: a photometric bundle adjustment on the LiDAR points); 0 keeps stage 2's trajectory
+    trajectory_lr: float = 0.05
+    trajectory_prior: float = 0.1  # L2 pull of the translation residuals to stage 2's (gauge)
+    trajectory_rotation_prior: float = 0.1  # L2 pull of the rotation residuals to stage 2's
+
+
+@dataclass
+class AcceptanceConfig:
+    """The held-out test after the last stage (drivepose.nerf.acceptance): the result is kept only if it explains
+    held-out LiDAR points' colours better than the input poses, by `min_z` standard errors."""
+
+    enabled: bool = True  # run the test (off: the result is always kept)
+    min_z: float = 3.0  # required z-score of the held-out gain
+    points: int = 30000  # held-out LiDAR points per subsequence
+
+
+@dataclass
+class FieldFitConfig:
+    """Fitting a neural field to a subsequence's images and LiDAR scans."""
+
+    device: str = "auto"  # auto | cpu | cuda (cuda:N)
+    seed: int = 0  # seeds torch and numpy; a run is deterministic for a seed on one device
+    deterministic: bool = True  # torch.use_deterministic_algorithms (warn-only on CUDA)
+    sampling: SamplingConfig = _field(default_factory=SamplingConfig)
+    field: FieldConfig = _field(default_factory=FieldConfig)
+    pose: PoseConfig = _field(default_factory=PoseConfig)
+    losses: LossConfig = _field(default_factory=LossConfig)
+    schedule: ScheduleConfig = _field(default_factory=ScheduleConfig)
+    safety: SafetyConfig = _field(default_factory=SafetyConfig)
+    execution: ExecutionConfig = _field(default_factory=ExecutionConfig)
+
+    # how a run executes, not what it computes: left out of checkpoint keys and result caches
+    # (drivepose.config.execution_fields)
+    EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("device", "execution")
+    # the flat keys of earlier releases and their sections: `--set` and YAML files with an old key get an error
+    # that names the new one (drivepose.config)
+    RENAMED_KEYS: ClassVar[dict[str, str]] = {}
+
+
+@dataclass
+class NerfConfig(FieldFitConfig):
+    """Neural-rendering refinement: photometric alignment, extrinsics (stage 1), trajectory (stage 2), refinement,
+    held-out acceptance test."""
+
+    stage: Literal["calibration", "trajectory", "both"] = "both"  # which stages to run
+    photometric: PhotometricConfig = _field(default_factory=PhotometricConfig)
+    calibration: CalibrationConfig = _field(default_factory=CalibrationConfig)
+    trajectory: TrajectoryConfig = _field(default_factory=TrajectoryConfig)
+    refine: RefineConfig = _field(default_factory=RefineConfig)
+    acceptance: AcceptanceConfig = _field(default_factory=AcceptanceConfig)
+    schedule: ScheduleConfig = _field(default_factory=lambda: ScheduleConfig(pose_warmup=1.0))
+
+
+def _renamed(section: str, names: str, **aliases: str) -> dict[str, str]:
+    """{old flat key: new dotted key} of a section whose fields kept their names (`names`) or lost a prefix."""
+    out = {n: f"{section}.{n}" for n in names.split()}
+    out.update({old: f"{section}.{new}" for old, new in aliases.items()})
+    return out
+
+
+FIELD_FIT_RENAMED = {
+    **_renamed("sampling", "camera_samples surface_before_m surface_after_m lidar_surface_samples lidar_free_samples "
+               "lidar_window_m near_m far_m occupancy_voxel_m occupancy_dilation lidar_max_points_per_scan "
+               "dynamic_margin_m"),
+    **_renamed("field", "cell_sizes_m plane_channels plane_combine max_plane_resolution hidden geo_features "
+               "appearance appearance_dim density_bias grid_lr mlp_lr", field_lr_final_ratio="lr_final_ratio"),
+    **_renamed("pose", "translation_unit_m rotation_unit_rad trajectory_rotation_unit_rad trajectory_frequencies "
+               "trajectory_hidden trajectory_layers trajectory_residuals extrinsic_lr extrinsic_lr_final trajectory_lr "
+               "trajectory_residual_lr trajectory_lr_final_ratio trajectory_prior_weight"),
+    **_renamed("losses", "rgb_weight depth_weight line_of_sight_weight line_of_sight_eps_start_m "
+               "line_of_sight_eps_end_m"),
+    **_renamed("schedule", "geometry_warmup pose_warmup trajectory_start pose_ramp coarse_to_fine_start "
+               "coarse_to_fine_end coarse_levels_always_on frequency_start frequency_end image_blur_px image_blur_end"),
+    **_renamed("safety", "divergence_factor max_correction_deg max_correction_m"),
+    **_renamed("execution", "checkpoint_every log_every subsequence_workers"),
+}
+FieldFitConfig.RENAMED_KEYS = FIELD_FIT_RENAMED
+
+# `trajectory_lr` is a pose learning rate: the pose section's entry wins over the trajectory stage's prefix
+RENAMED_KEYS = {
+    **_renamed("calibration", "camera_rays lidar_rays first_round_fraction later_pose_warmup later_extrinsic_lr_scale",
+               calibration_iterations="iterations", calibration_subsequences="subsequences",
+               per_subsequence_calibration="per_subsequence", calibration_split="split",
+               calibration_trajectory_from_cameras="trajectory_from_cameras", calibration_rounds="rounds"),
+    **_renamed("trajectory", "edge_blend_s", trajectory_iterations="iterations",
+               trajectory_iterations_cold="iterations_cold", trajectory_camera_rays="camera_rays",
+               trajectory_lidar_rays="lidar_rays", warm_start_trajectory="warm_start"),
+    **_renamed("photometric", "", photometric_init="enabled", photometric_solver="solver",
+               photometric_iterations="iterations", photometric_blur_px="blur_px", photometric_points="points",
+               photometric_lr="lr"),
+    **_renamed("refine", "", photometric_refine="enabled", photometric_refine_blur_px="blur_px",
+               photometric_refine_lr_scale="lr_scale", photometric_refine_points="points",
+               photometric_refine_trajectory_lr="trajectory_lr", photometric_refine_trajectory_prior="trajectory_prior",
+               photometric_refine_trajectory_rotation_prior="trajectory_rotation_prior"),
+    **_renamed("acceptance", "", acceptance_check="enabled", acceptance_min_z="min_z", acceptance_points="points"),
+    **FIELD_FIT_RENAMED,
+}
+NerfConfig.RENAMED_KEYS = RENAMED_KEYS
+
+
+class _Checker:
+    """`check(cond, key, what, fix)` raising a `ConfigError` that names the config class and the dotted key."""
+
+    def __init__(self, config):
+        self.where = f"{type(config).__name__} config"
+
+    def __call__(self, cond: bool, key: str, what: str, fix: str) -> None:
         if not cond:
-            raise ConfigError(what, f"{type(config).__name__} config: {name}", fix)
+            raise ConfigError(what, f"{self.where}: {key}", fix)
 
-    check(config.stage in ("calibration", "trajectory", "both"), "stage", f"unknown stage {config.stage!r}",
-          "use calibration, trajectory or both")
-    check(config.device == "auto" or config.device == "cpu" or config.device.startswith("cuda"), "device",
+    def at_least(self, section, prefix: str, names: str, minimum: float = 1) -> None:
+        for name in names.split():
+            value = getattr(section, name)
+            self(value >= minimum, f"{prefix}{name}", f"{prefix}{name} = {value}", f"use at least {minimum}")
+
+    def fractions(self, section, prefix: str, names: str) -> None:
+        for name in names.split():
+            value = getattr(section, name)
+            self(0.0 <= value <= 1.0, f"{prefix}{name}", f"{prefix}{name} = {value}", "use a fraction 0..1")
+
+
+def validate_field_fit(config: FieldFitConfig) -> FieldFitConfig:
+    """The checks every field fit needs; raises a `ConfigError` naming the key and the fix."""
+    check = _Checker(config)
+    check(config.device in ("auto", "cpu") or config.device.startswith("cuda"), "device",
           f"unknown device {config.device!r}", "use auto, cpu or cuda")
-    for name in ("calibration_iterations", "trajectory_iterations", "trajectory_iterations_cold"):
-        check(getattr(config, name) >= 1, name, f"{name} = {getattr(config, name)}", "use at least 1")
-    for name in ("camera_rays", "lidar_rays", "trajectory_camera_rays", "trajectory_lidar_rays", "camera_samples", "lidar_surface_samples", "lidar_free_samples",
-                 "plane_channels", "hidden", "log_every"):
-        check(getattr(config, name) >= 1, name, f"{name} = {getattr(config, name)}", "use at least 1")
-    check(len(config.cell_sizes_m) >= 1 and all(c > 0 for c in config.cell_sizes_m), "cell_sizes_m",
-          f"cell sizes {config.cell_sizes_m}", "give one or more positive sizes, coarse to fine")
-    for name in ("geometry_warmup", "pose_warmup", "trajectory_start", "coarse_to_fine_start", "coarse_to_fine_end", "frequency_start",
-                 "frequency_end"):
-        check(0.0 <= getattr(config, name) <= 1.0, name, f"{name} = {getattr(config, name)}", "use a fraction 0..1")
-    check(config.photometric_points >= 1, "photometric_points", f"photometric_points = {config.photometric_points}",
-          "use at least 1")
-    check(min(config.photometric_refine_trajectory_lr, config.photometric_refine_trajectory_prior,
-              config.photometric_refine_trajectory_rotation_prior) >= 0,
-          "photometric_refine_trajectory_lr", f"photometric_refine_trajectory_lr = "
-          f"{config.photometric_refine_trajectory_lr}, priors {config.photometric_refine_trajectory_prior} / "
-          f"{config.photometric_refine_trajectory_rotation_prior}", "use 0 (trajectory fixed) or a positive rate, and priors >= 0")
-    check(config.photometric_refine_trajectory_lr == 0 or config.photometric_solver == "adam",
-          "photometric_refine_trajectory_lr", "a trained trajectory (photometric_refine_trajectory_lr > 0) with "
-          f"photometric_solver = {config.photometric_solver}", "set photometric_solver=adam or the rate to 0")
-    check(config.photometric_refine_points >= 0, "photometric_refine_points",
-          f"photometric_refine_points = {config.photometric_refine_points}", "use 0 (= photometric_points) or more")
-    check(config.acceptance_points >= 1, "acceptance_points", f"acceptance_points = {config.acceptance_points}",
-          "use at least 1")
-    check(config.subsequence_workers >= 0, "subsequence_workers", f"subsequence_workers = {config.subsequence_workers}",
-          "use 0 (auto), 1 (in this process) or more processes")
-    check(config.near_m < config.far_m, "near_m", "near_m is not below far_m", "lower near_m or raise far_m")
+    check.at_least(config.sampling, "sampling.", "camera_samples lidar_surface_samples lidar_free_samples")
+    check.at_least(config.field, "field.", "plane_channels hidden")
+    check.at_least(config.execution, "execution.", "log_every")
+    check.at_least(config.execution, "execution.", "subsequence_workers", 0)
+    cells = config.field.cell_sizes_m
+    check(len(cells) >= 1 and all(c > 0 for c in cells), "field.cell_sizes_m", f"cell sizes {cells}",
+          "give one or more positive sizes, coarse to fine")
+    check.fractions(config.schedule, "schedule.", "geometry_warmup pose_warmup trajectory_start coarse_to_fine_start "
+                    "coarse_to_fine_end frequency_start frequency_end")
+    check(config.sampling.near_m < config.sampling.far_m, "sampling.near_m", "sampling.near_m is not below far_m",
+          "lower sampling.near_m or raise sampling.far_m")
     return config
 
 
-def as_dict(config: NerfConfig) -> dict:
-    return dataclasses.asdict(config)
+def validate(config: NerfConfig) -> NerfConfig:
+    """`validate_field_fit`, then the two-stage run's own checks."""
+    validate_field_fit(config)
+    check = _Checker(config)
+    check(config.stage in ("calibration", "trajectory", "both"), "stage", f"unknown stage {config.stage!r}",
+          "use calibration, trajectory or both")
+    check.at_least(config.calibration, "calibration.", "iterations camera_rays lidar_rays")
+    check.at_least(config.trajectory, "trajectory.", "iterations iterations_cold camera_rays lidar_rays")
+    check.at_least(config.photometric, "photometric.", "points")
+    check.at_least(config.acceptance, "acceptance.", "points")
+    check.at_least(config.refine, "refine.", "points trajectory_lr trajectory_prior trajectory_rotation_prior", 0)
+    check(config.refine.trajectory_lr == 0 or config.photometric.solver == "adam", "refine.trajectory_lr",
+          f"a trained trajectory (refine.trajectory_lr > 0) with photometric.solver = {config.photometric.solver}",
+          "set photometric.solver=adam or refine.trajectory_lr=0")
+    return config

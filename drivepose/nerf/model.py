@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -16,28 +15,16 @@ from .pose import ExtrinsicCorrection, TrajectoryCorrection, compose_sensor_pose
 from .render import composite_weights, stratified_samples
 
 
-@dataclass
-class SamplingSettings:
-    camera_samples: int = 24
-    surface_before_m: float = 0.3
-    surface_after_m: float = 0.3
-    lidar_surface_samples: int = 12
-    lidar_free_samples: int = 4
-    lidar_window_m: float = 0.8
-    near_m: float = 0.3
-    far_m: float = 60.0
-
-
 def field_box(data: SubsequenceData, config) -> tuple[np.ndarray, np.ndarray]:
     """The local box of a subsequence's field and occupancy grid."""
-    return data.bounding_box(margin_m=1.0, max_distance_m=config.far_m)
+    return data.bounding_box(margin_m=1.0, max_distance_m=config.sampling.far_m)
 
 
 def occupancy_of(data: SubsequenceData, config, box: tuple[np.ndarray, np.ndarray] | None = None) -> OccupancyGrid:
     """The LiDAR occupancy grid of a subsequence over `box` (default: `field_box`)."""
     lo, hi = box if box is not None else field_box(data, config)
-    return OccupancyGrid(data.points_local, lo, hi, config.occupancy_voxel_m, config.occupancy_dilation,
-                         device=data.device)
+    s = config.sampling
+    return OccupancyGrid(data.points_local, lo, hi, s.occupancy_voxel_m, s.occupancy_dilation, device=data.device)
 
 
 class SubsequenceModel(nn.Module):
@@ -50,22 +37,21 @@ class SubsequenceModel(nn.Module):
         self.occupancy = occupancy_of(data, config, (lo, hi))
         n_app = max(1, len(data.cameras))
 
+        f, p = config.field, config.pose
+
         def make_field(field_seed: int) -> TriplaneField:
-            return TriplaneField(lo, hi, config.cell_sizes_m, config.plane_channels, config.max_plane_resolution,
-                                 config.hidden, config.geo_features, n_app, config.appearance_dim,
-                                 config.plane_combine, config.density_bias, seed=field_seed,
-                                 appearance=getattr(config, "appearance", "embedding"))
+            return TriplaneField(lo, hi, f.cell_sizes_m, f.plane_channels, f.max_plane_resolution, f.hidden,
+                                 f.geo_features, n_app, f.appearance_dim, f.plane_combine, f.density_bias,
+                                 seed=field_seed, appearance=f.appearance)
 
         self._make_field = make_field
-        self._make_sky = lambda: SkyModel(n_app, config.appearance_dim)
+        self._make_sky = lambda: SkyModel(n_app, f.appearance_dim)
         self.field = make_field(seed)
         self.sky = self._make_sky()
-        self.trajectory = TrajectoryCorrection(data.knot_tau, config.trajectory_frequencies, config.trajectory_hidden,
-                                               config.trajectory_layers, config.translation_unit_m,
-                                               config.trajectory_rotation_unit_rad, config.trajectory_residuals)
-        self.sampling = SamplingSettings(config.camera_samples, config.surface_before_m, config.surface_after_m,
-                                         config.lidar_surface_samples, config.lidar_free_samples,
-                                         config.lidar_window_m, config.near_m, config.far_m)
+        self.trajectory = TrajectoryCorrection(data.knot_tau, p.trajectory_frequencies, p.trajectory_hidden,
+                                               p.trajectory_layers, p.translation_unit_m, p.trajectory_rotation_unit_rad,
+                                               p.trajectory_residuals)
+        self.sampling = config.sampling
 
     def reset_field(self, seed: int) -> None:
         """Re-initialise the field and the sky in place (optimizers keep their parameter references): a new round

@@ -1,12 +1,13 @@
 """LiDAR-anchored photometric alignment of the camera extrinsics: the stage before the neural-field stages.
 
-Why it exists (docs/moisst.md, "Session 3"): started 2 deg / 20 cm off, the neural field paints the images with
-the wrong extrinsics long before the poses have moved (co-adaptation), and the joint optimisation plateaus at
-~0.6-0.8 deg. This stage fits no field, so nothing can co-adapt: the geometry is the LiDAR's own (the scans
-accumulated with the initial trajectory: the reference LiDAR fixes the gauge, as in the field stages) and each
-camera's `E_cor` is moved so that every LiDAR point has the same colour in every image that sees it (multi-view
-photometric consistency, within a camera over time and across cameras where they overlap), coarse to fine over a
-Gaussian image pyramid so the basin is as wide as the blur. The neural-field stages then start from there.
+Why it exists (docs/experiments.md, "Calibration schedule"): started 2 deg / 20 cm off, the neural field paints
+the images with the wrong extrinsics long before the poses have moved (co-adaptation), and the joint optimisation
+plateaus at ~0.6-0.8 deg. This stage fits no field, so nothing can co-adapt: the geometry is the LiDAR's own (the
+scans accumulated with the initial trajectory: the reference LiDAR fixes the gauge, as in the field stages) and
+each camera's `E_cor` is moved so that every LiDAR point has the same colour in every image that sees it
+(multi-view photometric consistency, within a camera over time and across cameras where they overlap), coarse to
+fine over a Gaussian image pyramid so the basin is as wide as the blur. The neural-field stages then start from
+there. The refinement after stage 2 runs it again with the refined trajectory, which it may move too.
 
 Hand-written because no maintained library does targetless LiDAR-camera photometric calibration on a rig in
 torch; the pieces it uses are drivepose's own (occupancy ray march for visibility, torch SE(3), `grid_sample`).
@@ -44,8 +45,8 @@ class PhotometricSettings:
     min_observations: int = 3  # points seen by fewer images are dropped
     time_window_s: float = 1.0  # a point is compared across the images within this time of its scan
     visibility_every: int = 2  # pyramid levels between two visibility (occlusion) updates
-    interpolation: str = "bilinear"  # probe knob: grid_sample mode of the colour reads (bilinear | bicubic)
-    rotation_only: bool = False  # probe knob (benchmarks/photometric_probe.py): the translations stay at the start
+    interpolation: str = "bilinear"  # ablation: grid_sample mode of the colour reads (bilinear | bicubic)
+    rotation_only: bool = False  # ablation: the translations stay where they start
     # The refinement only (a `trajectory` given): Adam rate (units) of T_cor's per-sample residuals, which then move
     # the cameras *and* the scans the points come from (a photometric bundle adjustment on the LiDAR points); 0 keeps
     # the trajectory fixed. `trajectory_prior` weighs the L2 pull of the residuals back to where they start (the
@@ -53,6 +54,25 @@ class PhotometricSettings:
     trajectory_lr: float = 0.0
     trajectory_prior: float = 1e-3  # on the translation residuals
     trajectory_rotation_prior: float = 1e-3  # on the rotation residuals
+
+    @classmethod
+    def alignment(cls, config) -> "PhotometricSettings":
+        """Stage 0 (`config.photometric`): the initial trajectory, every pyramid level."""
+        p = config.photometric
+        return cls(solver=p.solver, iterations=p.iterations, blur_px=tuple(p.blur_px), lr=p.lr, max_points=p.points)
+
+    @classmethod
+    def refinement(cls, config) -> "PhotometricSettings":
+        """The refinement after stage 2 (`config.refine`): the fine levels, smaller steps, a trainable trajectory."""
+        p, r = config.photometric, config.refine
+        return cls(solver=p.solver, iterations=p.iterations, blur_px=tuple(r.blur_px), lr=p.lr * r.lr_scale,
+                   max_points=r.points or p.points, trajectory_lr=r.trajectory_lr, trajectory_prior=r.trajectory_prior,
+                   trajectory_rotation_prior=r.trajectory_rotation_prior)
+
+    @classmethod
+    def acceptance(cls, config) -> "PhotometricSettings":
+        """The held-out test (`config.acceptance`): the refinement's finest level, its own number of points."""
+        return cls(blur_px=(float(config.refine.blur_px[-1]),), max_points=config.acceptance.points)
 
 
 def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None) -> torch.Tensor:

@@ -43,8 +43,12 @@ class StageSpec:
     geometry_lidar_factor: int = 4
     field_lr_scale: float = 1.0  # a warm-started stage continues at the previous stage's final field rate
     lidar_rays: int = 1024
+    rounds: int = 1  # the stage in rounds; each later round re-initialises the fields (calibration.rounds)
+    first_round_fraction: float = 0.4  # share of the iterations in the first round
+    later_pose_warmup: float = 0.6  # later rounds: extrinsics frozen for this fraction of the round
+    later_extrinsic_lr_scale: float = 1.0  # later rounds: the extrinsic learning rate times this
     log: list[dict[str, Any]] = field(default_factory=list)
-    method: str = "moisst"  # the optimizer named in error messages
+    method: str = "nerf"  # the optimizer named in error messages
 
 
 def round_bounds(rounds: int, first: float) -> list[float]:
@@ -86,19 +90,19 @@ class StageRunner:
                 traj_res.append(m.trajectory.residuals)
         self.field_params = grid + mlp
         self.trajectory_params = traj_mlp + traj_res
-        self.field_opt = torch.optim.Adam([{"params": grid, "lr": c.grid_lr}, {"params": mlp, "lr": c.mlp_lr}],
-                                          betas=(0.9, 0.99), eps=1e-15, fused=True)
+        self.field_opt = torch.optim.Adam([{"params": grid, "lr": c.field.grid_lr},
+                                           {"params": mlp, "lr": c.field.mlp_lr}], betas=(0.9, 0.99), eps=1e-15,
+                                          fused=True)
         groups = [{"params": traj_mlp, "lr": 0.0}]
         if traj_res:
             groups.append({"params": traj_res, "lr": 0.0})
         self.trajectory_opt = torch.optim.Adam(groups, betas=(0.9, 0.99))
         self.extrinsic_opt = torch.optim.Adam([extrinsic.params], lr=0.0, betas=(0.9, 0.99))
-        self.blur_levels = blur_levels(getattr(c, "image_blur_px", 0.0))
+        self.blur_levels = blur_levels(c.schedule.image_blur_px)
         if self.blur_levels:
             for m in spec.models:
                 m.data.set_blur_levels(self.blur_levels)
-        rounds = int(getattr(c, "calibration_rounds", 1)) if spec.calibrate else 1
-        self.bounds = round_bounds(rounds, float(getattr(c, "first_round_fraction", 0.4)))
+        self.bounds = round_bounds(spec.rounds, spec.first_round_fraction)
         self.round_iterations = [int(round(b * spec.iterations)) for b in self.bounds]
         self.iteration = 0
         self.last_stats: dict[str, float] = {}
@@ -134,24 +138,25 @@ class StageRunner:
         r, q = self._round(int(round(p * s.iterations)))
         frequency_p = p  # T_cor's Fourier bands anneal once over the whole stage
         p = q  # everything else restarts with each round's fresh field
-        f = s.field_lr_scale * schedule.exponential(p, 1.0, c.field_lr_final_ratio)
-        self.field_opt.param_groups[0]["lr"] = c.grid_lr * f
-        self.field_opt.param_groups[1]["lr"] = c.mlp_lr * f
-        t = schedule.delayed_cosine(p, s.trajectory_start, c.pose_ramp, 1.0, c.trajectory_lr_final_ratio)
-        self.trajectory_opt.param_groups[0]["lr"] = c.trajectory_lr * t
+        f = s.field_lr_scale * schedule.exponential(p, 1.0, c.field.lr_final_ratio)
+        self.field_opt.param_groups[0]["lr"] = c.field.grid_lr * f
+        self.field_opt.param_groups[1]["lr"] = c.field.mlp_lr * f
+        t = schedule.delayed_cosine(p, s.trajectory_start, c.schedule.pose_ramp, 1.0, c.pose.trajectory_lr_final_ratio)
+        self.trajectory_opt.param_groups[0]["lr"] = c.pose.trajectory_lr * t
         if len(self.trajectory_opt.param_groups) > 1:
-            self.trajectory_opt.param_groups[1]["lr"] = c.trajectory_residual_lr * t
-        warmup, lr = (s.pose_warmup, c.extrinsic_lr) if r == 0 else \
-            (getattr(c, "later_pose_warmup", s.pose_warmup), c.extrinsic_lr * getattr(c, "later_extrinsic_lr_scale", 1.0))
-        e = schedule.delayed_cosine(p, warmup, c.pose_ramp, lr, min(c.extrinsic_lr_final, lr)) if s.calibrate else 0.0
+            self.trajectory_opt.param_groups[1]["lr"] = c.pose.trajectory_residual_lr * t
+        warmup, lr = (s.pose_warmup, c.pose.extrinsic_lr) if r == 0 else \
+            (s.later_pose_warmup, c.pose.extrinsic_lr * s.later_extrinsic_lr_scale)
+        e = schedule.delayed_cosine(p, warmup, c.schedule.pose_ramp, lr, min(c.pose.extrinsic_lr_final, lr)) \
+            if s.calibrate else 0.0
         self.extrinsic_opt.param_groups[0]["lr"] = e
         for m in s.models:
             m.field.set_level_weights(coarse_to_fine_weights(p, m.field.n_levels, *s.coarse_to_fine,
-                                                             always_on=c.coarse_levels_always_on))
+                                                             always_on=c.schedule.coarse_levels_always_on))
             m.trajectory.set_frequency_weights(coarse_to_fine_weights(frequency_p, max(m.trajectory.n_frequencies, 1),
                                                                       *s.frequencies, always_on=0))
-        end = getattr(c, "image_blur_end", 0.0)
-        blur = getattr(c, "image_blur_px", 0.0) * max(0.0, 1.0 - p / end) if end > 0 else 0.0
+        end = c.schedule.image_blur_end
+        blur = c.schedule.image_blur_px * max(0.0, 1.0 - p / end) if end > 0 else 0.0
         return {"trajectory_lr": t, "extrinsic_lr": e, "blur_px": blur, "round": r, "round_progress": q}
 
     # --- the loop --------------------------------------------------------------------------------------------
@@ -173,7 +178,8 @@ class StageRunner:
                 lrs = self._apply_schedules(p)
                 gen.manual_seed(_iteration_seed(s.seed, s.name, it))
                 poses_train = lrs["trajectory_lr"] > 0 or lrs["extrinsic_lr"] > 0
-                eps = schedule.log_decay(lrs["round_progress"], c.line_of_sight_eps_start_m, c.line_of_sight_eps_end_m)
+                eps = schedule.log_decay(lrs["round_progress"], c.losses.line_of_sight_eps_start_m,
+                                         c.losses.line_of_sight_eps_end_m)
                 geometry_only = lrs["round_progress"] < s.geometry_warmup  # pin the density on the LiDAR before colour and poses
                 total = torch.zeros((), device=self.device)
                 stats = {"rgb_mse": 0.0, "depth_l1": 0.0, "los": 0.0, "hit_fraction": 0.0}
@@ -185,7 +191,7 @@ class StageRunner:
                     loss = torch.zeros((), device=self.device)
                     if T_cam is not None and not geometry_only:
                         l_rgb, info = m.camera_loss(m.data.sample_pixels(n_cam, gen, lrs["blur_px"]), T_cam, gen)
-                        loss = loss + c.rgb_weight * l_rgb
+                        loss = loss + c.losses.rgb_weight * l_rgb
                         stats["rgb_mse"] += float(info["rgb_mse"]) / K
                         stats["hit_fraction"] += float(info["hit_fraction"]) / K
                         for k, v in info.items():  # a model's own terms (e.g. SOAC's overlap_mse) reach the record
@@ -193,12 +199,12 @@ class StageRunner:
                                 stats[k] = stats.get(k, 0.0) + float(v) / K
                     n_l = n_lidar * (s.geometry_lidar_factor if geometry_only else 1)
                     l_depth, l_los, info = m.lidar_loss(m.data.sample_lidar(n_l, gen), T_lidar, gen, eps)
-                    loss = loss + c.depth_weight * l_depth + c.line_of_sight_weight * l_los
+                    loss = loss + c.losses.depth_weight * l_depth + c.losses.line_of_sight_weight * l_los
                     stats["depth_l1"] += float(info["depth_l1"]) / K
                     stats["los"] += float(info["los"]) / K
-                    if c.trajectory_prior_weight > 0 and poses_train:
+                    if c.pose.trajectory_prior_weight > 0 and poses_train:
                         tw = m.trajectory.twists(m.trajectory.knots) / m.trajectory.units
-                        loss = loss + c.trajectory_prior_weight * (tw ** 2).mean()
+                        loss = loss + c.pose.trajectory_prior_weight * (tw ** 2).mean()
                     total = total + loss / K
                 self.last_stats = stats
                 self._guard(total, it)
@@ -218,14 +224,14 @@ class StageRunner:
                     acc[k] = acc.get(k, 0.0) + v
                 acc["loss"] = acc.get("loss", 0.0) + float(total.detach())
                 self.iteration = it + 1
-                if self.iteration % c.log_every == 0 or self.iteration == s.iterations:
-                    n = (self.iteration - 1) % c.log_every + 1
+                if self.iteration % c.execution.log_every == 0 or self.iteration == s.iterations:
+                    n = (self.iteration - 1) % c.execution.log_every + 1
                     entry = self._log_entry({k: v / n for k, v in acc.items()}, time.perf_counter() - t_start)
                     acc = {}
                     task.advance(n, loss=entry["loss"], psnr=entry["psnr"], rot_deg=entry["max_rot_deg"],
                                  trans_cm=entry["max_trans_cm"])
-                if save is not None and c.checkpoint_every and self.iteration % c.checkpoint_every == 0 \
-                        and self.iteration < s.iterations:
+                every = c.execution.checkpoint_every
+                if save is not None and every and self.iteration % every == 0 and self.iteration < s.iterations:
                     self.elapsed_s = time.perf_counter() - t_start
                     save(self)
             self.elapsed_s = time.perf_counter() - t_start
@@ -251,7 +257,7 @@ class StageRunner:
         self.ema_loss = value if self.ema_loss is None else 0.9 * self.ema_loss + 0.1 * value
         start = max(b for b in self.round_iterations[:-1] if b <= it)
         if it - start >= max(20, int(0.05 * s.iterations)):
-            if value > c.divergence_factor * self.best_loss:
+            if value > c.safety.divergence_factor * self.best_loss:
                 parts = ", ".join(f"{k} {v:.4g}" for k, v in self.last_stats.items())
                 raise OptimizerDivergedError(
                     f"the loss blew up at iteration {it} of {s.name}: {value:.4g} vs a best running average of "
@@ -272,7 +278,7 @@ class StageRunner:
                 tw = m.trajectory.twists(m.trajectory.knots)
                 traj_cm.append(float(torch.linalg.vector_norm(tw[:, :3], dim=-1).mean()) * 100.0)
         for sensor, mg in mags.items():
-            if mg["rot_deg"] > self.cfg.max_correction_deg or mg["trans_cm"] > 100.0 * self.cfg.max_correction_m:
+            if mg["rot_deg"] > self.cfg.safety.max_correction_deg or mg["trans_cm"] > 100.0 * self.cfg.safety.max_correction_m:
                 raise OptimizerDivergedError(
                     f"the extrinsic correction of {sensor} reached {mg['rot_deg']:.2f} deg / {mg['trans_cm']:.1f} cm "
                     f"in {self.spec.name}", self.spec.method, "lower extrinsic_lr, or raise max_correction_deg/_m if the "

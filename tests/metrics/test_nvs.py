@@ -21,7 +21,7 @@ from drivepose_metrics.nvs import scores  # noqa: E402
 # Small but enough for the field to fit the tiny scene's 96x64 images to ~21 dB on the whole scene: measured
 # 21.3 dB (ground truth) vs 20.7 dB (2-degree shift), ~75 s per fit on the 2-core machine at load 12; with 100
 # iterations of coarser cells the gap vanished (underfit fields do not tell pose sets apart).
-FIT = dict(iterations=150, camera_rays=512, lidar_rays=256, camera_samples=16, far_m=30.0, device="cpu")
+FIT = dict(iterations=150, camera_rays=512, lidar_rays=256, sampling__camera_samples=16, sampling__far_m=30.0, device="cpu")
 SHIFT_DEG = 2.0
 
 
@@ -52,7 +52,7 @@ def psnr_runs(scene, workdir):
     for ps in (gt, shifted(gt, scene, SHIFT_DEG)):
         before = STATS["nvs_fit.computed"]
         t0 = time.perf_counter()
-        mv = Psnr(PsnrConfig(**FIT)).evaluate(scene, ps, None, workdir, NullProgress())
+        mv = Psnr(configured(PsnrConfig, **FIT)).evaluate(scene, ps, None, workdir, NullProgress())
         out[ps.name] = (mv, time.perf_counter() - t0, STATS["nvs_fit.computed"] - before)
     return out
 
@@ -110,16 +110,16 @@ def test_the_three_metrics_share_one_fit(scene, workdir, psnr_runs):
     gt = scene.pose_set("ground_truth")
     before = STATS.copy()
     t0 = time.perf_counter()
-    mv_ssim = Ssim(SsimConfig(**FIT)).evaluate(scene, gt, None, workdir, NullProgress())
+    mv_ssim = Ssim(configured(SsimConfig, **FIT)).evaluate(scene, gt, None, workdir, NullProgress())
     ssim_s = time.perf_counter() - t0
     assert STATS["nvs_fit.computed"] == before["nvs_fit.computed"]
     assert STATS["nvs_fit.reused"] == before["nvs_fit.reused"] + 1
     assert mv_ssim.details["fit_cached"] is True and 0.0 < mv_ssim.value <= 1.0
     assert ssim_s < 0.2 * psnr_s, (ssim_s, psnr_s)
-    bad = Ssim(SsimConfig(**FIT)).evaluate(scene, shifted(gt, scene, SHIFT_DEG), None, workdir, NullProgress())
+    bad = Ssim(configured(SsimConfig, **FIT)).evaluate(scene, shifted(gt, scene, SHIFT_DEG), None, workdir, NullProgress())
     assert bad.details["fit_cached"] is True and bad.value < mv_ssim.value
     # LPIPS with a random backbone: no weights needed, a finite distance from the same renders
-    mv = Lpips(LpipsConfig(**FIT, lpips_pnet_rand=True)).evaluate(scene, gt, None, workdir, NullProgress())
+    mv = Lpips(configured(LpipsConfig, **FIT, backbone__pnet_rand=True)).evaluate(scene, gt, None, workdir, NullProgress())
     assert mv.available, mv.reason
     assert np.isfinite(mv.value) and mv.value > 0.0 and mv.details["fit_cached"] is True
     assert mv.details["lpips_pnet_rand"] is True
@@ -127,15 +127,15 @@ def test_the_three_metrics_share_one_fit(scene, workdir, psnr_runs):
     # another fit option is another fit (the key covers the fit fields)
     from drivepose_metrics.nvs.fit import fit_key
 
-    assert fit_key(scene, gt, None, PsnrConfig(**{**FIT, "iterations": 201})) != \
-        fit_key(scene, gt, None, LpipsConfig(**FIT, lpips_net="vgg"))
-    assert fit_key(scene, gt, None, SsimConfig(**FIT)) == fit_key(scene, gt, None, LpipsConfig(**FIT, lpips_seed=3))
+    assert fit_key(scene, gt, None, configured(PsnrConfig, **{**FIT, "iterations": 201})) != \
+        fit_key(scene, gt, None, configured(LpipsConfig, **FIT, backbone__net="vgg"))
+    assert fit_key(scene, gt, None, configured(SsimConfig, **FIT)) == fit_key(scene, gt, None, configured(LpipsConfig, **FIT, backbone__seed=3))
 
 
 def test_missing_lpips_weights_give_an_unavailable_result(scene, tmp_path, monkeypatch):
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))  # an empty hub folder: no AlexNet weights
     before = STATS["nvs_fit.computed"]
-    mv = Lpips(LpipsConfig(**FIT)).evaluate(scene, scene.pose_set("ground_truth"), None, tmp_path, NullProgress())
+    mv = Lpips(configured(LpipsConfig, **FIT)).evaluate(scene, scene.pose_set("ground_truth"), None, tmp_path, NullProgress())
     assert mv.value is None and not mv.available
     expected = tmp_path / "torch" / "hub" / "checkpoints" / "alexnet-owt-7be5be79.pth"
     assert str(expected) in mv.reason and "alexnet-owt-7be5be79.pth in $TORCH_HOME/hub/checkpoints" in mv.reason
@@ -159,7 +159,7 @@ def test_too_few_images_to_hold_out(scene, tmp_path):
     gt = scene.pose_set("ground_truth")
     t = scene.frames(scene.cameras()[0]).timestamps_ns
     one_frame = Subsequence("one", int(t[3]) - 20_000_000, int(t[3]) + 20_000_000, 0.5, 0, 0)  # a frame per sensor
-    mv = Psnr(PsnrConfig(**FIT)).evaluate(scene, gt, one_frame, tmp_path, NullProgress())
+    mv = Psnr(configured(PsnrConfig, **FIT)).evaluate(scene, gt, one_frame, tmp_path, NullProgress())
     assert mv.value is None and "too few images to hold out" in mv.reason and "0 held-out" in mv.reason
 
 
@@ -167,7 +167,7 @@ def test_no_lidar_is_unavailable(tmp_path):
     from scene_helpers import make_scene
 
     scene = open_scene(make_scene(tmp_path / "nolidar", n_frames=4, cameras=1, lidar=False))
-    mv = Psnr(PsnrConfig(**FIT)).evaluate(scene, scene.pose_set("ground_truth"), None, tmp_path, NullProgress())
+    mv = Psnr(configured(PsnrConfig, **FIT)).evaluate(scene, scene.pose_set("ground_truth"), None, tmp_path, NullProgress())
     assert mv.value is None and "no LiDAR" in mv.reason
 
 

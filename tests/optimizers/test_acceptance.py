@@ -65,12 +65,12 @@ def test_replayed_draws_are_the_photometric_stages_points(scene):
 
 def _stage0_then_test(scene, init_name):
     """Stage 0 (the photometric alignment) alone, then the acceptance test: the cheapest real result."""
-    from drivepose.nerf.stages import NerfRun
+    from drivepose.nerf.stages import TwoStageRun
 
-    cfg = MoisstOptimizer.Config(device="cpu", stage="calibration", photometric_iterations=160,
-                                 photometric_blur_px=[4.0, 2.0, 1.0], photometric_points=8000, acceptance_points=8000)
+    cfg = configured(MoisstOptimizer.Config, device="cpu", stage="calibration", photometric__iterations=160,
+                                 photometric__blur_px=[4.0, 2.0, 1.0], photometric__points=8000, acceptance__points=8000)
     init = scene.pose_set(init_name)
-    run = NerfRun(cfg, scene, init, scene.subsequences(), None, NullProgress())
+    run = TwoStageRun(cfg, scene, init, scene.subsequences(), None, NullProgress())
     torch.manual_seed(0)
     run.photometric_stage()
     run.acceptance_stage()

@@ -20,18 +20,18 @@ from drivepose.model import Subsequence  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
 from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist_to_transform  # noqa: E402
-from scene_helpers import FIELD_ONLY_SCHEDULE  # noqa: E402
+from scene_helpers import FIELD_ONLY_SCHEDULE, configured  # noqa: E402
 
 # Small everything: these tests check wiring, not accuracy.
-FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8, lidar_surface_samples=6, lidar_free_samples=2,
-            cell_sizes_m=[1.6, 0.4], plane_channels=4, hidden=16, calibration_iterations=30,
-            trajectory_iterations=10, trajectory_iterations_cold=10, checkpoint_every=10, log_every=5,
-            device="cpu", subsequence_workers=1,  # stage 2 in this process (test_subsequence_workers_*: the pool)
+FAST = dict(calibration__camera_rays=256, calibration__lidar_rays=128, trajectory__camera_rays=128, trajectory__lidar_rays=256, sampling__camera_samples=8, sampling__lidar_surface_samples=6, sampling__lidar_free_samples=2,
+            field__cell_sizes_m=[1.6, 0.4], field__plane_channels=4, field__hidden=16, calibration__iterations=30,
+            trajectory__iterations=10, trajectory__iterations_cold=10, execution__checkpoint_every=10, execution__log_every=5,
+            device="cpu", execution__subsequence_workers=1,  # stage 2 in this process (test_subsequence_workers_*: the pool)
             **FIELD_ONLY_SCHEDULE)  # these tests are about the field stages
 
 
 def fast_config(**overrides) -> MoisstOptimizer.Config:
-    return MoisstOptimizer.Config(**{**FAST, **overrides})
+    return configured(MoisstOptimizer.Config, **{**FAST, **overrides})
 
 
 def halves(scene) -> list[Subsequence]:
@@ -169,7 +169,7 @@ def test_shared_extrinsic_collects_both_subsequences_in_one_stage(scene):
                     captured.setdefault("grads", []).append(p.grad.clone())
         return original_step(self, *a, **k)
 
-    cfg = fast_config(calibration_iterations=12, pose_warmup=0.0, trajectory_start=0.0, pose_ramp=0.0, stage="calibration")
+    cfg = fast_config(calibration__iterations=12, schedule__pose_warmup=0.0, schedule__trajectory_start=0.0, schedule__pose_ramp=0.0, stage="calibration")
     with mock.patch.object(torch.optim.Adam, "step", spy):
         result = MoisstOptimizer(cfg).run(scene, scene.pose_set("original"), halves(scene), None, NullProgress())
     assert result.record["stages"]["calibration"]["subsequences"] == ["a", "b"]
@@ -186,7 +186,7 @@ def test_extrinsic_is_frozen_in_the_trajectory_stage(scene):
     moved = np.abs(result.pose_set.trajectory.T_world_from_x - init.trajectory.T_world_from_x).max()
     assert moved > 0
     # and in a full run, stage 2 leaves the stage-1 E_cor untouched
-    both = MoisstOptimizer(fast_config(calibration_iterations=20, pose_warmup=0.2)).run(
+    both = MoisstOptimizer(fast_config(calibration__iterations=20, schedule__pose_warmup=0.2)).run(
         scene, init, scene.subsequences(), None, NullProgress())
     stage2 = [e["twists"] for name, st in both.record["stages"].items() if name.startswith("trajectory:")
               for e in st["log"]]
@@ -196,15 +196,15 @@ def test_extrinsic_is_frozen_in_the_trajectory_stage(scene):
 
 @pytest.mark.parametrize("schedule", [
     dict(),  # joint stage 1 (E_cor trains, shared): here; stage 2 in the workers
-    dict(pose_warmup=1.0),  # E_cor frozen (MOISST's default): stage 1 split, both stages of a subsequence in a worker
-    dict(per_subsequence_calibration=True),  # split too: each worker's E_cor row comes back
+    dict(schedule__pose_warmup=1.0),  # E_cor frozen (MOISST's default): stage 1 split, both stages of a subsequence in a worker
+    dict(calibration__per_subsequence=True),  # split too: each worker's E_cor row comes back
 ], ids=["joint", "split-frozen", "split-per-subsequence"])
 def test_subsequence_workers_give_the_same_result_as_one_process(scene, tmp_path, schedule):
     """The per-subsequence stages of two subsequences in two spawned processes = the same run in this process with
     one torch thread (the workers get one each); the parent checkpoints each finished subsequence, so a rerun
     resumes at once."""
     init, subs = scene.pose_set("original"), halves(scene)
-    cfg = fast_config(subsequence_workers=2, **schedule)
+    cfg = fast_config(execution__subsequence_workers=2, **schedule)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # what runs here in both: with the workers' one thread, all of it is comparable
     try:
@@ -231,22 +231,22 @@ def test_subsequence_workers_give_the_same_result_as_one_process(scene, tmp_path
 
 def test_split_stage_1_keeps_each_subsequences_budget_and_can_be_turned_off(scene):
     """With E_cor frozen in stage 1 each subsequence gets the iterations and the share of the rays it had in the
-    joint stage; `calibration_split=false` is the joint stage (one record, both subsequences)."""
-    from drivepose.nerf.stages import NerfRun
+    joint stage; `calibration.split=false` is the joint stage (one record, both subsequences)."""
+    from drivepose.nerf.stages import TwoStageRun
 
     init, subs = scene.pose_set("original"), halves(scene)
-    run = NerfRun(fast_config(pose_warmup=1.0), scene, init, subs, None, NullProgress())
+    run = TwoStageRun(fast_config(schedule__pose_warmup=1.0), scene, init, subs, None, NullProgress())
     assert run.split_calibration
     assert run.subsequence_stage_names(subs[0]) == ["calibration:a", "trajectory:a"]
     specs = []
-    with mock.patch.object(NerfRun, "run_stage", lambda self, spec: specs.append(spec)):
+    with mock.patch.object(TwoStageRun, "run_stage", lambda self, spec: specs.append(spec)):
         run.subsequence_stage(subs[0])
     assert specs[0].name == "calibration:a" and specs[0].iterations == 30
     assert (specs[0].camera_rays, specs[0].lidar_rays) == (128, 64)  # 256 / 128 split over the 2 subsequences
-    for schedule in (dict(pose_warmup=1.0, calibration_split=False), dict(pose_warmup=0.2),
-                     dict(pose_warmup=1.0, calibration_rounds=2, later_pose_warmup=0.6)):  # E_cor trains: joint
-        assert not NerfRun(fast_config(**schedule), scene, init, subs, None, NullProgress()).split_calibration
-    joint = MoisstOptimizer(fast_config(pose_warmup=1.0, calibration_split=False, stage="calibration")).run(
+    for schedule in (dict(schedule__pose_warmup=1.0, calibration__split=False), dict(schedule__pose_warmup=0.2),
+                     dict(schedule__pose_warmup=1.0, calibration__rounds=2, calibration__later_pose_warmup=0.6)):  # E_cor trains: joint
+        assert not TwoStageRun(fast_config(**schedule), scene, init, subs, None, NullProgress()).split_calibration
+    joint = MoisstOptimizer(fast_config(schedule__pose_warmup=1.0, calibration__split=False, stage="calibration")).run(
         scene, init, subs, None, NullProgress())
     assert list(joint.record["stages"]) == ["calibration"]
 
@@ -255,7 +255,7 @@ def test_split_stage_1_alone_keeps_the_fields_for_a_later_stage_2(scene, tmp_pat
     """`stage=calibration` with the split stage 1: the checkpoint keeps each subsequence's fitted field, here and
     from the workers (as the joint stage does), so stage 2 can warm-start from it; a stage 2 whose field is gone
     starts cold instead of warm-starting an untrained field."""
-    from drivepose.nerf.stages import NerfRun
+    from drivepose.nerf.stages import TwoStageRun
     from drivepose_optimizers.moisst.optimizer import MoisstRun
 
     init, subs = scene.pose_set("original"), halves(scene)
@@ -263,38 +263,38 @@ def test_split_stage_1_alone_keeps_the_fields_for_a_later_stage_2(scene, tmp_pat
     torch.set_num_threads(1)
     try:
         for workers in (1, 2):
-            cfg = fast_config(pose_warmup=1.0, stage="calibration", subsequence_workers=workers)
+            cfg = fast_config(schedule__pose_warmup=1.0, stage="calibration", execution__subsequence_workers=workers)
             MoisstOptimizer(cfg).run(scene, init, subs, tmp_path / f"w{workers}", NullProgress())
     finally:
         torch.set_num_threads(threads)
-    saved = [MoisstRun(fast_config(pose_warmup=1.0, stage="calibration", subsequence_workers=w), scene, init, subs,
+    saved = [MoisstRun(fast_config(schedule__pose_warmup=1.0, stage="calibration", execution__subsequence_workers=w), scene, init, subs,
                      tmp_path / f"w{w}", NullProgress()) for w in (1, 2)]
     assert all(run.restore() for run in saved)
     here, pooled = saved
-    assert here.completed == sorted(pooled.completed) == ["calibration:a", "calibration:b"]  # pooled: as finished
-    assert set(here.saved_models) == set(pooled.saved_models) == {"a", "b"}
-    for sub_id, state in here.saved_models.items():
-        assert all(torch.equal(t, pooled.saved_models[sub_id][n]) for n, t in state.items())
-    # stage 2 on that checkpoint (what moisst_trajectory_probe.py does): warm (10 iterations), or cold (20)
+    assert here.state.completed == sorted(pooled.state.completed) == ["calibration:a", "calibration:b"]  # pooled: as finished
+    assert set(here.state.saved_models) == set(pooled.state.saved_models) == {"a", "b"}
+    for sub_id, state in here.state.saved_models.items():
+        assert all(torch.equal(t, pooled.state.saved_models[sub_id][n]) for n, t in state.items())
+    # stage 2 on that checkpoint : warm (10 iterations), or cold (20)
     specs = []
-    with mock.patch.object(NerfRun, "run_stage", lambda self, spec: specs.append(spec)):
-        here.cfg = fast_config(pose_warmup=1.0, stage="both", trajectory_iterations_cold=20)
+    with mock.patch.object(TwoStageRun, "run_stage", lambda self, spec: specs.append(spec)):
+        here.cfg = fast_config(schedule__pose_warmup=1.0, stage="both", trajectory__iterations_cold=20)
         here.trajectory_stage(subs[0])
-        here.saved_models.pop("b")  # its field lost
+        here.state.saved_models.pop("b")  # its field lost
         here.trajectory_stage(subs[1])
     assert [s.iterations for s in specs] == [10, 20]
 
 def test_subsequence_workers_auto_follows_the_torch_threads(scene):
-    from drivepose.nerf.stages import NerfRun
+    from drivepose.nerf.stages import TwoStageRun
 
     init, subs = scene.pose_set("original"), halves(scene)
     threads = torch.get_num_threads()
     try:
         for n_threads, expected in ((1, 1), (2, 2), (4, 2)):  # at most one process per subsequence
             torch.set_num_threads(n_threads)
-            run = NerfRun(fast_config(subsequence_workers=0), scene, init, subs, None, NullProgress())
+            run = TwoStageRun(fast_config(execution__subsequence_workers=0), scene, init, subs, None, NullProgress())
             assert run._subsequence_workers(len(subs)) == expected
-        assert NerfRun(fast_config(subsequence_workers=3), scene, init, subs, None,
+        assert TwoStageRun(fast_config(execution__subsequence_workers=3), scene, init, subs, None,
                        NullProgress())._subsequence_workers(1) == 1
     finally:
         torch.set_num_threads(threads)
@@ -303,8 +303,8 @@ def test_subsequence_workers_auto_follows_the_torch_threads(scene):
 def test_per_subsequence_calibration_outputs_the_median_and_per_frame_camera_poses(scene):
     init = scene.pose_set("original")
     subs = halves(scene)
-    cfg = fast_config(per_subsequence_calibration=True, calibration_iterations=20, pose_warmup=0.0,
-                      trajectory_start=0.0, pose_ramp=0.0, stage="calibration")
+    cfg = fast_config(calibration__per_subsequence=True, calibration__iterations=20, schedule__pose_warmup=0.0,
+                      schedule__trajectory_start=0.0, schedule__pose_ramp=0.0, stage="calibration")
     result = MoisstOptimizer(cfg).run(scene, init, subs, None, NullProgress())
     per_sub = result.record["per_subsequence_extrinsics"]
     assert set(per_sub) == {"a", "b"}
@@ -332,8 +332,8 @@ def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, rounds, pose_w
     init = scene.pose_set("original")
     # rounds = 2: the second round (fresh field) starts at iteration 24, between the checkpoint and the interruption;
     # pose_warmup = 1: stage 1 split, interrupted inside calibration:<id>
-    cfg = fast_config(calibration_iterations=30, trajectory_iterations=10, calibration_rounds=rounds,
-                      first_round_fraction=0.8, pose_warmup=pose_warmup)
+    cfg = fast_config(calibration__iterations=30, trajectory__iterations=10, calibration__rounds=rounds,
+                      calibration__first_round_fraction=0.8, schedule__pose_warmup=pose_warmup)
     reference = MoisstOptimizer(cfg).run(scene, init, scene.subsequences(), tmp_path / "uninterrupted", NullProgress())
     workdir = tmp_path / "interrupted"
     with pytest.raises(_Interrupt):  # stops at iteration 25 of 30 of stage 1; the checkpoint is at 20
@@ -353,7 +353,7 @@ def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, rounds, pose_w
 
 # --- safety -------------------------------------------------------------------------------------------------
 def test_divergence_stops_the_run_with_a_clear_error(scene):
-    cfg = fast_config(extrinsic_lr=500.0, extrinsic_lr_final=500.0, pose_warmup=0.0, pose_ramp=0.0,
+    cfg = fast_config(pose__extrinsic_lr=500.0, pose__extrinsic_lr_final=500.0, schedule__pose_warmup=0.0, schedule__pose_ramp=0.0,
                       stage="calibration")
     with pytest.raises(OptimizerDivergedError, match="extrinsic correction"):
         MoisstOptimizer(cfg).run(scene, scene.pose_set("original"), scene.subsequences(), None, NullProgress())
@@ -372,12 +372,12 @@ def test_non_finite_loss_is_divergence(scene, monkeypatch):
 def test_config_is_validated():
     with pytest.raises(ConfigError):
         MoisstOptimizer(MoisstOptimizer.Config(stage="everything"))
-    with pytest.raises(ConfigError, match="photometric_refine_points"):
-        MoisstOptimizer(MoisstOptimizer.Config(photometric_refine_points=-1))
-    for bad in ({"photometric_refine_trajectory_lr": -0.1}, {"photometric_refine_trajectory_rotation_prior": -1.0},
-                {"photometric_refine_trajectory_lr": 0.05, "photometric_solver": "lbfgs"}):
-        with pytest.raises(ConfigError, match="photometric_refine_trajectory_lr"):
-            MoisstOptimizer(MoisstOptimizer.Config(**bad))
+    with pytest.raises(ConfigError, match="refine.points"):
+        MoisstOptimizer(configured(MoisstOptimizer.Config, refine__points=-1))
+    for bad in ({"refine__trajectory_lr": -0.1}, {"refine__trajectory_rotation_prior": -1.0},
+                {"refine__trajectory_lr": 0.05, "photometric__solver": "lbfgs"}):
+        with pytest.raises(ConfigError, match=r"refine\.trajectory"):
+            MoisstOptimizer(configured(MoisstOptimizer.Config, **bad))
     if not torch.cuda.is_available():
         from drivepose.nerf.device import resolve_device
 
@@ -395,7 +395,7 @@ def test_plugin_is_discoverable():
 
 # --- output -------------------------------------------------------------------------------------------------
 def test_output_blends_edges_and_keeps_far_poses():
-    from drivepose_optimizers.moisst.output import SubsequenceCorrection, trajectory_twists
+    from drivepose.nerf.output import SubsequenceCorrection, trajectory_twists
 
     s = 1_000_000_000
     sub = Subsequence("x", 10 * s, 20 * s, 0.0, 0, 0)
@@ -462,7 +462,7 @@ def test_a_new_round_starts_from_a_fresh_field_and_keeps_the_poses(scene):
     from drivepose.nerf.model import SubsequenceModel
     from drivepose.nerf.train import StageRunner, StageSpec
 
-    cfg = fast_config(calibration_rounds=2, first_round_fraction=0.5, pose_warmup=0.0, pose_ramp=0.0)
+    cfg = fast_config(calibration__rounds=2, calibration__first_round_fraction=0.5, schedule__pose_warmup=0.0, schedule__pose_ramp=0.0)
     data = SubsequenceData(scene, scene.pose_set("original"), scene.subsequences()[0], scene.cameras(),
                            scene.lidars(), torch.device("cpu"))
     model = SubsequenceModel(data, cfg, seed=0)

@@ -29,9 +29,9 @@ from drivepose_optimizers.nerfacto.optimizer import pose_lr  # noqa: E402
 from drivepose_optimizers.nerfacto.output import build_pose_set, mean_extrinsic  # noqa: E402
 
 # Small everything: these check wiring, not accuracy.
-FAST = ["device=cpu", "iterations=10", "camera_rays=128", "proposal_samples=[8,8]", "camera_samples=8",
-        "cell_sizes_m=[1.6,0.4]", "plane_channels=4", "hidden=16", "box_along_m=25", "box_lateral_m=12",
-        "box_above_m=10", "checkpoint_every=5", "log_every=5"]
+FAST = ["device=cpu", "iterations=10", "camera_rays=128", "sampling.proposal_samples=[8,8]", "sampling.camera_samples=8",
+        "field.cell_sizes_m=[1.6,0.4]", "field.plane_channels=4", "field.hidden=16", "box.along_m=25", "box.lateral_m=12",
+        "box.above_m=10", "execution.checkpoint_every=5", "execution.log_every=5"]
 
 
 def config(*overrides: str) -> NerfactoOptimizer.Config:
@@ -130,13 +130,13 @@ def test_regulariser_and_schedule_are_nerfstudios():
     c = NerfactoOptimizer.Config(iterations=10000)
     assert pose_lr(c, 0) == pytest.approx(1e-3) and pose_lr(c, 5000) == pytest.approx(1e-4)
     assert pose_lr(c, 2500) == pytest.approx(np.sqrt(1e-3 * 1e-4)) and pose_lr(c, 9000) == pytest.approx(1e-4)
-    assert pose_lr(dataclasses.replace(c, pose_warmup=0.1), 999) == 0.0
+    assert pose_lr(dataclasses.replace(c, pose=dataclasses.replace(c.pose, warmup=0.1)), 999) == 0.0
 
 
 def test_zero_pose_learning_rate_returns_the_init_poses(scene):
     """With the corrections frozen at zero, every per-frame pose is the init pose (up to float64 rounding)."""
     init = scene.pose_set("original")
-    ps = NerfactoOptimizer(config("iterations=2", "pose_lr=0")).run(scene, init, scene.subsequences(), None,
+    ps = NerfactoOptimizer(config("iterations=2", "pose.lr=0")).run(scene, init, scene.subsequences(), None,
                                                                   NullProgress()).pose_set
     for cam in scene.cameras():
         ts = scene.frames(cam).timestamps_ns
@@ -232,8 +232,8 @@ def test_per_image_rotation_errors_go_down(scene):
     init = per_image_perturbed(scene, gt, 2.0)
     sub = scene.subsequences()[0]
     cfg = build_config(NerfactoOptimizer.Config, {}, [
-        "device=cpu", "iterations=160", "camera_rays=512", "proposal_samples=[24,12]", "camera_samples=12",
-        "cell_sizes_m=[1.6,0.4,0.2]", "box_along_m=25", "box_lateral_m=12", "box_above_m=14", "log_every=40"])
+        "device=cpu", "iterations=160", "camera_rays=512", "sampling.proposal_samples=[24,12]", "sampling.camera_samples=12",
+        "field.cell_sizes_m=[1.6,0.4,0.2]", "box.along_m=25", "box.lateral_m=12", "box.above_m=14", "execution.log_every=40"])
     result = NerfactoOptimizer(cfg).run(scene, init, [sub], None, NullProgress())
     before, after = per_image_errors(scene, init, gt, sub), per_image_errors(scene, result.pose_set, gt, sub)
     assert all(b[0] == pytest.approx(2.0) for b in before.values())
@@ -266,13 +266,13 @@ def test_a_non_finite_pose_is_never_returned(scene):
 
 def test_a_runaway_correction_is_divergence(scene):
     with pytest.raises(OptimizerDivergedError, match="pose correction of image"):
-        NerfactoOptimizer(config("pose_lr=0.5", "pose_lr_final=0.5", "max_correction_deg=1",
-                                 "max_correction_m=0.01")).run(scene, scene.pose_set("original"),
+        NerfactoOptimizer(config("pose.lr=0.5", "pose.lr_final=0.5", "safety.max_correction_deg=1",
+                                 "safety.max_correction_m=0.01")).run(scene, scene.pose_set("original"),
                                                                scene.subsequences()[:1], None, NullProgress())
 
 
 def test_config_is_validated():
-    for bad in ("proposal_samples=[]", "iterations=0", "pose_warmup=2", "box_lateral_m=0", "device=tpu"):
+    for bad in ("sampling.proposal_samples=[]", "iterations=0", "pose.warmup=2", "box.lateral_m=0", "device=tpu"):
         with pytest.raises(ConfigError):
             NerfactoOptimizer(config(bad))
 

@@ -13,7 +13,7 @@ from drivepose.geometry.camera import CameraModel  # noqa: E402
 from drivepose.nerf.photometric import project  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
-from scene_helpers import SHORT_DEFAULT_SCHEDULE  # noqa: E402
+from scene_helpers import SHORT_DEFAULT_SCHEDULE, configured  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -52,12 +52,12 @@ def _errors(scene, pose_set):
 
 
 def _run(scene, init, **overrides):
-    from drivepose.nerf.stages import NerfRun
+    from drivepose.nerf.stages import TwoStageRun
 
-    cfg = MoisstOptimizer.Config(**{"device": "cpu", "photometric_init": True, "photometric_solver": "adam",
-                                    "photometric_iterations": 240, "photometric_blur_px": [4.0, 2.0, 1.0],
-                                    "photometric_points": 15000, **overrides})
-    run = NerfRun(cfg, scene, init, scene.subsequences(), None, NullProgress())
+    cfg = configured(MoisstOptimizer.Config, **{"device": "cpu", "photometric__enabled": True, "photometric__solver": "adam",
+                                    "photometric__iterations": 240, "photometric__blur_px": [4.0, 2.0, 1.0],
+                                    "photometric__points": 15000, **overrides})
+    run = TwoStageRun(cfg, scene, init, scene.subsequences(), None, NullProgress())
     torch.manual_seed(0)
     run.photometric_stage()
     return run
@@ -80,7 +80,7 @@ def test_alignment_halves_the_rotation_error_and_moves_only_the_cameras(scene):
 
 def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp_path):
     init = scene.pose_set("original")
-    first = MoisstOptimizer(MoisstOptimizer.Config(**SHORT_DEFAULT_SCHEDULE)).run(scene, init, scene.subsequences(),
+    first = MoisstOptimizer(configured(MoisstOptimizer.Config, **SHORT_DEFAULT_SCHEDULE)).run(scene, init, scene.subsequences(),
                                                                                    tmp_path, NullProgress())
     stages = list(first.record["stages"])
     # E_cor frozen in stage 1 (MOISST's default): split, calibration:<id> then trajectory:<id> per subsequence
@@ -89,7 +89,7 @@ def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp
         < stages.index("photometric_refine")
     assert all(np.isfinite(T).all() for T in first.pose_set.extrinsics.values())
     # finished: from the checkpoint (a fresh config of the same values)
-    again = MoisstOptimizer(MoisstOptimizer.Config(**SHORT_DEFAULT_SCHEDULE)).run(scene, init, scene.subsequences(),
+    again = MoisstOptimizer(configured(MoisstOptimizer.Config, **SHORT_DEFAULT_SCHEDULE)).run(scene, init, scene.subsequences(),
                                                                                    tmp_path, NullProgress())
     for s in init.extrinsics:
         assert np.array_equal(again.pose_set.extrinsics[s], first.pose_set.extrinsics[s])
@@ -98,10 +98,10 @@ def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp
 def test_rotation_only_keeps_the_translations_at_the_start(scene):
     from drivepose.nerf.model import occupancy_of
     from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings, align_extrinsics
-    from drivepose.nerf.stages import NerfRun
+    from drivepose.nerf.stages import TwoStageRun
 
     cfg = MoisstOptimizer.Config(device="cpu")
-    run = NerfRun(cfg, scene, scene.pose_set("original"), scene.subsequences()[:1], None, NullProgress())
+    run = TwoStageRun(cfg, scene, scene.pose_set("original"), scene.subsequences()[:1], None, NullProgress())
     data = run.data(run.subsequences[0])  # no field: the alignment needs only the data and its occupancy
     settings = PhotometricSettings(iterations=6, blur_px=(2.0,), max_points=3000, rotation_only=True)
     problem = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=0)
@@ -119,11 +119,11 @@ def test_refinement_with_a_trained_trajectory_pulls_a_displaced_sample_back(scen
     from drivepose.nerf.model import occupancy_of
     from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings, align_extrinsics
     from drivepose.nerf.pose import TrajectoryCorrection
-    from drivepose.nerf.stages import NerfRun
+    from drivepose.nerf.stages import TwoStageRun
 
     cfg = MoisstOptimizer.Config(device="cpu")
     gt = scene.pose_set("ground_truth")
-    run = NerfRun(cfg, scene, gt, scene.subsequences()[:1], None, NullProgress())
+    run = TwoStageRun(cfg, scene, gt, scene.subsequences()[:1], None, NullProgress())
     data = run.data(run.subsequences[0])
     k = len(data.knot_tau) // 2
     for lr in (0.0, 0.02):

@@ -19,20 +19,20 @@ from drivepose.model import Subsequence  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose.testing import check_optimizer, check_registered  # noqa: E402
 from drivepose_optimizers.soac import SoacOptimizer  # noqa: E402
-from scene_helpers import FIELD_ONLY_SCHEDULE, SHORT_DEFAULT_SCHEDULE  # noqa: E402
+from scene_helpers import FIELD_ONLY_SCHEDULE, SHORT_DEFAULT_SCHEDULE, configured  # noqa: E402
 
 # Small everything: these tests check wiring, not accuracy.
-FAST = dict(camera_rays=256, lidar_rays=128, trajectory_camera_rays=128, trajectory_lidar_rays=256, camera_samples=8,
-            lidar_surface_samples=6, lidar_free_samples=2, cell_sizes_m=[1.6, 0.4], plane_channels=4, hidden=16,
-            calibration_iterations=20, trajectory_iterations=5, trajectory_iterations_cold=5, checkpoint_every=10,
-            log_every=5, device="cpu",
+FAST = dict(calibration__camera_rays=256, calibration__lidar_rays=128, trajectory__camera_rays=128, trajectory__lidar_rays=256, sampling__camera_samples=8,
+            sampling__lidar_surface_samples=6, sampling__lidar_free_samples=2, field__cell_sizes_m=[1.6, 0.4], field__plane_channels=4, field__hidden=16,
+            calibration__iterations=20, trajectory__iterations=5, trajectory__iterations_cold=5, execution__checkpoint_every=10,
+            execution__log_every=5, device="cpu",
             **FIELD_ONLY_SCHEDULE)  # these tests check SOAC's model (its default schedule: test_default_schedule_*)
 # camera axes (x right, y down, z forward) in a frame whose x is forward, z up
 R_FORWARD_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 def fast_config(**overrides) -> SoacOptimizer.Config:
-    return SoacOptimizer.Config(**{**FAST, **overrides})
+    return configured(SoacOptimizer.Config, **{**FAST, **overrides})
 
 
 @pytest.fixture(scope="module")
@@ -61,8 +61,9 @@ def build_model(scene, sub, config):
 def test_conformance_and_registration(tiny_scene_master):
     check_registered("optimizer", "soac", SoacOptimizer)
     assert SoacOptimizer.requires == {"torch": "nerf"}
-    quick = {**FAST, "calibration_iterations": 10, "trajectory_iterations": 3, "pose_warmup": 0.0, "pose_ramp": 0.0}
-    overrides = [f"{k}={v}" for k, v in quick.items() if k != "cell_sizes_m"] + ["cell_sizes_m=[1.6, 0.4]"]
+    quick = {**FAST, "calibration__iterations": 10, "trajectory__iterations": 3, "schedule__pose_warmup": 0.0, "schedule__pose_ramp": 0.0}
+    overrides = [f"{k.replace('__', '.')}={v}" for k, v in quick.items() if k != "field__cell_sizes_m"] + \
+        ["field.cell_sizes_m=[1.6, 0.4]"]
     result = check_optimizer(SoacOptimizer, tiny_scene_master, overrides=overrides, max_seconds=300)
     record = result.record
     assert record["method"] == "soac" and result.pose_set.name == "soac"
@@ -93,13 +94,13 @@ def test_default_schedule_is_moisst_s():
     moisst, soac = MoisstOptimizer.Config(), SoacOptimizer.Config()
     for f in dataclasses.fields(moisst):
         assert getattr(soac, f.name) == getattr(moisst, f.name), f.name
-    assert soac.photometric_init and soac.photometric_refine and soac.acceptance_check
+    assert soac.photometric.enabled and soac.refine.enabled and soac.acceptance.enabled
 
 
 def test_default_schedule_runs_every_stage_in_order(tiny_scene_master):
     """The default schedule, short: photometric alignment, per subsequence stage 1 then stage 2 (extrinsics frozen
     in stage 1, so split), the refinement, the held-out acceptance test; conformance holds."""
-    config = SoacOptimizer.Config(**{**SHORT_DEFAULT_SCHEDULE, "acceptance_points": 3000})
+    config = configured(SoacOptimizer.Config, **{**SHORT_DEFAULT_SCHEDULE, "acceptance__points": 3000})
     result = check_optimizer(SoacOptimizer, tiny_scene_master, config=config, max_seconds=300)
     stages = list(result.record["stages"])
     sub = open_scene(tiny_scene_master).subsequences()[0].id
@@ -123,7 +124,7 @@ def _ring_occupancy(radius_m=10.0):
 
 
 def _camera(yaw_deg: float, name: str, position=(0.0, 0.0, 1.0)):
-    from drivepose.nerf.overlap import CameraViews
+    from drivepose_optimizers.soac.overlap import CameraViews
 
     K = np.array([[40.0, 0.0, 31.5], [0.0, 40.0, 23.5], [0.0, 0.0, 1.0]])  # 64 x 48, ~77 deg wide
     yaw = np.radians(yaw_deg)
@@ -133,7 +134,7 @@ def _camera(yaw_deg: float, name: str, position=(0.0, 0.0, 1.0)):
 
 
 def test_overlap_of_cameras_facing_away_is_zero_and_of_identical_cameras_full():
-    from drivepose.nerf.overlap import camera_view_points, overlap_fraction, visibility_grid
+    from drivepose_optimizers.soac.overlap import camera_view_points, overlap_fraction, visibility_grid
 
     occ = _ring_occupancy()
     front, back, twin, side = _camera(0.0, "front"), _camera(180.0, "back"), _camera(0.0, "twin"), _camera(60.0, "side")
@@ -152,7 +153,7 @@ def test_overlap_of_cameras_facing_away_is_zero_and_of_identical_cameras_full():
 def test_overlap_respects_occlusion():
     """A wall in front of the camera hides the ring behind it: those voxels are not in its visibility grid."""
     from drivepose.nerf.occupancy import OccupancyGrid
-    from drivepose.nerf.overlap import visibility_grid
+    from drivepose_optimizers.soac.overlap import visibility_grid
 
     ring = _ring_occupancy()
     yz = np.stack(np.meshgrid(np.linspace(-8, 8, 161), np.linspace(-2, 4, 61)), -1).reshape(-1, 2)
@@ -263,7 +264,7 @@ def test_checkpoint_resume_gives_the_same_result(scene, tmp_path):
     """The per-camera fields and skies round-trip through the checkpoint (the stage logic is MOISST's, tested
     there across stage boundaries); one subsequence, stage 1 only, to keep it cheap."""
     init = scene.pose_set("original")
-    cfg = fast_config(stage="calibration", pose_warmup=0.1, pose_ramp=0.0)
+    cfg = fast_config(stage="calibration", schedule__pose_warmup=0.1, schedule__pose_ramp=0.0)
     subs = halves(scene)[:1]
     reference = SoacOptimizer(cfg).run(scene, init, subs, tmp_path / "uninterrupted", NullProgress())
     workdir = tmp_path / "interrupted"
@@ -283,7 +284,7 @@ def test_config_is_validated():
     from drivepose.errors import ConfigError
 
     with pytest.raises(ConfigError, match="overlap_stride_px"):
-        SoacOptimizer(SoacOptimizer.Config(overlap_stride_px=0))
+        SoacOptimizer(configured(SoacOptimizer.Config, overlap__stride_px=0))
     with pytest.raises(ConfigError):
         SoacOptimizer(SoacOptimizer.Config(stage="everything"))
 
@@ -307,12 +308,12 @@ def test_ray_counters_of_a_stage_2_worker_add_to_stage_1s(scene):
     from drivepose_optimizers.soac.optimizer import SoacRun
 
     run = SoacRun(fast_config(), scene, scene.pose_set("original"), halves(scene), None, NullProgress())
-    run.ray_stats["a"] = {"own_rays": 10, "overlap_rays": 2, "lidar_rays": 5}
+    run.ray_stats["a"] = {"own_rays": 10, "overlap_rays": 2, "calibration__lidar_rays": 5}
     worker = SoacRun(fast_config(), scene, scene.pose_set("original"), halves(scene), None, NullProgress())
-    worker.ray_stats["a"] = {"own_rays": 3, "overlap_rays": 1, "lidar_rays": 4}
+    worker.ray_stats["a"] = {"own_rays": 3, "overlap_rays": 1, "calibration__lidar_rays": 4}
     worker.overlaps["b"] = {"cam": {"lidar": 0.5}}  # built only in the worker: its overlap matrix comes back too
     run.absorb_worker_state("a", worker.worker_state("a"))
-    assert run.ray_stats["a"] == {"own_rays": 13, "overlap_rays": 3, "lidar_rays": 9}
+    assert run.ray_stats["a"] == {"own_rays": 13, "overlap_rays": 3, "calibration__lidar_rays": 9}
     assert worker.worker_state("c") == {"rays": {}, "overlap": None}
     run.absorb_worker_state("b", worker.worker_state("b"))
     assert run.overlaps["b"] == {"cam": {"lidar": 0.5}} and run.ray_stats["b"] == {}

@@ -123,16 +123,16 @@ class Lpips(_NvsMetric):
             from drivepose.nerf.device import resolve_device
 
             device = str(resolve_device(c.device))
-        fn = load_lpips(c.lpips_net, device, pnet_rand=c.lpips_pnet_rand, spatial=True, seed=c.lpips_seed)
+        fn = load_lpips(c.backbone.net, device, pnet_rand=c.backbone.pnet_rand, spatial=True, seed=c.backbone.seed)
         if isinstance(fn, str):
             raise MetricUnavailableError(f"LPIPS cannot run here: {fn}", place,
                                          "provide what is missing (docs/metrics.md, LPIPS weights), or set "
-                                         "lpips.lpips_pnet_rand=true to check the plumbing with a random backbone")
+                                         "lpips.backbone.pnet_rand=true to check the plumbing with a random backbone")
         return lpips_scorer(fn)
 
     def evaluate(self, scene: Any, poses: Any, subsequence: Any, workdir: Path, progress: Any) -> MetricValue:
         mv = super().evaluate(scene, poses, subsequence, workdir, progress)
-        mv.details.update({"lpips_net": self.config.lpips_net, "lpips_pnet_rand": self.config.lpips_pnet_rand})
+        mv.details.update({"lpips_net": self.config.backbone.net, "lpips_pnet_rand": self.config.backbone.pnet_rand})
         return mv
 
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from .._cache import cache_root as _shared_cache_root
-from .config import FIT_FIELDS, FROZEN_POSE_FIELDS, NvsConfig
+from .config import NvsConfig, fit_settings, frozen_poses
 
 SHARED_DIR = "_nvs"
 CACHE_VERSION = 1
@@ -103,12 +103,12 @@ def _image_files_key(scene: Any, cameras: list[str]) -> list:
 def fit_key(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig) -> str:
     from drivepose.evaluation.runner import pose_set_hash
 
-    from .._cache import digest, subset
+    from .._cache import digest
 
     unit = _unit(poses, subsequence)
     cameras, _ = _sensors(scene, poses, cfg, where(scene, poses, subsequence))
     return digest(CACHE_VERSION, scene.name, pose_set_hash(poses), [unit.id, int(unit.start_ns), int(unit.end_ns)],
-                  subset(cfg, FIT_FIELDS), _image_files_key(scene, cameras))
+                  fit_settings(cfg), _image_files_key(scene, cameras))
 
 
 def load_or_fit(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, workdir: Path, progress: Any) -> Renders:
@@ -142,7 +142,7 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
     import torch
 
     from drivepose.errors import DriveposeError, MetricUnavailableError, OptimizerDivergedError
-    from drivepose.nerf.config import validate
+    from drivepose.nerf.config import validate_field_fit
     from drivepose.nerf.data import LidarFilter, SubsequenceData
     from drivepose.nerf.device import deterministic, resolve_device
     from drivepose.nerf.holdout import HeldOutImages, render_image
@@ -151,15 +151,15 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
     from drivepose.nerf.train import StageRunner, StageSpec
 
     place = where(scene, poses, subsequence)
-    cfg = validate(dataclasses.replace(cfg, **FROZEN_POSE_FIELDS))
+    cfg = validate_field_fit(frozen_poses(cfg))
     device = resolve_device(cfg.device)
     unit = _unit(poses, subsequence)
     cameras, lidars = _sensors(scene, poses, cfg, place)
     t0 = time.perf_counter()
     try:
         data = SubsequenceData(scene, poses, unit, cameras, lidars, device,
-                               LidarFilter(dynamic_margin_m=cfg.dynamic_margin_m,
-                                           max_points_per_scan=cfg.lidar_max_points_per_scan or None),
+                               LidarFilter(dynamic_margin_m=cfg.sampling.dynamic_margin_m,
+                                           max_points_per_scan=cfg.sampling.lidar_max_points_per_scan or None),
                                seed=cfg.seed)
     except MetricUnavailableError:
         raise
@@ -182,12 +182,12 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
     with deterministic(cfg.deterministic, device), torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         model = SubsequenceModel(data, cfg, seed=cfg.seed).to(device)
-        no_corrections = ExtrinsicCorrection([], 1, cfg.translation_unit_m, cfg.rotation_unit_rad).to(device)
+        no_corrections = ExtrinsicCorrection([], 1, cfg.pose.translation_unit_m, cfg.pose.rotation_unit_rad).to(device)
         spec = StageSpec(f"NVS field ({poses.name}, {unit.id})", [model], [0], cfg.iterations, calibrate=False,
                          seed=cfg.seed, pose_warmup=1.0, trajectory_start=1.0,
-                         coarse_to_fine=(cfg.coarse_to_fine_start, cfg.coarse_to_fine_end), frequencies=(0.0, 0.0),
+                         coarse_to_fine=(cfg.schedule.coarse_to_fine_start, cfg.schedule.coarse_to_fine_end), frequencies=(0.0, 0.0),
                          trajectory_from_cameras=False, camera_rays=cfg.camera_rays, lidar_rays=cfg.lidar_rays,
-                         geometry_warmup=cfg.geometry_warmup, method="nvs")
+                         geometry_warmup=cfg.schedule.geometry_warmup, method="nvs")
         runner = StageRunner(spec, no_corrections, cfg, device)
         t1 = time.perf_counter()
         try:

@@ -1,16 +1,68 @@
-"""Configuration of the `nerfacto` optimizer (a dataclass; `--set key=value` overrides any field).
+"""Configuration of the `nerfacto` optimizer, in sections (`--set pose.lr=1e-3`, `--set field.hidden=32`).
 
 No heavy imports and no `from __future__ import annotations`: the CLI's `--set` coercion reads the real types.
 The pose-correction defaults are nerfstudio's (nerfstudio/cameras/camera_optimizers.py `CameraOptimizerConfig`,
 mode SO3xR3, trans_l2_penalty 1e-2, rot_l2_penalty 1e-3; method_configs.py nerfacto `camera_opt`: Adam lr 1e-3,
-eps 1e-15, ExponentialDecayScheduler to 1e-4 over 5000 steps). The field is drivepose's tri-plane field (the one
-MOISST uses), not nerfacto's hash grid; its defaults follow `drivepose.nerf.config.NerfConfig`.
+eps 1e-15, ExponentialDecayScheduler to 1e-4 over 5000 steps). The field is drivepose's tri-plane field
+(`drivepose.nerf.config.FieldConfig`, the one MOISST uses), not nerfacto's hash grid.
 """
-import dataclasses
-from dataclasses import dataclass, field
-from typing import List, Literal
+from dataclasses import dataclass
+from dataclasses import field as _field
+from typing import ClassVar, List
 
 from drivepose.errors import ConfigError
+from drivepose.nerf.config import FieldConfig, SafetyConfig
+
+
+@dataclass
+class CameraPoseConfig:
+    """One pose correction per image (nerfstudio CameraOptimizer, mode SO3xR3: translation + rotation vector,
+    applied in the world frame: origin + t, direction rotated by exp(phi))."""
+
+    lr: float = 1e-3  # Adam, on metres and radians directly (no units), as nerfstudio
+    lr_final: float = 1e-4  # exponential (log-linear) decay to this ...
+    lr_decay_steps: int = 5000  # ... over this many steps (then held), nerfstudio's schedule
+    warmup: float = 0.0  # fraction of the iterations before the poses move (nerfstudio: 0)
+    trans_l2_penalty: float = 1e-2  # x mean over images of |t| (m); nerfstudio's "L2" is the norm, not squared
+    rot_l2_penalty: float = 1e-3  # x mean over images of |phi| (rad)
+
+
+@dataclass
+class ProposalSamplingConfig:
+    """Proposal-style sampling along camera rays (drivepose.nerf.proposal)."""
+
+    proposal_samples: List[int] = _field(default_factory=lambda: [64, 32])  # density-only rounds, no gradient
+    camera_samples: int = 24  # final samples per ray (these carry gradients)
+    linear_until_m: float = 5.0  # samples are linear in distance up to here, then uniform in disparity
+    uniform_mix: float = 0.1  # share of each resampling PDF spread uniformly (keeps exploring free space)
+    near_m: float = 0.3  # no sample closer than this to the camera
+    far_m: float = 60.0  # samples stop at the field box or here; beyond is the sky model
+
+
+@dataclass
+class BoxConfig:
+    """The field box from the camera positions only (no LiDAR), in the subsequence's local frame (x along travel)."""
+
+    along_m: float = 50.0  # beyond the first / last camera along the direction of travel
+    lateral_m: float = 20.0  # either side of the cameras
+    below_m: float = 3.0  # below the lowest camera (the road)
+    above_m: float = 15.0  # above the lowest camera
+
+
+@dataclass
+class NerfactoLossConfig:
+    """Weights of the losses."""
+
+    rgb_weight: float = 1.0  # photometric MSE
+    distortion_weight: float = 0.002  # mip-NeRF 360 distortion loss (nerfacto's distortion_loss_mult)
+
+
+@dataclass
+class NerfactoExecutionConfig:
+    """How a run executes, not what it computes: checkpoint keys leave this section out."""
+
+    checkpoint_every: int = 250  # iterations between checkpoints in the workdir (0 = only between subsequences)
+    log_every: int = 10  # iterations between progress updates / record entries
 
 
 @dataclass
@@ -19,77 +71,68 @@ class Config:
 
     device: str = "auto"  # auto | cpu | cuda (cuda:N)
     seed: int = 0  # seeds torch and numpy; a run is deterministic for a seed on one device
+    deterministic: bool = True  # torch.use_deterministic_algorithms (warn-only on CUDA)
     iterations: int = 1500  # per subsequence (each has its own field and its own per-image corrections)
     camera_rays: int = 2048  # rays per iteration
-    # --- pose corrections (nerfstudio CameraOptimizer, mode SO3xR3: translation + rotation vector per image,
-    # applied in the world frame: origin + t, direction rotated by exp(phi))
-    pose_lr: float = 1e-3  # Adam, on metres and radians directly (no units), as nerfstudio
-    pose_lr_final: float = 1e-4  # exponential (log-linear) decay to this ...
-    pose_lr_decay_steps: int = 5000  # ... over this many steps (then held), nerfstudio's schedule
-    pose_warmup: float = 0.0  # fraction of the iterations before the poses move (nerfstudio: 0)
-    trans_l2_penalty: float = 1e-2  # x mean over images of |t| (m); nerfstudio's "L2" is the norm, not squared
-    rot_l2_penalty: float = 1e-3  # x mean over images of |phi| (rad)
-    # --- sampling (proposal-style, drivepose.nerf.proposal)
-    proposal_samples: List[int] = field(default_factory=lambda: [64, 32])  # density-only rounds, no gradient
-    camera_samples: int = 24  # final samples per ray (these carry gradients)
-    linear_until_m: float = 5.0  # samples are linear in distance up to here, then uniform in disparity
-    uniform_mix: float = 0.1  # share of each resampling PDF spread uniformly (keeps exploring free space)
-    near_m: float = 0.3
-    far_m: float = 60.0  # samples stop at the field box or here; beyond is the sky model
-    # --- field box from the camera positions only (no LiDAR), in the subsequence's local frame (x along travel)
-    box_along_m: float = 50.0  # beyond the first / last camera along the direction of travel
-    box_lateral_m: float = 20.0  # either side of the cameras
-    box_below_m: float = 3.0  # below the lowest camera (the road)
-    box_above_m: float = 15.0  # above the lowest camera
-    # --- field (drivepose.nerf.field.TriplaneField + SkyModel, as MOISST)
-    cell_sizes_m: List[float] = field(default_factory=lambda: [1.6, 0.4, 0.1])
-    plane_channels: int = 8
-    plane_combine: Literal["product", "sum"] = "product"
-    max_plane_resolution: int = 1024
-    hidden: int = 64
-    geo_features: int = 15
-    appearance_dim: int = 8  # per-camera appearance embedding
-    density_bias: float = -1.0
-    grid_lr: float = 0.02
-    mlp_lr: float = 0.005
-    field_lr_final_ratio: float = 0.3  # exponential decay of the field learning rates over the run
-    # --- losses
-    rgb_weight: float = 1.0  # photometric MSE
-    distortion_weight: float = 0.002  # mip-NeRF 360 distortion loss (nerfacto's distortion_loss_mult)
-    # --- safety and bookkeeping
-    divergence_factor: float = 20.0  # loss above this x its best running average = diverged
-    max_correction_deg: float = 20.0  # a per-image correction larger than this (or max_correction_m) = diverged
-    max_correction_m: float = 2.0
-    checkpoint_every: int = 250  # iterations between checkpoints in the workdir (0 = only between subsequences)
-    log_every: int = 10  # iterations between progress updates / record entries
-    deterministic: bool = True  # torch.use_deterministic_algorithms (warn-only on CUDA)
+    pose: CameraPoseConfig = _field(default_factory=CameraPoseConfig)
+    sampling: ProposalSamplingConfig = _field(default_factory=ProposalSamplingConfig)
+    box: BoxConfig = _field(default_factory=BoxConfig)
+    field: FieldConfig = _field(default_factory=FieldConfig)
+    losses: NerfactoLossConfig = _field(default_factory=NerfactoLossConfig)
+    safety: SafetyConfig = _field(default_factory=SafetyConfig)
+    execution: NerfactoExecutionConfig = _field(default_factory=NerfactoExecutionConfig)
+
+    EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("device", "execution")
+    RENAMED_KEYS: ClassVar[dict[str, str]] = {
+        "pose_lr": "pose.lr", "pose_lr_final": "pose.lr_final", "pose_lr_decay_steps": "pose.lr_decay_steps",
+        "pose_warmup": "pose.warmup", "trans_l2_penalty": "pose.trans_l2_penalty",
+        "rot_l2_penalty": "pose.rot_l2_penalty",
+        **{k: f"sampling.{k}" for k in ("proposal_samples", "camera_samples", "linear_until_m", "uniform_mix",
+                                        "near_m", "far_m")},
+        **{f"box_{k}": f"box.{k}" for k in ("along_m", "lateral_m", "below_m", "above_m")},
+        **{k: f"field.{k}" for k in ("cell_sizes_m", "plane_channels", "plane_combine", "max_plane_resolution",
+                                     "hidden", "geo_features", "appearance_dim", "density_bias", "grid_lr",
+                                     "mlp_lr")},
+        "field_lr_final_ratio": "field.lr_final_ratio", "rgb_weight": "losses.rgb_weight",
+        "distortion_weight": "losses.distortion_weight",
+        **{k: f"safety.{k}" for k in ("divergence_factor", "max_correction_deg", "max_correction_m")},
+        "checkpoint_every": "execution.checkpoint_every", "log_every": "execution.log_every"}
 
 
 def validate(config: Config) -> Config:
-    def check(cond, name, what, fix):
+    def check(cond, key, what, fix):
         if not cond:
-            raise ConfigError(what, f"nerfacto config: {name}", fix)
+            raise ConfigError(what, f"nerfacto config: {key}", fix)
 
-    check(config.device == "auto" or config.device == "cpu" or config.device.startswith("cuda"), "device",
+    def at_least_one(section, prefix, names):
+        for name in names.split():
+            value = getattr(section, name)
+            check(value >= 1, f"{prefix}{name}", f"{prefix}{name} = {value}", "use at least 1")
+
+    s, p, f = config.sampling, config.pose, config.field
+    check(config.device in ("auto", "cpu") or config.device.startswith("cuda"), "device",
           f"unknown device {config.device!r}", "use auto, cpu or cuda")
-    for name in ("iterations", "camera_rays", "camera_samples", "plane_channels", "hidden", "log_every",
-                 "pose_lr_decay_steps"):
-        check(getattr(config, name) >= 1, name, f"{name} = {getattr(config, name)}", "use at least 1")
-    check(len(config.proposal_samples) >= 1 and all(n >= 2 for n in config.proposal_samples), "proposal_samples",
-          f"proposal rounds {config.proposal_samples}", "give one or more sample counts of at least 2")
-    check(len(config.cell_sizes_m) >= 1 and all(c > 0 for c in config.cell_sizes_m), "cell_sizes_m",
-          f"cell sizes {config.cell_sizes_m}", "give one or more positive sizes, coarse to fine")
-    check(0.0 <= config.pose_warmup <= 1.0, "pose_warmup", f"pose_warmup = {config.pose_warmup}",
-          "use a fraction 0..1")
-    check(0.0 <= config.uniform_mix < 1.0, "uniform_mix", f"uniform_mix = {config.uniform_mix}", "use 0 <= x < 1")
-    check(config.pose_lr >= 0 and config.pose_lr_final > 0, "pose_lr", "pose learning rates must be >= 0 (final > 0)",
-          "use e.g. pose_lr=1e-3, pose_lr_final=1e-4")
-    check(config.near_m < config.far_m, "near_m", "near_m is not below far_m", "lower near_m or raise far_m")
-    check(config.linear_until_m > 0, "linear_until_m", f"linear_until_m = {config.linear_until_m}", "use > 0")
-    for name in ("box_along_m", "box_lateral_m", "box_below_m", "box_above_m"):
-        check(getattr(config, name) > 0, name, f"{name} = {getattr(config, name)}", "use a positive distance")
+    at_least_one(config, "", "iterations camera_rays")
+    at_least_one(s, "sampling.", "camera_samples")
+    at_least_one(f, "field.", "plane_channels hidden")
+    at_least_one(config.execution, "execution.", "log_every")
+    at_least_one(p, "pose.", "lr_decay_steps")
+    check(len(s.proposal_samples) >= 1 and all(n >= 2 for n in s.proposal_samples), "sampling.proposal_samples",
+          f"proposal rounds {s.proposal_samples}", "give one or more sample counts of at least 2")
+    check(len(f.cell_sizes_m) >= 1 and all(c > 0 for c in f.cell_sizes_m), "field.cell_sizes_m",
+          f"cell sizes {f.cell_sizes_m}", "give one or more positive sizes, coarse to fine")
+    check(f.appearance == "embedding", "field.appearance", f"field.appearance = {f.appearance!r}",
+          "nerfacto supports the per-camera embedding only: use embedding")
+    check(0.0 <= p.warmup <= 1.0, "pose.warmup", f"pose.warmup = {p.warmup}", "use a fraction 0..1")
+    check(0.0 <= s.uniform_mix < 1.0, "sampling.uniform_mix", f"sampling.uniform_mix = {s.uniform_mix}",
+          "use 0 <= x < 1")
+    check(p.lr >= 0 and p.lr_final > 0, "pose.lr", "pose learning rates must be >= 0 (final > 0)",
+          "use e.g. pose.lr=1e-3, pose.lr_final=1e-4")
+    check(s.near_m < s.far_m, "sampling.near_m", "sampling.near_m is not below far_m",
+          "lower sampling.near_m or raise sampling.far_m")
+    check(s.linear_until_m > 0, "sampling.linear_until_m", f"sampling.linear_until_m = {s.linear_until_m}",
+          "use > 0")
+    for name in ("along_m", "lateral_m", "below_m", "above_m"):
+        value = getattr(config.box, name)
+        check(value > 0, f"box.{name}", f"box.{name} = {value}", "use a positive distance")
     return config
-
-
-def as_dict(config: Config) -> dict:
-    return dataclasses.asdict(config)

@@ -10,7 +10,6 @@ any LiDAR point (the LiDAR is loaded by `SubsequenceData` only because the refer
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import math
 import time
 import zlib
@@ -23,19 +22,19 @@ import torch
 from drivepose.errors import DriveposeError, OptimizerDivergedError
 from drivepose.geometry import se3
 from drivepose.model import PoseSet, Subsequence
-from drivepose.plugin_api import OptimizerResult
-from drivepose.nerf.camera_only import CameraOnlyModel, ProposalSettings, camera_box
-from drivepose.nerf.checkpoint import Checkpointer, run_key
+from drivepose.nerf.checkpoint import Checkpointer, checkpoint_filename, run_key
 from drivepose.nerf.data import SubsequenceData
 from drivepose.nerf.device import resolve_device
 from drivepose.nerf.losses import photometric_loss
 from drivepose.nerf.proposal import distortion_loss
 from drivepose.nerf.session import peak_memory_mb, run_session, whole_scene_subsequence
 
+from drivepose.plugin_api import OptimizerResult
+
 from .camera_opt import ImagePoseCorrection, apply_in_world
+from .model import CameraOnlyModel, ProposalSettings, camera_box
 from .output import build_pose_set
 
-CHECKPOINT = "nerfacto_checkpoint.pt"
 METHOD = "nerfacto"
 
 
@@ -44,13 +43,37 @@ def _iteration_seed(seed: int, name: str, iteration: int) -> int:
 
 
 def pose_lr(c, iteration: int) -> float:
-    """nerfstudio's ExponentialDecayScheduler (no warm-up ramp): log-linear from pose_lr to pose_lr_final over
-    pose_lr_decay_steps, counted from the end of `pose_warmup`; 0 during the warm-up."""
-    start = int(round(c.pose_warmup * c.iterations))
-    if iteration < start or c.pose_lr == 0:
+    """nerfstudio's ExponentialDecayScheduler (no warm-up ramp): log-linear from pose.lr to pose.lr_final over
+    pose.lr_decay_steps, counted from the end of `pose.warmup`; 0 during the warm-up."""
+    p = c.pose
+    start = int(round(p.warmup * c.iterations))
+    if iteration < start or p.lr == 0:
         return 0.0
-    q = min((iteration - start) / c.pose_lr_decay_steps, 1.0)
-    return math.exp(math.log(c.pose_lr) * (1.0 - q) + math.log(c.pose_lr_final) * q)
+    q = min((iteration - start) / p.lr_decay_steps, 1.0)
+    return math.exp(math.log(p.lr) * (1.0 - q) + math.log(p.lr_final) * q)
+
+
+@dataclasses.dataclass
+class _Fit:
+    """One subsequence's fit in progress: its data, base poses, field box, model, corrections and optimizers."""
+
+    name: str
+    data: SubsequenceData
+    base: torch.Tensor  # (images, 4, 4) local-frame camera poses of the init
+    box: tuple[np.ndarray, np.ndarray]
+    model: CameraOnlyModel
+    correction: ImagePoseCorrection
+    field_opt: torch.optim.Optimizer
+    pose_opt: torch.optim.Optimizer
+    state: dict[str, Any]  # iteration, best_loss, ema_loss, log, elapsed_s: what a checkpoint resumes
+
+    def checkpoint_state(self) -> dict[str, Any]:
+        return {**self.state, "model": cpu_state(self.model), "correction": cpu_state(self.correction),
+                "field_opt": self.field_opt.state_dict(), "pose_opt": self.pose_opt.state_dict()}
+
+
+def cpu_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {n: t.detach().cpu() for n, t in module.state_dict().items()}
 
 
 class _Run:
@@ -69,16 +92,8 @@ class _Run:
             raise DriveposeError("nerfacto needs the scene's reference LiDAR to define its working frame",
                                  f"scene {scene.name}", "use a scene with a LiDAR sensor")
         self.config_dict = dataclasses.asdict(config)
-        key = run_key(self.config_dict, init, self.subsequences, scene.name)
-        if init.sensor_trajectories:  # per-frame init poses are inputs too
-            h = hashlib.sha256(key.encode())
-            for s in sorted(init.sensor_trajectories):
-                h.update(s.encode())
-                h.update(np.ascontiguousarray(init.sensor_trajectories[s].T_world_from_x).tobytes())
-            key = h.hexdigest()[:16]
-        self.checkpointer = Checkpointer(workdir, key)
-        if self.checkpointer.path is not None:
-            self.checkpointer.path = self.checkpointer.path.with_name(CHECKPOINT)
+        self.checkpointer = Checkpointer(workdir, run_key(self.config_dict, init, self.subsequences, scene.name),
+                                         checkpoint_filename(METHOD))
         self.completed: dict[str, dict[str, Any]] = {}  # subsequence id -> its corrected images
         self.records: dict[str, Any] = {}
         self.current: dict[str, Any] | None = None
@@ -97,117 +112,132 @@ class _Run:
 
     # --- one subsequence -----------------------------------------------------------------------------------
     def fit(self, index: int, sub: Subsequence) -> None:
+        """Fit one subsequence's field and per-image corrections (resumed from the checkpoint) and keep them."""
         if sub.id in self.completed:
             return
-        c = self.cfg
         data = SubsequenceData(self.scene, self.init, sub, self.cameras, self.lidars, self.device,
-                               seed=c.seed + index)
+                               seed=self.cfg.seed + index)
         if data.n_images == 0:
             self.completed[sub.id] = {"images": []}
             self.records[sub.id] = {"images": 0, "skipped": "no camera image inside the subsequence"}
             self.save()
             return
+        fit = self._setup(index, sub, data)
+        self._resume(fit, sub)
+        self._train(fit, sub)
+        self._store(fit, sub)
+
+    def _setup(self, index: int, sub: Subsequence, data: SubsequenceData) -> _Fit:
+        """The model in a box around the init's camera poses, fresh corrections and the optimizers."""
+        c = self.cfg
         # Base poses from the init's own camera poses (honours per-frame overrides of a per-image init).
         T_world_from_cam0 = self._init_camera_poses(data)
         base = torch.as_tensor(data.T_local_from_world @ T_world_from_cam0, dtype=torch.float32,
                                device=self.device)
-        lo, hi = camera_box(base[:, :3, 3].cpu().numpy(), c.box_along_m, c.box_lateral_m, c.box_below_m,
-                            c.box_above_m)
+        b, f, s = c.box, c.field, c.sampling
+        lo, hi = camera_box(base[:, :3, 3].cpu().numpy(), b.along_m, b.lateral_m, b.below_m, b.above_m)
         seed = c.seed * 1000 + index
         torch.manual_seed(seed)  # MLP initialisations
-        model = CameraOnlyModel(data, lo, hi, c.cell_sizes_m, c.plane_channels, c.max_plane_resolution, c.hidden,
-                                c.geo_features, c.appearance_dim, c.plane_combine, c.density_bias,
-                                ProposalSettings(tuple(c.proposal_samples), c.camera_samples, c.linear_until_m,
-                                                 c.uniform_mix, c.near_m, c.far_m), seed=seed).to(self.device)
+        model = CameraOnlyModel(data, lo, hi, f.cell_sizes_m, f.plane_channels, f.max_plane_resolution, f.hidden,
+                                f.geo_features, f.appearance_dim, f.plane_combine, f.density_bias,
+                                ProposalSettings(tuple(s.proposal_samples), s.camera_samples, s.linear_until_m,
+                                                 s.uniform_mix, s.near_m, s.far_m), seed=seed).to(self.device)
         correction = ImagePoseCorrection(data.n_images).to(self.device)
         grid = model.field.grid_parameters()
         mlp = model.field.mlp_parameters() + list(model.sky.parameters())
-        field_opt = torch.optim.Adam([{"params": grid, "lr": c.grid_lr}, {"params": mlp, "lr": c.mlp_lr}],
+        field_opt = torch.optim.Adam([{"params": grid, "lr": f.grid_lr}, {"params": mlp, "lr": f.mlp_lr}],
                                      betas=(0.9, 0.99), eps=1e-15, fused=True)  # fused: ~2x faster on CPU
-        pose_opt = torch.optim.Adam([correction.params], lr=c.pose_lr, eps=1e-15)  # nerfstudio's camera_opt
+        pose_opt = torch.optim.Adam([correction.params], lr=c.pose.lr, eps=1e-15)  # nerfstudio's camera_opt
         state = {"iteration": 0, "best_loss": math.inf, "ema_loss": None, "log": [], "elapsed_s": 0.0}
-        if self.current is not None and self.current.get("subsequence") == sub.id:
-            cur = self.current
-            model.load_state_dict(cur["model"])
-            correction.load_state_dict(cur["correction"])
-            field_opt.load_state_dict(cur["field_opt"])
-            pose_opt.load_state_dict(cur["pose_opt"])
-            state = {k: cur[k] for k in state}
-        self.current = None
+        return _Fit(f"nerfacto:{sub.id}", data, base, (lo, hi), model, correction, field_opt, pose_opt, state)
 
-        def checkpoint(it_state):
-            self.save({"subsequence": sub.id, **it_state,
-                       "model": {n: t.detach().cpu() for n, t in model.state_dict().items()},
-                       "correction": {n: t.detach().cpu() for n, t in correction.state_dict().items()},
-                       "field_opt": field_opt.state_dict(), "pose_opt": pose_opt.state_dict()})
+    def _resume(self, fit: _Fit, sub: Subsequence) -> None:
+        """Continue from the checkpoint's interrupted fit of this subsequence, if it holds one."""
+        cur, self.current = self.current, None
+        if cur is None or cur.get("subsequence") != sub.id:
+            return
+        fit.model.load_state_dict(cur["model"])
+        fit.correction.load_state_dict(cur["correction"])
+        fit.field_opt.load_state_dict(cur["field_opt"])
+        fit.pose_opt.load_state_dict(cur["pose_opt"])
+        fit.state = {k: cur[k] for k in fit.state}
 
-        name = f"nerfacto:{sub.id}"
+    def _train(self, fit: _Fit, sub: Subsequence) -> None:
+        """The iterations left, with progress, log entries and checkpoints."""
+        c, state = self.cfg, fit.state
         gen = torch.Generator(device=self.device)
-        n_rays = c.camera_rays
-        with self.progress.task(name, total=c.iterations) as task:
+        log_every, every = c.execution.log_every, c.execution.checkpoint_every
+        with self.progress.task(fit.name, total=c.iterations) as task:
             if state["iteration"]:
                 task.advance(state["iteration"])
             t_start = time.perf_counter() - state["elapsed_s"]
             acc: dict[str, float] = {}
             while state["iteration"] < c.iterations:
-                it = state["iteration"]
-                p = it / c.iterations
-                f = c.field_lr_final_ratio ** p
-                field_opt.param_groups[0]["lr"] = c.grid_lr * f
-                field_opt.param_groups[1]["lr"] = c.mlp_lr * f
-                lr_pose = pose_lr(c, it)
-                pose_opt.param_groups[0]["lr"] = lr_pose
-                gen.manual_seed(_iteration_seed(c.seed, name, it))
-                batch = data.sample_pixels(n_rays, gen)
-                # frozen poses (warm-up): no pose graph at all
-                T = correction.apply(base[batch["image"]], batch["image"]) if lr_pose > 0 else base[batch["image"]]
-                origins = T[:, :3, 3]
-                dirs = (T[:, :3, :3] @ batch["dirs"][:, :, None])[:, :, 0]
-                out = model.render(origins, dirs, batch["sensor"], gen)
-                l_rgb = photometric_loss(out["rgb"], batch["rgb"])
-                l_dist = distortion_loss(out["weights"], out["spacing"]) if out["weights"] is not None \
-                    else torch.zeros((), device=self.device)
-                reg = correction.regulariser(c.trans_l2_penalty, c.rot_l2_penalty)
-                loss = c.rgb_weight * l_rgb + c.distortion_weight * l_dist + reg
-                self._guard(loss, it, name, state,
-                            {"rgb_mse": float(l_rgb.detach()), "distortion": float(l_dist.detach())})
-                field_opt.zero_grad(set_to_none=True)
-                pose_opt.zero_grad(set_to_none=True)
-                loss.backward()
-                field_opt.step()
-                if lr_pose > 0:
-                    pose_opt.step()
-                if not bool(torch.isfinite(correction.params).all()):
-                    raise OptimizerDivergedError(f"a per-image pose correction became non-finite at iteration {it} "
-                                                 f"of {name}", METHOD, "lower pose_lr, or check the inputs")
-                for k, v in (("loss", float(loss.detach())), ("rgb_mse", float(l_rgb.detach())),
-                             ("distortion", float(l_dist.detach()))):
+                lr_pose, losses = self._iteration(fit, state["iteration"], gen)
+                for k, v in losses.items():
                     acc[k] = acc.get(k, 0.0) + v
-                state["iteration"] = it + 1
-                if state["iteration"] % c.log_every == 0 or state["iteration"] == c.iterations:
-                    n = (state["iteration"] - 1) % c.log_every + 1
-                    entry = self._log_entry(state, {k: v / n for k, v in acc.items()}, correction, lr_pose,
-                                            time.perf_counter() - t_start, name)
+                state["iteration"] += 1
+                if state["iteration"] % log_every == 0 or state["iteration"] == c.iterations:
+                    n = (state["iteration"] - 1) % log_every + 1
+                    entry = self._log_entry(state, {k: v / n for k, v in acc.items()}, fit.correction, lr_pose,
+                                            time.perf_counter() - t_start, fit.name)
                     acc = {}
                     task.advance(n, loss=entry["loss"], psnr=entry["psnr"], rot_deg=entry["max_rot_deg"],
                                  trans_cm=entry["max_trans_cm"])
-                if c.checkpoint_every and state["iteration"] % c.checkpoint_every == 0 \
-                        and state["iteration"] < c.iterations:
+                if every and state["iteration"] % every == 0 and state["iteration"] < c.iterations:
                     state["elapsed_s"] = time.perf_counter() - t_start
-                    checkpoint(state)
+                    self.save({"subsequence": sub.id, **fit.checkpoint_state()})
             state["elapsed_s"] = time.perf_counter() - t_start
-        if not all(bool(torch.isfinite(q).all()) for q in [*grid, *mlp]):
-            raise OptimizerDivergedError(f"the scene field became non-finite in {name}", METHOD,
-                                         "lower grid_lr / mlp_lr")
-        twists = correction.params.detach().cpu().double().numpy()
+        params = [*fit.model.field.grid_parameters(), *fit.model.field.mlp_parameters(), *fit.model.sky.parameters()]
+        if not all(bool(torch.isfinite(q).all()) for q in params):
+            raise OptimizerDivergedError(f"the scene field became non-finite in {fit.name}", METHOD,
+                                         "lower field.grid_lr / field.mlp_lr")
+
+    def _iteration(self, fit: _Fit, it: int, gen: torch.Generator) -> tuple[float, dict[str, float]]:
+        """One step of the field and the corrections; returns the pose learning rate and the losses."""
+        c = self.cfg
+        f = c.field.lr_final_ratio ** (it / c.iterations)
+        fit.field_opt.param_groups[0]["lr"] = c.field.grid_lr * f
+        fit.field_opt.param_groups[1]["lr"] = c.field.mlp_lr * f
+        lr_pose = pose_lr(c, it)
+        fit.pose_opt.param_groups[0]["lr"] = lr_pose
+        gen.manual_seed(_iteration_seed(c.seed, fit.name, it))
+        batch = fit.data.sample_pixels(c.camera_rays, gen)
+        base = fit.base[batch["image"]]
+        T = fit.correction.apply(base, batch["image"]) if lr_pose > 0 else base  # warm-up: no pose graph at all
+        dirs = (T[:, :3, :3] @ batch["dirs"][:, :, None])[:, :, 0]
+        out = fit.model.render(T[:, :3, 3], dirs, batch["sensor"], gen)
+        l_rgb = photometric_loss(out["rgb"], batch["rgb"])
+        l_dist = distortion_loss(out["weights"], out["spacing"]) if out["weights"] is not None \
+            else torch.zeros((), device=self.device)
+        reg = fit.correction.regulariser(c.pose.trans_l2_penalty, c.pose.rot_l2_penalty)
+        loss = c.losses.rgb_weight * l_rgb + c.losses.distortion_weight * l_dist + reg
+        self._guard(loss, it, fit.name, fit.state, {"rgb_mse": float(l_rgb.detach()), "distortion": float(l_dist.detach())})
+        fit.field_opt.zero_grad(set_to_none=True)
+        fit.pose_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        fit.field_opt.step()
+        if lr_pose > 0:
+            fit.pose_opt.step()
+        if not bool(torch.isfinite(fit.correction.params).all()):
+            raise OptimizerDivergedError(f"a per-image pose correction became non-finite at iteration {it} "
+                                         f"of {fit.name}", METHOD, "lower pose.lr, or check the inputs")
+        return lr_pose, {"loss": float(loss.detach()), "rgb_mse": float(l_rgb.detach()),
+                         "distortion": float(l_dist.detach())}
+
+    def _store(self, fit: _Fit, sub: Subsequence) -> None:
+        """Keep the fitted corrections of the subsequence's images and its record; checkpoint."""
+        data, state = fit.data, fit.state
+        lo, hi = fit.box
         self.completed[sub.id] = {
-            "twists": twists, "frame_index": data.image_frame_index.copy(),
+            "twists": fit.correction.params.detach().cpu().double().numpy(),
+            "frame_index": data.image_frame_index.copy(),
             "sensor": [data.cameras[int(i)] for i in data.image_sensor.cpu().numpy()],
             "timestamps_ns": data.image_timestamps_ns.copy(),
             "T_world_from_local": data.T_world_from_local.copy(),
         }
-        rot, trans = correction.magnitudes()
-        self.records[sub.id] = {"iterations": c.iterations, "wall_s": round(state["elapsed_s"], 2),
+        rot, trans = fit.correction.magnitudes()
+        self.records[sub.id] = {"iterations": self.cfg.iterations, "wall_s": round(state["elapsed_s"], 2),
                                 "images": int(data.n_images), "box_min": [float(x) for x in lo],
                                 "box_max": [float(x) for x in hi],
                                 "final_psnr": state["log"][-1]["psnr"] if state["log"] else None,
@@ -229,26 +259,26 @@ class _Run:
         value = float(loss.detach())
         if not math.isfinite(value):
             raise OptimizerDivergedError(f"the loss became {value} at iteration {it} of {name}", METHOD,
-                                         "lower the learning rates (grid_lr, mlp_lr, pose_lr)")
+                                         "lower the learning rates (field.grid_lr, field.mlp_lr, pose.lr)")
         state["ema_loss"] = value if state["ema_loss"] is None else 0.9 * state["ema_loss"] + 0.1 * value
         if it >= max(20, int(0.05 * self.cfg.iterations)):
-            if value > self.cfg.divergence_factor * state["best_loss"]:
+            if value > self.cfg.safety.divergence_factor * state["best_loss"]:
                 detail = ", ".join(f"{k} {v:.4g}" for k, v in parts.items())
                 raise OptimizerDivergedError(
                     f"the loss blew up at iteration {it} of {name}: {value:.4g} vs a best running average of "
                     f"{state['best_loss']:.4g} ({detail})", METHOD,
-                    "lower the learning rates or raise divergence_factor")
+                    "lower the learning rates or raise safety.divergence_factor")
             state["best_loss"] = min(state["best_loss"], state["ema_loss"])
 
     def _log_entry(self, state: dict, avg: dict[str, float], correction: ImagePoseCorrection, lr_pose: float,
                    elapsed: float, name: str) -> dict[str, Any]:
         rot, trans = correction.magnitudes()
         c = self.cfg
-        if rot.max() > c.max_correction_deg or trans.max() > 100.0 * c.max_correction_m:
-            k = int(np.argmax(rot / c.max_correction_deg + trans / (100.0 * c.max_correction_m)))
+        if rot.max() > c.safety.max_correction_deg or trans.max() > 100.0 * c.safety.max_correction_m:
+            k = int(np.argmax(rot / c.safety.max_correction_deg + trans / (100.0 * c.safety.max_correction_m)))
             raise OptimizerDivergedError(
                 f"the pose correction of image {k} reached {rot[k]:.2f} deg / {trans[k]:.1f} cm in {name}", METHOD,
-                "lower pose_lr, or raise max_correction_deg/_m if the initial poses are really that far off")
+                "lower pose.lr, or raise safety.max_correction_deg / _m if the initial poses are really that far off")
         entry = {"iteration": state["iteration"], "time_s": round(elapsed, 3),
                  **{k: float(v) for k, v in avg.items()},
                  "psnr": float(-10.0 * math.log10(max(avg.get("rgb_mse", 1.0), 1e-10))), "pose_lr": lr_pose,

@@ -1,45 +1,51 @@
-"""Configuration of the `soac` optimizer: MOISST's configuration (its defaults included) plus SOAC's overlap settings.
+"""Configuration of the `soac` optimizer: the shared two-stage configuration (`drivepose.nerf.config.NerfConfig`,
+the same schedule and defaults as `moisst`) plus SOAC's `overlap` section.
 
-SOAC runs MOISST's schedule (drivepose_optimizers.moisst.config): the photometric alignment of the cameras to the
-LiDAR before stage 1 and after stage 2 (the refinement also moves the trajectory), the extrinsics frozen in the
-field stage 1, the held-out acceptance test at the end. What differs is the model of a subsequence: one field per
-camera, the other cameras registered to it where they overlap (model.py). Measured against SOAC's former default,
-the paper's field-only schedule, in benchmarks/README.md ("The four optimizers on `default`, current defaults"):
-from 5° / 50 cm the field-only SOAC left 0.7-5.3° / 22-41 cm (3 seeds), this schedule 0.04-0.12° / 1.3-2.4 cm.
-The paper's schedule is
-`photometric_init=false photometric_refine=false pose_warmup=0.2 acceptance_check=false`.
+What differs from MOISST is the model of a subsequence: one field per camera, the other cameras registered to it
+where they overlap (model.py). The paper's field-only schedule: `--set photometric.enabled=false
+--set refine.enabled=false --set schedule.pose_warmup=0.2 --set acceptance.enabled=false`.
 
 No `from __future__ import annotations`: the CLI's `--set` coercion reads the real types.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 from drivepose.errors import ConfigError
-from drivepose.nerf.config import as_dict  # noqa: F401  (re-exported for the plugin)
+from drivepose.nerf.config import RENAMED_KEYS as NERF_RENAMED_KEYS
+from drivepose.nerf.config import NerfConfig
 from drivepose.nerf.config import validate as validate_nerf
-
-from ..moisst.config import Config as MoisstConfig
 
 
 @dataclass
-class Config(MoisstConfig):
+class OverlapConfig:
+    """How the other cameras are registered through a camera's field."""
+
+    weight: float = 1.0  # photometric weight of other cameras' rays rendered through a camera's field
+    stride_px: int = 4  # pixel stride of the depth maps that decide which voxels a camera saw
+    tolerance_m: float = 0.4  # a voxel up to this far behind the surface an image saw still counts as seen
+    fields_train: bool = False  # ablation (not SOAC): other cameras' rays also train the field they cross
+
+
+@dataclass
+class Config(NerfConfig):
     """SOAC: one field per camera, other sensors registered where they overlap; extrinsics then trajectory."""
 
-    overlap_weight: float = 1.0  # photometric weight of other cameras' rays rendered through a camera's field
-    overlap_stride_px: int = 4  # pixel stride of the depth maps that decide which voxels a camera saw
-    overlap_tolerance_m: float = 0.4  # a voxel up to this far behind the surface an image saw still counts as seen
-    overlap_fields_train: bool = False  # ablation (not SOAC): other cameras' rays also train the field they cross
+    overlap: OverlapConfig = field(default_factory=OverlapConfig)
+
+    RENAMED_KEYS: ClassVar[dict[str, str]] = {
+        **NERF_RENAMED_KEYS, "overlap_weight": "overlap.weight", "overlap_stride_px": "overlap.stride_px",
+        "overlap_tolerance_m": "overlap.tolerance_m", "overlap_fields_train": "overlap.fields_train"}
 
 
 def validate(config: Config) -> Config:
     validate_nerf(config)
+    o = config.overlap
 
-    def check(cond, name, what, fix):
+    def check(cond, key, value, fix):
         if not cond:
-            raise ConfigError(what, f"{type(config).__name__} config: {name}", fix)
+            raise ConfigError(f"{key} = {value}", f"{type(config).__name__} config: {key}", fix)
 
-    check(config.overlap_weight >= 0, "overlap_weight", f"overlap_weight = {config.overlap_weight}", "use 0 or more")
-    check(config.overlap_stride_px >= 1, "overlap_stride_px", f"overlap_stride_px = {config.overlap_stride_px}",
-          "use at least 1")
-    check(config.overlap_tolerance_m >= 0, "overlap_tolerance_m",
-          f"overlap_tolerance_m = {config.overlap_tolerance_m}", "use 0 or more")
+    check(o.weight >= 0, "overlap.weight", o.weight, "use 0 or more")
+    check(o.stride_px >= 1, "overlap.stride_px", o.stride_px, "use at least 1")
+    check(o.tolerance_m >= 0, "overlap.tolerance_m", o.tolerance_m, "use 0 or more")
     return config

@@ -8,7 +8,7 @@ route every ray to the fields it belongs to, so the core `StageRunner` trains it
 - a camera ray renders through its *own* camera's field: it trains that field (colour, density, appearance), the
   camera's `E_cor` and (where the stage lets camera rays move it) `T_cor`;
 - a camera ray of camera s whose surface point lies in the part of the scene camera c saw (c's visibility grid,
-  `drivepose.nerf.overlap`) also renders through c's field, with c's field and sky *detached*: it moves s's pose
+  `drivepose_optimizers.soac.overlap`) also renders through c's field, with c's field and sky *detached*: it moves s's pose
   (E_cor, T_cor) towards c's picture of the scene but never repaints c's field (SOAC trains a camera's field with
   that camera only; other sensors are registered against it). Only camera s's appearance embedding inside c's
   field learns from those rays (an exposure offset between cameras must not be explained by a pose change);
@@ -33,7 +33,7 @@ from torch import nn
 from drivepose.nerf.data import SubsequenceData
 from drivepose.nerf.losses import photometric_loss
 from drivepose.nerf.model import SubsequenceModel
-from drivepose.nerf.overlap import (CameraViews, VisibilityGrid, camera_surface_points, camera_view_points,
+from .overlap import (CameraViews, VisibilityGrid, camera_surface_points, camera_view_points,
                                     overlap_matrix, subsample, visibility_grid)
 
 
@@ -93,9 +93,9 @@ class SoacModel(SubsequenceModel):
         # weights are fine: each copy is then trained by its own camera only.
         self.field = CameraFields([copy.deepcopy(self.field) for _ in range(K)])
         self.sky = nn.ModuleList([copy.deepcopy(self.sky) for _ in range(K)])
-        self.overlap_weight = float(config.overlap_weight)
+        self.overlap_weight = float(config.overlap.weight)
         self.own_weight = 1.0  # weight of each camera's rays through its own field (tests isolate the overlap term)
-        self.fields_train_on_overlap = bool(config.overlap_fields_train)
+        self.fields_train_on_overlap = bool(config.overlap.fields_train)
         self.stats = {"own_rays": 0, "overlap_rays": 0, "lidar_rays": 0}
         # Visibility from the initial poses (E_cor = T_cor = identity); rebuilt, not saved.
         T_img = (data.image_T_local_from_rig @ data.T_rig_from_camera[data.image_sensor]).detach().cpu().double().numpy()
@@ -103,9 +103,9 @@ class SoacModel(SubsequenceModel):
         s = self.sampling
         self.views = [CameraViews(name, camera_models[c], T_img[sensor_of == c]) for c, name in enumerate(data.cameras)]
         self.visibility: list[VisibilityGrid] = [
-            visibility_grid(self.occupancy, v, config.overlap_stride_px, s.near_m, s.far_m, config.overlap_tolerance_m,
+            visibility_grid(self.occupancy, v, config.overlap.stride_px, s.near_m, s.far_m, config.overlap.tolerance_m,
                             data.device) for v in self.views]
-        self._overlap_stride = config.overlap_stride_px
+        self._overlap_stride = config.overlap.stride_px
         # LiDAR points (initial poses) each camera saw: the rays that supervise that camera's field
         points = torch.as_tensor(data.points_local, dtype=torch.float32, device=data.device)
         self.lidar_visible = [g.contains(points).nonzero(as_tuple=True)[0] for g in self.visibility]
@@ -128,7 +128,7 @@ class SoacModel(SubsequenceModel):
 
     def overlap(self) -> dict[str, dict[str, float]]:
         """{field camera: {sensor: fraction of that sensor's surface points the camera saw}} from the initial
-        poses (camera sensors: every `overlap_stride_px`-th pixel of every image; LiDAR: the scans' points)."""
+        poses (camera sensors: every `overlap.stride_px`-th pixel of every image; LiDAR: the scans' points)."""
         s, d = self.sampling, self.data
         points = {v.name: subsample(camera_view_points(self.occupancy, v, self._overlap_stride, s.near_m, s.far_m,
                                                        d.device), 20_000) for v in self.views}

@@ -12,11 +12,11 @@ from typing import Any
 
 from drivepose.errors import DriveposeError
 from drivepose.model import PoseSet, Subsequence
-from drivepose.nerf.stages import NerfRun, run_two_stages
+from drivepose.nerf.stages import TwoStageRun, run_two_stages
 from drivepose.plugin_api import OptimizerResult
 
 
-class SoacRun(NerfRun):
+class SoacRun(TwoStageRun):
     method = "soac"
 
     def __init__(self, config, scene, init: PoseSet, subsequences: list[Subsequence], workdir, progress):
@@ -54,7 +54,7 @@ class SoacRun(NerfRun):
     def extra_record(self) -> dict[str, Any]:
         return {"overlap": self.overlaps,
                 "rays": {sub: dict(stats) for sub, stats in self.ray_stats.items()},
-                "overlap_fields_train": bool(self.cfg.overlap_fields_train)}
+                "overlap_fields_train": bool(self.cfg.overlap.fields_train)}
 
 
 def run_soac(config, scene, init: PoseSet, subsequences: list[Subsequence], workdir: Path | None,
