@@ -132,6 +132,7 @@ def _untyped(v: Any) -> Any:
 
 
 def _coerce(v: Any, tp: Any, path: str, ctx: "_Context") -> Any:
+    """`v` as a value of type `tp` (raises `_Mismatch` saying what was expected)."""
     if tp is Any or tp is object:
         return _untyped(v)
     origin = typing.get_origin(tp)
@@ -139,106 +140,149 @@ def _coerce(v: Any, tp: Any, path: str, ctx: "_Context") -> Any:
     if origin is typing.Annotated:
         return _coerce(v, args[0], path, ctx)
     if origin in (Union, types.UnionType):
-        if type(None) in args and (_value_or_none(v) is None):
-            return None
-        others = [a for a in args if a is not type(None)]
-        # A string alternative takes the text as typed only when nothing else fits.
-        ordered = [a for a in others if a is not str] + [a for a in others if a is str]
-        for a in ordered:
-            try:
-                return _coerce(v, a, path, ctx)
-            except _Mismatch:
-                pass
-        raise _Mismatch(f"expected {type_name(tp)}, got {_describe(v)}")
+        return _coerce_union(v, tp, args, path, ctx)
     if origin is Literal:
-        candidates = [v.parsed, v.text] if isinstance(v, _Raw) else [v]
-        for c in candidates:
-            for a in args:
-                if c == a and type(c) is type(a):
-                    return a
-        raise _Mismatch(f"expected one of {', '.join(repr(a) for a in args)}, got {_describe(v)}")
-    if tp is type(None):
-        if _value_or_none(v) is None:
-            return None
-        raise _Mismatch(f"expected null, got {_describe(v)}")
-    if tp is str:
-        if isinstance(v, _Raw):
-            return v.text
-        if isinstance(v, str):
-            return v
-        raise _Mismatch(f"expected a string, got {_describe(v)}; quote it")
+        return _coerce_literal(v, args)
+    if tp in _SCALARS:
+        return _SCALARS[tp](v)
     if isinstance(tp, type) and issubclass(tp, PurePath):
-        if isinstance(v, _Raw):
-            return tp(v.text)
-        if isinstance(v, (str, PurePath)):
-            return tp(v)
-        raise _Mismatch(f"expected a path, got {_describe(v)}")
-    if tp is bool:
-        x = _value(v)
-        if isinstance(x, bool):
-            return x
-        raise _Mismatch(f"expected true or false, got {_describe(v)}")
-    if tp is int:
-        x = _value(v)
-        if isinstance(x, int) and not isinstance(x, bool):
-            return x
-        if isinstance(x, float) and x.is_integer():
-            return int(x)
-        raise _Mismatch(f"expected an integer, got {_describe(v)}")
-    if tp is float:
-        x = _value(v)
-        if isinstance(x, (int, float)) and not isinstance(x, bool):
-            return float(x)
-        if isinstance(x, str):  # YAML 1.1 reads `1e-3` (no dot) as a string
-            try:
-                return float(x)
-            except ValueError:
-                pass
-        raise _Mismatch(f"expected a number, got {_describe(v)}")
+        return _coerce_path(v, tp)
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        x = _value(v)
-        for member in tp:
-            if x == member.value or x == member.name or x is member:
-                return member
-        raise _Mismatch(f"expected one of {', '.join(repr(m.value) for m in tp)}, got {_describe(v)}")
+        return _coerce_enum(v, tp)
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        x = _value(v)
-        if isinstance(x, tp):
-            return x
-        if x is None:
-            x = {}
-        if not isinstance(x, dict):
-            raise _Mismatch(f"expected a mapping of {tp.__name__} fields, got {_describe(v)}")
-        return _build(tp, x, path, ctx)
+        return _coerce_dataclass(v, tp, path, ctx)
     if origin in (list, typing.List, tuple, set, frozenset) or tp in (list, tuple, set, frozenset) or \
             origin in _SEQUENCE_ORIGINS:
-        x = _value(v)
-        if not isinstance(x, (list, tuple)):
-            raise _Mismatch(f"expected a list, got {_describe(v)}")
-        if (origin or tp) is tuple and args and not (len(args) == 2 and args[1] is Ellipsis):
-            if len(x) != len(args):
-                raise _Mismatch(f"expected {len(args)} items ({type_name(tp)}), got {len(x)}")
-            return tuple(_coerce(item, a, f"{path}[{i}]", ctx) for i, (item, a) in enumerate(zip(x, args)))
-        item_type = args[0] if args else Any
-        items = [_coerce(item, item_type, f"{path}[{i}]", ctx) for i, item in enumerate(x)]
-        container = origin or tp
-        if container in (tuple, set, frozenset):
-            return container(items)
-        return items
+        return _coerce_sequence(v, tp, origin, args, path, ctx)
     if origin in (dict, typing.Dict) or tp is dict or origin in _MAPPING_ORIGINS:
-        x = _value(v)
-        if not isinstance(x, dict):
-            raise _Mismatch(f"expected a mapping, got {_describe(v)}")
-        kt, vt = args if len(args) == 2 else (Any, Any)
-        return {_coerce(k, kt, path, ctx): _coerce(val, vt, f"{path}.{k}", ctx) for k, val in x.items()}
+        return _coerce_mapping(v, args, path, ctx)
     # Anything else (a class the plugin chose): accept an instance, else try calling the type with the value.
     x = _value(v)
     if isinstance(tp, type) and isinstance(x, tp):
         return x
     try:
         return tp(x)
-    except Exception:  # noqa: BLE001
+    except Exception:  # noqa: BLE001 - any failure of the plugin's type means the value does not fit
         raise _Mismatch(f"expected {type_name(tp)}, got {_describe(v)}") from None
+
+
+def _coerce_union(v: Any, tp: Any, args: tuple, path: str, ctx: "_Context") -> Any:
+    if type(None) in args and (_value_or_none(v) is None):
+        return None
+    others = [a for a in args if a is not type(None)]
+    # A string alternative takes the text as typed only when nothing else fits.
+    ordered = [a for a in others if a is not str] + [a for a in others if a is str]
+    for a in ordered:
+        try:
+            return _coerce(v, a, path, ctx)
+        except _Mismatch:
+            pass
+    raise _Mismatch(f"expected {type_name(tp)}, got {_describe(v)}")
+
+
+def _coerce_literal(v: Any, args: tuple) -> Any:
+    candidates = [v.parsed, v.text] if isinstance(v, _Raw) else [v]
+    for c in candidates:
+        for a in args:
+            if c == a and type(c) is type(a):
+                return a
+    raise _Mismatch(f"expected one of {', '.join(repr(a) for a in args)}, got {_describe(v)}")
+
+
+def _coerce_none(v: Any) -> None:
+    if _value_or_none(v) is None:
+        return None
+    raise _Mismatch(f"expected null, got {_describe(v)}")
+
+
+def _coerce_str(v: Any) -> str:
+    if isinstance(v, _Raw):
+        return v.text
+    if isinstance(v, str):
+        return v
+    raise _Mismatch(f"expected a string, got {_describe(v)}; quote it")
+
+
+def _coerce_bool(v: Any) -> bool:
+    x = _value(v)
+    if isinstance(x, bool):
+        return x
+    raise _Mismatch(f"expected true or false, got {_describe(v)}")
+
+
+def _coerce_int(v: Any) -> int:
+    x = _value(v)
+    if isinstance(x, int) and not isinstance(x, bool):
+        return x
+    if isinstance(x, float) and x.is_integer():
+        return int(x)
+    raise _Mismatch(f"expected an integer, got {_describe(v)}")
+
+
+def _coerce_float(v: Any) -> float:
+    x = _value(v)
+    if isinstance(x, (int, float)) and not isinstance(x, bool):
+        return float(x)
+    if isinstance(x, str):  # YAML 1.1 reads `1e-3` (no dot) as a string
+        try:
+            return float(x)
+        except ValueError:
+            pass
+    raise _Mismatch(f"expected a number, got {_describe(v)}")
+
+
+_SCALARS = {type(None): _coerce_none, str: _coerce_str, bool: _coerce_bool, int: _coerce_int, float: _coerce_float}
+
+
+def _coerce_path(v: Any, tp: type) -> PurePath:
+    if isinstance(v, _Raw):
+        return tp(v.text)
+    if isinstance(v, (str, PurePath)):
+        return tp(v)
+    raise _Mismatch(f"expected a path, got {_describe(v)}")
+
+
+def _coerce_enum(v: Any, tp: type) -> enum.Enum:
+    x = _value(v)
+    for member in tp:
+        if x == member.value or x == member.name or x is member:
+            return member
+    raise _Mismatch(f"expected one of {', '.join(repr(m.value) for m in tp)}, got {_describe(v)}")
+
+
+def _coerce_dataclass(v: Any, tp: type, path: str, ctx: "_Context") -> Any:
+    x = _value(v)
+    if isinstance(x, tp):
+        return x
+    if x is None:
+        x = {}
+    if not isinstance(x, dict):
+        raise _Mismatch(f"expected a mapping of {tp.__name__} fields, got {_describe(v)}")
+    return _build(tp, x, path, ctx)
+
+
+def _coerce_sequence(v: Any, tp: Any, origin: Any, args: tuple, path: str, ctx: "_Context") -> Any:
+    x = _value(v)
+    if not isinstance(x, (list, tuple)):
+        raise _Mismatch(f"expected a list, got {_describe(v)}")
+    if (origin or tp) is tuple and args and not (len(args) == 2 and args[1] is Ellipsis):
+        if len(x) != len(args):
+            raise _Mismatch(f"expected {len(args)} items ({type_name(tp)}), got {len(x)}")
+        return tuple(_coerce(item, a, f"{path}[{i}]", ctx) for i, (item, a) in enumerate(zip(x, args)))
+    item_type = args[0] if args else Any
+    items = [_coerce(item, item_type, f"{path}[{i}]", ctx) for i, item in enumerate(x)]
+    container = origin or tp
+    if container in (tuple, set, frozenset):
+        return container(items)
+    return items
+
+
+def _coerce_mapping(v: Any, args: tuple, path: str, ctx: "_Context") -> dict:
+    x = _value(v)
+    if not isinstance(x, dict):
+        raise _Mismatch(f"expected a mapping, got {_describe(v)}")
+    kt, vt = args if len(args) == 2 else (Any, Any)
+    return {_coerce(k, kt, path, ctx): _coerce(val, vt, f"{path}.{k}", ctx) for k, val in x.items()}
 
 
 _SEQUENCE_ORIGINS = (_abc.Sequence, _abc.MutableSequence)

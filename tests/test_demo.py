@@ -74,7 +74,7 @@ def test_demo_quick_end_to_end(tiny_scene_master, tmp_path, monkeypatch, capsys)
     built_in = [n for n in plugin_names("optimizer") if n not in skipped]
     assert {"moisst", "kiss-icp"} <= set(built_in)  # discovered, not listed by the demo
     assert doc["pose_sets"] == ["original"] + built_in and doc["stats"]["optimizers_reused"] == len(built_in)
-    assert demo["optimizers"]["moisst"]["overrides"][0] == "calibration_iterations=12"
+    assert demo["optimizers"]["moisst"]["overrides"][0] == "calibration.iterations=12"
     # the metric batches of original and ground truth ran beside the optimizers; the bench found them stored
     assert demo["timings"]["metric_batches_beside"] == 2
     assert doc["stats"]["cached"] >= 2 * len(plugin_names("metric"))
@@ -102,27 +102,27 @@ def test_demo_budget_variable_is_checked(monkeypatch, tmp_path, capsys):
     assert "unknown demo budget 'huge'" in capsys.readouterr().err
 
 
-def test_demo_overrides_follow_each_plugins_config(monkeypatch):
-    from dataclasses import dataclass
-
-    from drivepose.cli.demo import FIELD_BUDGETS, PLUGIN_BUDGETS, demo_overrides
-
-    @dataclass
-    class Cfg:
-        iterations: int = 1
-        unrelated: int = 0
+def test_demo_overrides_come_from_each_plugin():
+    """Each plugin class states its demo budgets (`demo_overrides`); `test` falls back to `quick`; a plugin without
+    the hook runs with its defaults; the built-ins' options are keys of their own configs."""
+    from drivepose.cli.demo import demo_overrides
+    from drivepose.config import build_config, parse_override
+    from drivepose.plugins import load_plugin, plugin_names
 
     class Plain:
-        Config = Cfg
+        pass
 
-    class Own(Plain):
-        demo_overrides = {"quick": ["iterations=3"]}
+    class Own:
+        demo_overrides = {"full": ["iterations=9"], "quick": ["iterations=3"]}
 
-    full = f"iterations={FIELD_BUDGETS['full']['iterations']}"
-    assert demo_overrides("x", Plain, "full", FIELD_BUDGETS) == [full]  # only the fields it has
-    assert demo_overrides("x", Own, "test", FIELD_BUDGETS) == ["iterations=3"]  # its own; test falls back to quick
-    assert demo_overrides("x", Own, "full", FIELD_BUDGETS) == [full]
-    # a plugin's own budget options (PLUGIN_BUDGETS) go over the table's, for that plugin and budget only
-    monkeypatch.setitem(PLUGIN_BUDGETS, "full", {"x": {"iterations": 9}})
-    assert demo_overrides("x", Plain, "full", FIELD_BUDGETS) == ["iterations=9"]
-    assert demo_overrides("y", Plain, "full", FIELD_BUDGETS) == [full]
+    assert demo_overrides(Plain, "full") == []
+    assert demo_overrides(Own, "test") == ["iterations=3"] and demo_overrides(Own, "full") == ["iterations=9"]
+    for kind in ("optimizer", "metric"):
+        for name in plugin_names(kind):
+            cls = load_plugin(kind, name, requirements=False)
+            for budget in ("full", "quick", "test"):
+                overrides = demo_overrides(cls, budget)
+                for o in overrides:
+                    parse_override(o)
+                build_config(cls.Config, {}, overrides)  # every key exists in the plugin's config
+    assert demo_overrides(load_plugin("optimizer", "moisst"), "full")[0] == "calibration.iterations=200"

@@ -147,13 +147,15 @@ def test_config_hash_is_content_hash_of_the_saved_values():
 def test_run_key_sees_sensor_trajectories_and_ignores_execution_fields():
     pytest.importorskip("torch")
     from drivepose.nerf.checkpoint import run_key
+    from drivepose.nerf.config import ExecutionConfig, NerfConfig
 
     subs = [Subsequence("s0", 0, 300, 3.0, 0, 3)]
-    config = {"seed": 0, "device": "cpu", "execution": {"log_every": 10}}
+    config = NerfConfig(device="cpu")
     key = run_key(config, pose_set(), subs, "scene")
-    assert run_key({**config, "device": "cuda", "execution": {"log_every": 1}}, pose_set("x"), subs, "scene") == key
+    executed_otherwise = dataclasses.replace(config, device="cuda", execution=ExecutionConfig(log_every=1))
+    assert run_key(executed_otherwise, pose_set("x"), subs, "scene") == key
     assert run_key(config, pose_set(sensor_trajectories={}), subs, "scene") != key
-    assert run_key({**config, "seed": 1}, pose_set(), subs, "scene") != key
+    assert run_key(dataclasses.replace(config, seed=1), pose_set(), subs, "scene") != key
     assert run_key(config, pose_set(), [Subsequence("s0", 0, 200, 2.0, 0, 2)], "scene") != key
     assert run_key(config, pose_set(), subs, "other") != key
 

@@ -7,14 +7,13 @@ config, then `drivepose bench` with every available metric: leaderboard, majorit
 true errors against the synthetic ground truth, all under `--out` (default `demo/`, `demo-quick/` with `--quick`).
 Rerunning resumes: the scene, finished pose sets (optimizer checkpoints otherwise) and metric results are reused.
 
-Demo configs (`demo_overrides`): the option values below are applied to an optimizer only where its `Config` has
-that option (the neural-field optimizers share `drivepose.nerf.config.NerfConfig`); an optimizer class can give
-its own with a class attribute `demo_overrides = {"full": ["key=value", ...], "quick": [...]}`. The hidden
-environment variable `DRIVEPOSE_DEMO_BUDGET=test` makes `--quick` even smaller (the test suite's end-to-end run).
+Demo configs: each plugin class says what it runs with in each budget, in a class attribute
+`demo_overrides = {"full": ["key=value", ...], "quick": [...], "test": [...]}` (`test` falls back to `quick`); a
+plugin without one runs with its defaults. The hidden environment variable `DRIVEPOSE_DEMO_BUDGET=test` makes
+`--quick` even smaller (the test suite's end-to-end run).
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from pathlib import Path
@@ -27,69 +26,14 @@ from .common import emit_json, progress as make_progress
 BUDGETS = ("full", "quick", "test")
 SCENE_PRESET = {"full": "default", "quick": "tiny", "test": "tiny"}
 SEED = 0
-# Neural-field options per budget, for optimizers and metrics alike (applied where the plugin's Config has them).
-# `full`: the field optimizers' default is 1500 + 300 iterations per subsequence, nerfacto's 1500 per subsequence;
-# the demo uses about a fourth and a seventh of them (MOISST, whose extrinsics come from the photometric alignment,
-# less: PLUGIN_BUDGETS).
-FIELD_BUDGETS: dict[str, dict[str, Any]] = {
-    "full": {"calibration_iterations": 400, "trajectory_iterations": 80, "trajectory_iterations_cold": 400,
-             "iterations": 200, "photometric_iterations": 200},
-    "quick": {"calibration_iterations": 60, "trajectory_iterations": 15, "trajectory_iterations_cold": 60,
-              "iterations": 60, "camera_rays": 1024, "lidar_rays": 512, "trajectory_camera_rays": 512,
-              "trajectory_lidar_rays": 1024, "checkpoint_every": 30, "photometric_iterations": 80,
-              "photometric_points": 10000},
-    "test": {"calibration_iterations": 12, "trajectory_iterations": 4, "trajectory_iterations_cold": 12,
-             "iterations": 12, "camera_rays": 256, "lidar_rays": 128, "trajectory_camera_rays": 128,
-             "trajectory_lidar_rays": 256, "camera_samples": 8, "lidar_surface_samples": 6, "lidar_free_samples": 2,
-             "cell_sizes_m": [1.6, 0.4], "plane_channels": 4, "hidden": 16, "checkpoint_every": 0, "log_every": 4,
-             "photometric_iterations": 4, "photometric_points": 2000, "photometric_blur_px": [2.0],
-             "photometric_refine_blur_px": [1.0]},
-}
-# The NVS metrics fit a field per (pose set, subsequence) and render every held-out image: fewer iterations than
-# the optimizers (whose fields also have to move the poses), and in `full` one image in four held out instead of
-# the protocol's one in two (rendering the held-out images of the default scene cost more than the fit).
-METRIC_BUDGETS: dict[str, dict[str, Any]] = {
-    "full": {"iterations": 120, "holdout_every": 4},
-    "quick": {"iterations": 30, "camera_rays": 1024, "lidar_rays": 512},
-    "test": {"iterations": 8, "camera_rays": 256, "lidar_rays": 128, "camera_samples": 8, "cell_sizes_m": [1.6, 0.4],
-             "plane_channels": 4, "hidden": 16},
-}
-# Plugin-specific demo options (every budget): kiss-icp with the anchor that improves `original` here
-# (benchmarks/README.md, KISS-ICP).
-PLUGIN_OPTIONS: dict[str, dict[str, Any]] = {"kiss-icp": {"anchor": "smooth", "anchor_window_s": 0.2}}
-# Plugin-specific options per budget, over the two tables above (chosen with benchmarks/demo_pieces.py,
-# benchmarks/README.md "Demo"): what fits the time aim while MOISST still improves the true error. MOISST's field
-# stage does not move its extrinsics (the photometric alignment does), so 200 + 40 iterations give it the same true
-# error on the default scene as 400 + 80 (0.067 vs 0.068 m) in three quarters of the time.
-PLUGIN_BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
-    "full": {"soac": {"calibration_iterations": 300, "trajectory_iterations": 60, "trajectory_iterations_cold": 300},
-             "moisst": {"calibration_iterations": 200, "trajectory_iterations": 40, "trajectory_iterations_cold": 200}},
-    "quick": {},
-    "test": {},
-}
 
 
-def _override(key: str, value: Any) -> str:
-    import yaml
-
-    if isinstance(value, str):
-        return f"{key}={value}"
-    return f"{key}={yaml.safe_dump(value, default_flow_style=True).strip().removesuffix('...').strip()}"
-
-
-def demo_overrides(name: str, cls: type, budget: str, table: dict[str, dict[str, Any]]) -> list[str]:
-    """`key=value` options of plugin `name` for the demo budget: the plugin's own `demo_overrides[budget]` (`test`
-    falls back to `quick`), else the options of `table[budget]` its Config has, then `PLUGIN_OPTIONS[name]` and
-    `PLUGIN_BUDGETS[budget][name]` over them."""
-    own = getattr(cls, "demo_overrides", None)
-    if isinstance(own, dict):
-        key = budget if budget in own else "quick" if budget == "test" and "quick" in own else None
-        if key is not None:
-            return [str(o) for o in own[key]]
-    fields = {f.name for f in dataclasses.fields(cls.Config)}
-    options = {**{k: v for k, v in table[budget].items() if k in fields}, **PLUGIN_OPTIONS.get(name, {}),
-               **PLUGIN_BUDGETS.get(budget, {}).get(name, {})}
-    return [_override(k, v) for k, v in options.items()]
+def demo_overrides(cls: type, budget: str) -> list[str]:
+    """The `key=value` options of a plugin class for the demo budget: its `demo_overrides[budget]` (`test` falls
+    back to `quick`), none if it gives none."""
+    own = getattr(cls, "demo_overrides", None) or {}
+    key = budget if budget in own else "quick" if budget == "test" and "quick" in own else None
+    return [str(o) for o in own[key]] if key is not None else []
 
 
 def metric_overrides(budget: str) -> list[str]:
@@ -103,7 +47,7 @@ def metric_overrides(budget: str) -> list[str]:
             cls = load_plugin("metric", name, requirements=False)
         except DriveposeError:
             continue  # the bench records why it cannot run
-        out += [f"{name}.{o}" for o in demo_overrides(name, cls, budget, METRIC_BUDGETS)]
+        out += [f"{name}.{o}" for o in demo_overrides(cls, budget)]
     return out
 
 
@@ -123,11 +67,11 @@ def discover_optimizers(budget: str) -> tuple[list[Any], list[dict[str, str]]]:
         except DriveposeError as e:
             skipped.append({"optimizer": name, "reason": f"cannot load it: {e.one_line()}"})
             continue
-        entries.append(OptimizerEntry(name, name, overrides=demo_overrides(name, cls, budget, FIELD_BUDGETS)))
+        entries.append(OptimizerEntry(name, name, overrides=demo_overrides(cls, budget)))
     return entries, skipped
 
 
-# Optimizers that take longest with the demo configs start first (measured, benchmarks/demo_pieces.py), so the
+# Optimizers that take longest with the demo configs start first (measured, benchmarks/demo_timing.py), so the
 # shorter jobs (the other optimizers, then the metric batches of `original` and the ground truth) fill the other
 # workers around them; optimizers not named here follow in discovery order.
 RUN_FIRST = ("soac", "moisst", "nerfacto")
@@ -203,7 +147,7 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     # the same jobs, with the same cache keys, as the bench below plans; it then finds them stored), so that no
     # worker idles until the slowest optimizer ends. Only with parallel executors: in-process it changes nothing.
     prefetch: list[Any] = []
-    if todo and not getattr(executor, "in_process", False):
+    if todo and not executor.in_process:
         sub_ids = [s.id for s in scene.subsequences()] if subsequences == "all" else list(subsequences)
         jobs = plan_metric_jobs("synthetic", scene, sub_ids or [WHOLE_SCENE],
                                 [p for p in ("original", "ground_truth") if p in existing],
@@ -245,7 +189,7 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     doc["demo"] = {"budget": budget, "scene": str(scene_path), "preset": preset, "seed": SEED,
                    "optimizers": optimized, "metric_overrides": spec.metric_overrides, "skipped": skipped,
                    "timings": timings,
-                   "executor": executor.describe() if hasattr(executor, "describe") else None}
+                   "executor": executor.describe()}
     from drivepose.atomic import write_json
     from drivepose.evaluation.runner import jsonable
 
@@ -311,7 +255,7 @@ def print_summary(doc: dict[str, Any]) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the leaderboard document (with a `demo` section).")
 def demo(quick, out, executor, workers, address, as_json):
     """Synthetic scene -> every optimizer -> bench: leaderboard, vote, selection, plots and true errors."""
-    from drivepose.bench.executors import make_executor
+    from drivepose.parallel.executors import make_executor
     from drivepose.errors import ConfigError
 
     budget = "quick" if quick else "full"

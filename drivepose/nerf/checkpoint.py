@@ -15,11 +15,6 @@ from drivepose.config import result_config_dict
 from drivepose.hashing import content_hash
 from drivepose.model import PoseSet, Subsequence
 
-# What a config given as a dict leaves out of the key: how a run executes, not what it computes (a config
-# dataclass names these in its EXECUTION_FIELDS).
-_EXECUTION_KEYS = frozenset({"device", "execution"})
-
-
 def checkpoint_filename(method: str) -> str:
     """The checkpoint file of an optimizer in its workdir: `<method>_checkpoint.pt`."""
     return f"{method}_checkpoint.pt"
@@ -27,15 +22,9 @@ def checkpoint_filename(method: str) -> str:
 
 def run_key(config: Any, init: PoseSet, subsequences: list[Subsequence], scene_name: str) -> str:
     """The key of a run's checkpoints: the config's result-relevant values, the scene name, the initial pose set's
-    content (extrinsics, rig trajectory, sensor trajectories) and the subsequences.
-
-    `config`: the config dataclass (its `EXECUTION_FIELDS` are left out, `drivepose.config.execution_fields`) or
-    a dict of its values (`device` and the `execution` section are left out)."""
-    if isinstance(config, dict):
-        values = {k: v for k, v in config.items() if k not in _EXECUTION_KEYS}
-    else:
-        values = result_config_dict(config)
-    return content_hash("run", values, scene_name, init, [sub.to_dict() for sub in subsequences])
+    content (extrinsics, rig trajectory, sensor trajectories) and the subsequences. The config's `EXECUTION_FIELDS`
+    (how a run executes, not what it computes: `drivepose.config.execution_fields`) are left out."""
+    return content_hash("run", result_config_dict(config), scene_name, init, [sub.to_dict() for sub in subsequences])
 
 
 class Checkpointer:

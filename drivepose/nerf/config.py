@@ -333,3 +333,24 @@ def validate(config: NerfConfig) -> NerfConfig:
           f"a trained trajectory (refine.trajectory_lr > 0) with photometric.solver = {config.photometric.solver}",
           "set photometric.solver=adam or refine.trajectory_lr=0")
     return config
+
+
+def two_stage_demo_overrides(calibration_iterations: int, trajectory_iterations: int) -> dict[str, list[str]]:
+    """The `demo_overrides` of a two-stage optimizer plugin (`drivepose demo`): `full` on the default scene with
+    these field-stage iterations per subsequence (cold stage 2: as many as stage 1) and a shorter photometric
+    alignment; `quick` and `test` on the tiny scene, the same for every two-stage method."""
+    return {
+        "full": [f"calibration.iterations={calibration_iterations}", f"trajectory.iterations={trajectory_iterations}",
+                 f"trajectory.iterations_cold={calibration_iterations}", "photometric.iterations=200"],
+        "quick": ["calibration.iterations=60", "trajectory.iterations=15", "trajectory.iterations_cold=60",
+                  "calibration.camera_rays=1024", "calibration.lidar_rays=512", "trajectory.camera_rays=512",
+                  "trajectory.lidar_rays=1024", "execution.checkpoint_every=30", "photometric.iterations=80",
+                  "photometric.points=10000"],
+        "test": ["calibration.iterations=12", "trajectory.iterations=4", "trajectory.iterations_cold=12",
+                 "calibration.camera_rays=256", "calibration.lidar_rays=128", "trajectory.camera_rays=128",
+                 "trajectory.lidar_rays=256", "sampling.camera_samples=8", "sampling.lidar_surface_samples=6",
+                 "sampling.lidar_free_samples=2", "field.cell_sizes_m=[1.6, 0.4]", "field.plane_channels=4",
+                 "field.hidden=16", "execution.checkpoint_every=0", "execution.log_every=4",
+                 "photometric.iterations=4", "photometric.points=2000", "photometric.blur_px=[2.0]",
+                 "refine.blur_px=[1.0]"],
+    }

@@ -78,7 +78,12 @@ class SubsequenceData:
         self.device = device
         self.cameras = list(cameras)
         self.lidars = list(lidars)
-        lf = lidar_filter or LidarFilter()
+        self._set_frame(init, subsequence)
+        self._load_cameras(scene, init, subsequence)
+        self._load_lidars(scene, init, subsequence, lidar_filter or LidarFilter(), np.random.default_rng(seed))
+
+    def _set_frame(self, init: PoseSet, subsequence: Subsequence) -> None:
+        """The knots of the trajectory correction, the time normalisation and the local working frame."""
         traj = init.trajectory
         # Knots of the trajectory correction: the rig samples inside the subsequence (at least the two around it).
         inside = subsequence.contains(traj.timestamps_ns)
@@ -91,9 +96,10 @@ class SubsequenceData:
                                                                                             self.knot_ns[-1]))
         self.T_local_from_world = local_frame(traj.T_world_from_x[idx, :3, 3])
         self.T_world_from_local = se3.inverse(self.T_local_from_world)
-        rng = np.random.default_rng(seed)
 
-        # --- cameras -----------------------------------------------------------------------------------------
+    def _load_cameras(self, scene, init: PoseSet, subsequence: Subsequence) -> None:
+        """Every camera image inside the subsequence (padded to one size), its valid pixels and base pose."""
+        device = self.device
         images, masks_valid, base, sensor_of, tau, ts_img, frame_of = [], [], [], [], [], [], []
         self.camera_dirs: list[torch.Tensor] = []  # per camera sensor: (H*W, 3) unit directions, camera frame
         self.camera_size: list[tuple[int, int]] = []
@@ -142,7 +148,10 @@ class SubsequenceData:
             np.stack([init.T_rig_from_sensor(c) for c in self.cameras]) if self.cameras else np.zeros((0, 4, 4)),
             dtype=torch.float32, device=device)
 
-        # --- LiDAR -------------------------------------------------------------------------------------------
+    def _load_lidars(self, scene, init: PoseSet, subsequence: Subsequence, lf: LidarFilter,
+                     rng: np.random.Generator) -> None:
+        """Every LiDAR scan inside the subsequence: rays (minus moving objects) and the points in the local frame."""
+        device = self.device
         boxes = scene.boxes()
         moving = boxes.select(boxes.moving) if len(boxes) else boxes
         dirs_all, ranges_all, scan_all, occ_points = [], [], [], []

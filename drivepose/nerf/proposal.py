@@ -1,7 +1,7 @@
 """Proposal-style sampling for camera rays without LiDAR: where along a ray to put the samples that carry gradients.
 
-MOISST puts camera samples around the first occupied voxel of a LiDAR occupancy grid (`occupancy.py`). A method
-without LiDAR (the Nerfacto-style baseline) must find the surface from the field itself, the way nerfstudio's
+The two-stage optimizers put camera samples around the first occupied voxel of a LiDAR occupancy grid
+(`occupancy.py`). A method without LiDAR (the Nerfacto-style baseline) must find the surface from the field itself, the way nerfstudio's
 nerfacto does with its proposal sampler (Barron et al., mip-NeRF 360; nerfstudio `ProposalNetworkSampler` with
 `UniformLinDispPiecewiseSampler` for the first round and `PDFSampler` afterwards). In spirit, not in code:
 

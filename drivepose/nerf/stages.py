@@ -70,7 +70,7 @@ class TwoStageRun:
         self.cameras = [s for s in scene.cameras() if s in init.extrinsics]
         self.corrected = [s for s in [*self.cameras, *self.lidars] if s != init.reference_sensor]
         self.config_dict = dataclasses.asdict(config)
-        self.checkpointer = Checkpointer(workdir, run_key(self.config_dict, init, self.subsequences, scene.name),
+        self.checkpointer = Checkpointer(workdir, run_key(config, init, self.subsequences, scene.name),
                                          checkpoint_filename(self.method))
         self.models: dict[str, SubsequenceModel] = {}
         per_subsequence = config.calibration.per_subsequence

@@ -219,7 +219,7 @@ class StageRunner:
                     self.extrinsic_opt.step()
                 if not _all_finite([self.extrinsic.params, *self.trajectory_params]):
                     raise OptimizerDivergedError(f"a pose correction became non-finite at iteration {it} of {s.name}",
-                                                 s.method, "lower extrinsic_lr / trajectory_lr, or check the inputs")
+                                                 s.method, "lower pose.extrinsic_lr / pose.trajectory_lr, or check the inputs")
                 for k, v in stats.items():
                     acc[k] = acc.get(k, 0.0) + v
                 acc["loss"] = acc.get("loss", 0.0) + float(total.detach())
@@ -237,7 +237,7 @@ class StageRunner:
             self.elapsed_s = time.perf_counter() - t_start
         if not _all_finite(self.field_params):
             raise OptimizerDivergedError(f"the scene field became non-finite in {s.name}", s.method,
-                                         "lower grid_lr / mlp_lr")
+                                         "lower field.grid_lr / field.mlp_lr")
 
     def _start_round(self, r: int) -> None:
         """Round r >= 1 of a calibration stage: fresh fields (so no colour painted with the earlier, wrong poses
@@ -253,7 +253,7 @@ class StageRunner:
         s, c = self.spec, self.cfg
         if not math.isfinite(value):
             raise OptimizerDivergedError(f"the loss became {value} at iteration {it} of {s.name}", s.method,
-                                         "lower the learning rates (grid_lr, extrinsic_lr, trajectory_lr)")
+                                         "lower the learning rates (field.grid_lr, pose.extrinsic_lr, pose.trajectory_lr)")
         self.ema_loss = value if self.ema_loss is None else 0.9 * self.ema_loss + 0.1 * value
         start = max(b for b in self.round_iterations[:-1] if b <= it)
         if it - start >= max(20, int(0.05 * s.iterations)):
@@ -261,7 +261,7 @@ class StageRunner:
                 parts = ", ".join(f"{k} {v:.4g}" for k, v in self.last_stats.items())
                 raise OptimizerDivergedError(
                     f"the loss blew up at iteration {it} of {s.name}: {value:.4g} vs a best running average of "
-                    f"{self.best_loss:.4g} ({parts})", s.method, "lower the learning rates or raise divergence_factor")
+                    f"{self.best_loss:.4g} ({parts})", s.method, "lower the learning rates or raise safety.divergence_factor")
             self.best_loss = min(self.best_loss, self.ema_loss)
 
     def _twists(self) -> dict[str, list[float]]:
@@ -281,7 +281,7 @@ class StageRunner:
             if mg["rot_deg"] > self.cfg.safety.max_correction_deg or mg["trans_cm"] > 100.0 * self.cfg.safety.max_correction_m:
                 raise OptimizerDivergedError(
                     f"the extrinsic correction of {sensor} reached {mg['rot_deg']:.2f} deg / {mg['trans_cm']:.1f} cm "
-                    f"in {self.spec.name}", self.spec.method, "lower extrinsic_lr, or raise max_correction_deg/_m if the "
+                    f"in {self.spec.name}", self.spec.method, "lower pose.extrinsic_lr, or raise safety.max_correction_deg / _m if the "
                     "initial calibration is really that far off")
         entry = {"iteration": self.iteration, "time_s": round(elapsed, 3), **{k: float(v) for k, v in avg.items()},
                  "psnr": float(-10.0 * math.log10(max(avg.get("rgb_mse", 1.0), 1e-10))),

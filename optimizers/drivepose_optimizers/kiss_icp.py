@@ -91,6 +91,9 @@ class KissIcpOptimizer:
     name: ClassVar[str] = "kiss-icp"
     requires: ClassVar[Dict[str, str]] = {"kiss_icp": "kiss-icp"}
     Config: ClassVar[type] = Config
+    # `drivepose demo`: the anchor that improves the synthetic scenes' `original` (docs/experiments.md, kiss-icp)
+    demo_overrides: ClassVar[dict[str, list[str]]] = {budget: ["anchor=smooth", "anchor_window_s=0.2"]
+                                                      for budget in ("full", "quick")}
 
     def __init__(self, config: Optional[Config] = None):
         self.config = config or Config()

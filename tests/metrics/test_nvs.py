@@ -17,6 +17,7 @@ from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_metrics._cache import STATS  # noqa: E402
 from drivepose_metrics.nvs import Lpips, LpipsConfig, Psnr, PsnrConfig, Ssim, SsimConfig  # noqa: E402
 from drivepose_metrics.nvs import scores  # noqa: E402
+from scene_helpers import configured  # noqa: E402
 
 # Small but enough for the field to fit the tiny scene's 96x64 images to ~21 dB on the whole scene: measured
 # 21.3 dB (ground truth) vs 20.7 dB (2-degree shift), ~75 s per fit on the 2-core machine at load 12; with 100

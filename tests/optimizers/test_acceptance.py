@@ -13,6 +13,7 @@ from drivepose.nerf.acceptance import block_z  # noqa: E402
 from drivepose.nerf.photometric import _spread_points  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
+from scene_helpers import configured  # noqa: E402
 
 
 @pytest.fixture(scope="module")

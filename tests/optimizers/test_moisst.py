@@ -219,7 +219,7 @@ def test_subsequence_workers_give_the_same_result_as_one_process(scene, tmp_path
     assert np.array_equal(pooled.pose_set.trajectory.T_world_from_x, reference.pose_set.trajectory.T_world_from_x)
     for s in init.extrinsics:
         assert np.array_equal(pooled.pose_set.extrinsics[s], reference.pose_set.extrinsics[s])
-    if schedule.get("per_subsequence_calibration"):
+    if schedule.get("calibration__per_subsequence"):
         assert pooled.record["per_subsequence_extrinsics"] == reference.record["per_subsequence_extrinsics"]
         assert pooled.record["per_subsequence_extrinsics"]["a"] != pooled.record["per_subsequence_extrinsics"]["b"]
     for name in expected:  # the workers' records came back: the same losses at the same iterations

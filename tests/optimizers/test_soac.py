@@ -283,7 +283,7 @@ def test_checkpoint_resume_gives_the_same_result(scene, tmp_path):
 def test_config_is_validated():
     from drivepose.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="overlap_stride_px"):
+    with pytest.raises(ConfigError, match="overlap.stride_px"):
         SoacOptimizer(configured(SoacOptimizer.Config, overlap__stride_px=0))
     with pytest.raises(ConfigError):
         SoacOptimizer(SoacOptimizer.Config(stage="everything"))

@@ -29,6 +29,15 @@ class _NvsMetric:
     higher_is_better: ClassVar[bool]
 
     family: ClassVar[str] = "nvs"  # the leaderboard's "Novel view synthesis" table
+    # `drivepose demo`: fewer iterations than the optimizers (whose fields also have to move the poses), and on the
+    # default scene one image in four held out instead of the protocol's one in two (rendering the held-out images
+    # cost more than the fit)
+    demo_overrides: ClassVar[dict[str, list[str]]] = {
+        "full": ["iterations=120", "holdout_every=4"],
+        "quick": ["iterations=30", "camera_rays=1024", "lidar_rays=512"],
+        "test": ["iterations=8", "camera_rays=256", "lidar_rays=128", "sampling.camera_samples=8",
+                 "field.cell_sizes_m=[1.6, 0.4]", "field.plane_channels=4", "field.hidden=16"],
+    }
 
     def __init__(self, config: NvsConfig | None = None):
         from .config import validate

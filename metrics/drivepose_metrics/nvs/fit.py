@@ -217,7 +217,7 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
                 rgb = render_image(model, T_local_from_camera, int(k), cfg.render_chunk, gen)
                 if not np.isfinite(rgb).all():
                     raise MetricUnavailableError(f"the field rendered non-finite colours for image {int(k)}", place,
-                                                 "lower grid_lr / mlp_lr")
+                                                 "lower field.grid_lr / field.mlp_lr")
                 h, w = held.size(int(k))
                 rendered[i, :h, :w] = np.round(rgb * 255.0).astype(np.uint8)
                 real[i, :h, :w] = held.real(int(k))

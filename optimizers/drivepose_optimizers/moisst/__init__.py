@@ -5,6 +5,8 @@ neural-field machinery are imported when `run` is called. See docs/moisst.md for
 """
 from __future__ import annotations
 
+from drivepose.nerf.config import two_stage_demo_overrides
+
 from .._rendering import RenderingOptimizer
 from .config import Config, validate
 
@@ -15,6 +17,9 @@ class MoisstOptimizer(RenderingOptimizer):
     name = "moisst"
     Config = Config
     validate = staticmethod(validate)
+    # `drivepose demo`: the field stage does not move the extrinsics (the photometric alignment does), so 200 + 40
+    # iterations give the same true error on the default scene as 400 + 80 in three quarters of the time
+    demo_overrides = two_stage_demo_overrides(200, 40)
 
     @staticmethod
     def runner():

@@ -19,6 +19,12 @@ class NerfactoOptimizer(RenderingOptimizer):
     name = "nerfacto"
     Config = Config
     validate = staticmethod(validate)
+    demo_overrides = {  # `drivepose demo`: about a seventh of the default budget on the default scene
+        "full": ["iterations=200"],
+        "quick": ["iterations=60", "camera_rays=1024", "execution.checkpoint_every=30"],
+        "test": ["iterations=12", "camera_rays=256", "sampling.camera_samples=8", "field.cell_sizes_m=[1.6, 0.4]",
+                 "field.plane_channels=4", "field.hidden=16", "execution.checkpoint_every=0", "execution.log_every=4"],
+    }
 
     @staticmethod
     def runner():

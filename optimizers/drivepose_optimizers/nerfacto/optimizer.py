@@ -92,7 +92,7 @@ class _Run:
             raise DriveposeError("nerfacto needs the scene's reference LiDAR to define its working frame",
                                  f"scene {scene.name}", "use a scene with a LiDAR sensor")
         self.config_dict = dataclasses.asdict(config)
-        self.checkpointer = Checkpointer(workdir, run_key(self.config_dict, init, self.subsequences, scene.name),
+        self.checkpointer = Checkpointer(workdir, run_key(config, init, self.subsequences, scene.name),
                                          checkpoint_filename(METHOD))
         self.completed: dict[str, dict[str, Any]] = {}  # subsequence id -> its corrected images
         self.records: dict[str, Any] = {}

@@ -59,7 +59,7 @@ def build_pose_set(init: PoseSet, name: str, camera_frames: dict[str, np.ndarray
             T_cam[idx] = np.stack([picks[i][1] for i in idx])
         if not np.isfinite(T_cam).all():
             raise OptimizerDivergedError(f"the corrected pose of a {cam} frame is not finite", "nerfacto output",
-                                         "lower pose_lr or the field learning rates")
+                                         "lower pose.lr or the field learning rates")
         sensor_trajectories[cam] = Trajectory(frame_ts.copy(), se3.orthonormalize(T_cam),
                                               where=f"pose set {name}: {cam}")
         if len(idx):

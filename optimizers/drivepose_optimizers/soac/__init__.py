@@ -6,6 +6,8 @@ neural-field machinery are imported when `run` is called. See docs/optimizers.md
 """
 from __future__ import annotations
 
+from drivepose.nerf.config import two_stage_demo_overrides
+
 from .._rendering import RenderingOptimizer
 from .config import Config, validate
 
@@ -16,6 +18,7 @@ class SoacOptimizer(RenderingOptimizer):
     name = "soac"
     Config = Config
     validate = staticmethod(validate)
+    demo_overrides = two_stage_demo_overrides(300, 60)  # `drivepose demo`: one field per camera fits slower
 
     @staticmethod
     def runner():
