@@ -45,8 +45,8 @@ class Config:
     seed: int = 0  # everything (street, drive, rig, perturbation) follows from it
     # --- sensors
     cameras: int | None = None  # 1..6, taken in the order of CAMERA_LAYOUT
-    width: int | None = None  # image size in pixels (None: the preset's)
-    height: int | None = None
+    width: int | None = None  # image width in pixels (None: the preset's)
+    height: int | None = None  # image height in pixels (None: the preset's)
     hfov_deg: float = 70.0  # horizontal field of view of every camera
     distortion: bool = False  # OpenCV k1, k2, p1, p2, k3 model instead of pinhole
     supersample: int | None = None  # s x s rays per pixel, averaged (anti-aliasing)
@@ -54,8 +54,8 @@ class Config:
     shadows: bool = True  # cast shadows from a fixed sun (view-independent)
     lidar_beams: int | None = None  # from lidar_min_elevation_deg to lidar_max_elevation_deg
     lidar_azimuth_steps: int | None = None  # rays per beam and sweep
-    lidar_min_elevation_deg: float = -25.0
-    lidar_max_elevation_deg: float = 15.0
+    lidar_min_elevation_deg: float = -25.0  # elevation of the lowest LiDAR beam
+    lidar_max_elevation_deg: float = 15.0  # elevation of the highest LiDAR beam
     lidar_max_range_m: float = 80.0  # no return beyond (nor from the sky)
     lidar_range_noise_m: float = 0.0  # Gaussian sigma on each range
     # --- drive
