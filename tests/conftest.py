@@ -9,6 +9,8 @@ import pytest
 
 os.environ.setdefault("DRIVEPOSE_PROGRESS", "never")
 
+pytest_plugins = ["bench_fixtures"]  # bench_plugins, small_scene, perturb (tests/bench_fixtures.py)
+
 
 @pytest.fixture(scope="session")
 def tiny_scene_master(tmp_path_factory) -> Path:

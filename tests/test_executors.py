@@ -9,11 +9,17 @@ import pytest
 
 from drivepose.bench.runner import run_bench
 from drivepose.bench.spec import OptimizerEntry, from_cli
-from drivepose.errors import ConfigError, DriveposeError
-from drivepose.parallel.executors import (EXECUTORS, Executor, ProcessExecutor, RayExecutor, SequentialExecutor,
-                                          available_cores, make_executor)
+from drivepose.errors import ConfigError
+from drivepose.parallel.executors import (
+    EXECUTORS,
+    Executor,
+    ProcessExecutor,
+    RayExecutor,
+    SequentialExecutor,
+    available_cores,
+    make_executor,
+)
 
-pytest_plugins = ["bench.bench_fixtures"]  # bench_plugins, small_scene
 
 METRICS = "gt_distance,closeness,picky"
 
@@ -110,7 +116,7 @@ def test_ray_executor_on_a_local_instance(bench_plugins, small_scene, tmp_path, 
     shutil.rmtree(twin / "results")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        from bench.progress_recorder import Recorder
+        from progress_recorder import Recorder
 
         shown = Recorder()
         executor = RayExecutor(progress=shown)

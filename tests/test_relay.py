@@ -3,13 +3,13 @@ from __future__ import annotations
 
 import queue
 
-from bench.progress_recorder import Recorder
+from progress_recorder import Recorder
+
 from drivepose.bench.runner import run_bench
 from drivepose.bench.spec import OptimizerEntry, from_cli
 from drivepose.parallel.executors import ProcessExecutor
 from drivepose.parallel.relay import ProgressRelay, QueueProgress, current_progress, job_scope
 
-pytest_plugins = ["bench.bench_fixtures"]  # bench_plugins, small_scene
 
 
 def test_relay_replays_tasks_counts_fields_and_logs():

@@ -38,7 +38,7 @@ def test_bench_cli_json_on_tiny_synthetic_scene(tiny_scene, perturb, tmp_path, c
         assert row["values"]["true_error"]["gt-5cm"] < row["values"]["true_error"]["original"]
     gt = d["ground_truth"]
     assert set(gt["correlation"]) == {"reprojection", "p2m", "prec"}
-    for m, c in gt["correlation"].items():
+    for c in gt["correlation"].values():
         assert c["n"] == 8 and c["rho"] is not None and -1 <= c["rho"] <= 1
     assert gt["vote_accuracy"]["total"] == 2
     for v in d["vote"]:

@@ -6,9 +6,19 @@ import io
 
 import pytest
 
-from drivepose.bench.leaderboard import (MetricInfo, ScoreTable, average_ranks, dense_ranks, family_tables,
-                                         improved_counts, mean_row, relative_change, table_document, to_csv,
-                                         to_markdown)
+from drivepose.bench.leaderboard import (
+    MetricInfo,
+    ScoreTable,
+    average_ranks,
+    dense_ranks,
+    family_tables,
+    improved_counts,
+    mean_row,
+    relative_change,
+    table_document,
+    to_csv,
+    to_markdown,
+)
 from drivepose.bench.vote import extrinsics_winner, majority_vote
 
 REPRO = MetricInfo("reprojection", "px", False, "triangulation")

@@ -8,7 +8,7 @@ route every ray to the fields it belongs to, so the core `StageRunner` trains it
 - a camera ray renders through its *own* camera's field: it trains that field (colour, density, appearance), the
   camera's `E_cor` and (where the stage lets camera rays move it) `T_cor`;
 - a camera ray of camera s whose surface point lies in the part of the scene camera c saw (c's visibility grid,
-  `drivepose_optimizers.soac.overlap`) also renders through c's field, with c's field and sky *detached*: it moves s's pose
+  `overlap.py`) also renders through c's field, with c's field and sky *detached*: it moves s's pose
   (E_cor, T_cor) towards c's picture of the scene but never repaints c's field (SOAC trains a camera's field with
   that camera only; other sensors are registered against it). Only camera s's appearance embedding inside c's
   field learns from those rays (an exposure offset between cameras must not be explained by a pose change);
@@ -33,8 +33,16 @@ from torch import nn
 from drivepose.nerf.data import SubsequenceData
 from drivepose.nerf.losses import photometric_loss
 from drivepose.nerf.model import SubsequenceModel
-from .overlap import (CameraViews, VisibilityGrid, camera_surface_points, camera_view_points,
-                                    overlap_matrix, subsample, visibility_grid)
+
+from .overlap import (
+    CameraViews,
+    VisibilityGrid,
+    camera_surface_points,
+    camera_view_points,
+    overlap_matrix,
+    subsample,
+    visibility_grid,
+)
 
 
 class CameraFields(nn.Module):
@@ -98,7 +106,8 @@ class SoacModel(SubsequenceModel):
         self.fields_train_on_overlap = bool(config.overlap.fields_train)
         self.stats = {"own_rays": 0, "overlap_rays": 0, "lidar_rays": 0}
         # Visibility from the initial poses (E_cor = T_cor = identity); rebuilt, not saved.
-        T_img = (data.image_T_local_from_rig @ data.T_rig_from_camera[data.image_sensor]).detach().cpu().double().numpy()
+        T_img = (data.image_T_local_from_rig
+                 @ data.T_rig_from_camera[data.image_sensor]).detach().cpu().double().numpy()
         sensor_of = data.image_sensor.cpu().numpy()
         s = self.sampling
         self.views = [CameraViews(name, camera_models[c], T_img[sensor_of == c]) for c, name in enumerate(data.cameras)]

@@ -1,8 +1,7 @@
 """Fixtures of the bench and executor tests: cheap metrics, an optimizer and an adapter registered through
 `DRIVEPOSE_PLUGINS`, and scenes with derived pose sets (ground truth perturbed by known amounts).
 
-tests/bench/conftest.py re-exports them for tests/bench; test modules elsewhere load them with
-`pytest_plugins = ["bench.bench_fixtures"]` (tests/ is on `sys.path`, tests/bench a namespace package)."""
+tests/conftest.py loads them for every test module (`pytest_plugins`)."""
 from __future__ import annotations
 
 import sys
