@@ -95,7 +95,9 @@ def drivepose_commit() -> dict[str, Any]:
 
     commit = git("rev-parse", "HEAD")
     status = git("status", "--porcelain", "--untracked-files=no", "--", *PRODUCT_PATHS) if commit else None
-    return {"commit": commit or "unknown", "dirty": None if status is None else bool(status)}
+    # A copy of the tree without its .git (a device machine) is told its commit by DRIVEPOSE_COMMIT.
+    commit = commit or os.environ.get("DRIVEPOSE_COMMIT") or "unknown"
+    return {"commit": commit, "dirty": None if status is None else bool(status)}
 
 
 def command_line(argv: list[str] | None = None) -> str:
@@ -198,8 +200,8 @@ def drivepose(args: list[str], env: dict[str, str] | None = None) -> Run:
     `peak_rss_mb` is the largest process of that tree. Raises `CommandFailed`."""
     command = [sys.executable, "-m", "drivepose.cli.main", *args, "--json"]
     started = time.perf_counter()
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, **(env or {})})
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, encoding="utf-8",
+                            errors="replace", env={**os.environ, **(env or {})})
     tail: deque[str] = deque(maxlen=20)
     relay = threading.Thread(target=_relay_stderr, args=(proc.stderr, tail), daemon=True)
     relay.start()
@@ -215,9 +217,15 @@ def drivepose(args: list[str], env: dict[str, str] | None = None) -> Run:
 
 
 def _relay_stderr(stream: Any, tail: deque[str]) -> None:
+    """Copy the child's stderr to ours, keeping its last lines; never stop draining it (a full pipe would block
+    the child)."""
     for line in stream:
-        sys.stderr.write(line)
         tail.append(line)
+        try:
+            sys.stderr.write(line)
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            pass
 
 
 # --- scenes and pose sets -----------------------------------------------------------------------------------------

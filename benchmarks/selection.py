@@ -136,6 +136,8 @@ def vote(doc: dict[str, Any]) -> dict[str, Any]:
                                                 "decided_by": v["decided_by"], "metric_winners": v["metric_winners"]}
                              for v in data["vote"]},
             "vote_accuracy": truth.get("vote_accuracy"), "metric_accuracy": truth.get("metric_accuracy"),
+            "mean_values": {m: {p: data["mean"]["values"].get(m, {}).get(p) for p in data["ranked"]}
+                            for m in proxy_metrics(doc)},
             "true_error_m": {p: mean_true.get(p) for p in data["ranked"]},
             "spearman": {m: c.get("rho") for m, c in (truth.get("correlation") or {}).items()},
             "bench_wall_s": doc["stats"]["wall_time_s"]}
