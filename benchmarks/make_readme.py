@@ -1,0 +1,331 @@
+"""Regenerate the result tables of benchmarks/README.md from the results files.
+
+```
+.venv/bin/python benchmarks/make_readme.py            # rewrite the generated sections in place
+.venv/bin/python benchmarks/make_readme.py --check    # exit 1 when the README is not what the files give
+```
+Each section sits between `<!-- generated: NAME -->` and `<!-- end generated: NAME -->`; everything outside the
+markers is kept as written. A section missing from the README is appended at its end. Every table says the command
+that reproduces it and when, where and at which commit its numbers were measured; numbers over seeds are given as
+the mean with the range over the seeds.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Callable
+
+from _common import BENCHMARKS, RESULTS
+
+README = BENCHMARKS / "README.md"
+PY = ".venv/bin/python benchmarks/"
+METHOD_ORDER = {"moisst": 0, "soac": 1, "nerfacto": 2, "kiss-icp": 3}
+
+
+def load(name: str, results: Path) -> list[dict[str, Any]]:
+    path = results / f"{name}.json"
+    return json.loads(path.read_text())["entries"] if path.is_file() else []
+
+
+# --- formatting helpers -------------------------------------------------------------------------------------------
+def num(x: float | None, digits: int = 2) -> str:
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def spread(values: list[float | None], digits: int = 2) -> str:
+    """`mean (min–max)` over seeds; the value alone for one seed."""
+    xs = [x for x in values if x is not None]
+    if not xs:
+        return "—"
+    if len(xs) == 1:
+        return num(xs[0], digits)
+    return f"{num(sum(xs) / len(xs), digits)} ({num(min(xs), digits)}–{num(max(xs), digits)})"
+
+
+def provenance(entries: list[dict[str, Any]]) -> str:
+    """When, on what and at which commit a table's entries were measured."""
+    days = sorted({e["date"][:10] for e in entries})
+    when = days[0] if len(days) == 1 else f"{days[0]} to {days[-1]}"
+    machines = []
+    for e in entries:
+        m = e["machine"]
+        text = f"{m.get('cpu') or 'CPU model not recorded'}, {m.get('cores')} cores"
+        if m.get("torch_threads"):
+            text += f", {m['torch_threads']} torch threads"
+        text += f", GPU {m['gpu']}" if m.get("gpu") else ", no GPU"
+        if text not in machines:
+            machines.append(text)
+    commits = []
+    for e in entries:
+        d = e["drivepose"]
+        c = d["commit"][:10] + (" (uncommitted changes)" if d.get("dirty") else "")
+        if c not in commits:
+            commits.append(c)
+    return f"Measured {when} on {'; '.join(machines)}; drivepose commit {', '.join(commits)}."
+
+
+def notes(entries: list[dict[str, Any]], label: Callable[[dict[str, Any]], str]) -> list[str]:
+    return [f"- {label(e)}: {e['note']}" for e in entries if e.get("note")]
+
+
+def table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+# --- accuracy -----------------------------------------------------------------------------------------------------
+def level_key(level: str) -> tuple[float, float]:
+    rotation, _, translation = level.partition(":")
+    return float(rotation), float(translation)
+
+
+def accuracy_rows(entries: list[dict[str, Any]]) -> list[list[str]]:
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for e in entries:
+        groups[(e["config"]["method"], e["config"]["level"])].append(e)
+    rows = []
+    for (method, level), group in sorted(groups.items(), key=lambda kv: (level_key(kv[0][1]),
+                                                                          METHOD_ORDER.get(kv[0][0], 9), kv[0][0])):
+        ok = [e["numbers"] for e in group if e["numbers"].get("status") != "failed"]
+        failed = len(group) - len(ok)
+        rot = [n["extrinsic_rotation_deg"] for n in ok]
+        trans = [n["extrinsic_translation_cm"] for n in ok]
+        rows.append([
+            method, level.replace(":", "° / ") + " m", f"{len(ok)}" + (f" (+{failed} failed)" if failed else ""),
+            spread([r["after"]["median"] for r in rot], 3), num(max((r["after"]["max"] for r in rot), default=None), 3),
+            spread([t["after"]["median"] for t in trans]), num(max((t["after"]["max"] for t in trans), default=None)),
+            f"{spread([n['ate_cm']['before'] for n in ok])} → {spread([n['ate_cm']['after'] for n in ok])}",
+            num(max((n.get("rig_spread_deg") or 0.0 for n in ok), default=None)),
+            spread([n["wall_s"] for n in ok], 0)])
+    return rows
+
+
+def per_seed_rows(entries: list[dict[str, Any]]) -> list[list[str]]:
+    rows = []
+    for e in sorted(entries, key=lambda e: (level_key(e["config"]["level"]), METHOD_ORDER.get(e["config"]["method"], 9),
+                                            e["config"]["seed"])):
+        c, n = e["config"], e["numbers"]
+        if n.get("status") == "failed":
+            rows.append([c["method"], c["level"], str(c["seed"]), f"failed: {n['failure']}", "", "", "", "", ""])
+            continue
+        r, t = n["extrinsic_rotation_deg"], n["extrinsic_translation_cm"]
+        rows.append([c["method"], c["level"], str(c["seed"]),
+                     f"{num(r['before']['median'])} → {num(r['after']['median'], 3)} ({num(r['after']['max'], 3)})",
+                     f"{num(t['before']['median'], 1)} → {num(t['after']['median'])} ({num(t['after']['max'])})",
+                     f"{num(n['ate_cm']['before'])} → {num(n['ate_cm']['after'])}",
+                     "yes" if n.get("every_camera_better") else "no", num(n["wall_s"], 0), e["date"][:10]])
+    return rows
+
+
+def accuracy_command(entries: list[dict[str, Any]]) -> str:
+    c0 = entries[0]["config"]
+    methods = sorted({e["config"]["method"] for e in entries}, key=lambda m: (METHOD_ORDER.get(m, 9), m))
+    seeds = sorted({e["config"]["seed"] for e in entries})
+    levels = sorted({e["config"]["level"] for e in entries}, key=level_key)
+    extra = [f"--preset {c0['preset']}"] + ([f"--init {c0['init']}"] if c0["init"] != "original" else [])
+    extra += [f"--budget {c0['budget']}"] if c0["budget"] != "default" else []
+    extra += [f"--set {o}" for o in c0["overrides"]] if c0["budget"] == "default" else []
+    return (f"{PY}accuracy.py --methods {' '.join(methods)} --seeds {' '.join(map(str, seeds))} "
+            f"--levels {' '.join(levels)} {' '.join(extra)}")
+
+
+def accuracy_section(results: Path) -> list[str]:
+    entries = load("accuracy", results)
+    groups: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for e in entries:  # a budget's overrides differ per method: a table per budget, or per --set of `default`
+        c = e["config"]
+        overrides = c["overrides"] if c["budget"] == "default" else None
+        groups[json.dumps([c["preset"], c["init"], c["budget"], overrides, c.get("device")])].append(e)
+    out = []
+    for key in sorted(groups, key=lambda k: (json.loads(k)[1] != "original", json.loads(k)[0] != "default", k)):
+        group = groups[key]
+        preset, init, budget, overrides, device = json.loads(key)
+        title = f"`{preset}` preset, from `{init}`"
+        title += f", budget `{budget}`" if budget != "default" else ""
+        title += "".join(f" `--set {o}`" for o in overrides or [])
+        title += f", device {device}" if device else ""
+        out += [f"### {title}", "", "```", accuracy_command(group), "```", provenance(group), ""]
+        out += table(["method", "start error", "seeds", "extrinsic rotation deg, median over cameras",
+                      "worst camera deg", "extrinsic translation cm, median", "worst camera cm",
+                      "ATE cm, whole drive", "rig spread deg", "wall s"], accuracy_rows(group))
+        out += ["", "<details><summary>Per seed</summary>", ""]
+        out += table(["method", "level", "seed", "ext. rot deg median (max)", "ext. trans cm median (max)",
+                      "ATE cm", "every camera better", "wall s", "date"], per_seed_rows(group))
+        out += ["", "</details>", ""]
+        out += notes(group, lambda e: f"{e['config']['method']} {e['config']['level']} seed {e['config']['seed']}")
+        out += [""] if out[-1] else []
+    return out or ["No accuracy results yet: run `benchmarks/accuracy.py`.", ""]
+
+
+# --- selection ----------------------------------------------------------------------------------------------------
+def sensitivity_table(numbers: dict[str, Any], series: str) -> list[str]:
+    levels = numbers["levels"]
+    rows = []
+    for unit, per_series in numbers["units"].items():
+        for metric, m in (per_series.get(series) or {}).items():
+            values = m.get("values") or [None] * len(levels)
+            rows.append([unit, metric, *(num(v, 4 if v is not None and abs(v) < 1 else 3) for v in values),
+                         {True: "yes", False: "no", None: "—"}[m.get("ground_truth_best")],
+                         {True: "yes", False: "no", None: "—"}[m.get("monotonic")], num(m.get("spearman"))])
+    return table(["unit", "metric", *(f"{lv:g}x" for lv in levels), "ground truth best", "monotonic",
+                  "Spearman with true error"], rows)
+
+
+def sensitivity_block(e: dict[str, Any]) -> list[str]:
+    c, n = e["config"], e["numbers"]
+    command = (f"{PY}selection.py --questions sensitivity --preset {c['preset']} --draws {c['draws']} "
+               f"--series {' '.join(c['series'])} --metrics {','.join(c['metrics'])}"
+               + "".join(f" --set {o}" for o in c["metric_overrides"]))
+    out = [f"### Sensitivity: {', '.join(c['metrics'])} on `{c['preset']}`, {c['draws']} draw(s) per level", "",
+           "```", command, "```", provenance([e]), ""]
+    for series in c["series"]:
+        angle, distance = n["series_at_level_1"][series]
+        what = "every camera extrinsic" if series == "extrinsic" else "every rig pose, independently"
+        out += [f"`{series}` series: {what} off by level x ({angle:g}°, {100 * distance:g} cm).", ""]
+        out += sensitivity_table(n, series) + [""]
+    pooled = {m: r for m, r in (n.get("pooled_spearman") or {}).items() if r is not None}
+    if pooled:
+        out += ["Spearman with the true error, every pose set and unit pooled: "
+                + ", ".join(f"{m} {r:+.2f}" for m, r in pooled.items()) + ".", ""]
+    return out + notes([e], lambda e: "note") + ([""] if e.get("note") else [])
+
+
+def vote_block(e: dict[str, Any]) -> list[str]:
+    c, n = e["config"], e["numbers"]
+    command = f"{PY}selection.py --questions vote --preset {c['preset']} --metrics {','.join(c['metrics'])}" + "".join(
+        f" --set {o}" for o in c["metric_overrides"])
+    out = [f"### The vote on `{c['preset']}`: {', '.join(c['candidates'])}", "", "```", command, "```",
+           provenance([e]), ""]
+    metrics = list(n.get("mean_values") or {})
+    rows = [[p, *(num((n["mean_values"][m] or {}).get(p), 3) for m in metrics), num(n["true_error_m"].get(p), 3)]
+            for p in n["candidates"]]
+    out += table(["pose set", *(f"{m} (mean)" for m in metrics), "true error m (mean)"], rows) + [""]
+    out += table(["subsequence", "selected by the vote", "truly best", "decided by"],
+                 [[s, v["winner"], v.get("truly_best") or "—", v.get("decided_by") or "—"]
+                  for s, v in n["subsequences"].items()]) + [""]
+    acc = n.get("vote_accuracy") or {}
+    per_metric = ", ".join(f"{m} {a['hits']}/{a['total']}" for m, a in (n.get("metric_accuracy") or {}).items())
+    out += [f"The vote selects the truly best pose set in {acc.get('hits')}/{acc.get('total')} subsequences; "
+            f"each metric alone: {per_metric}."]
+    spearman = {m: r for m, r in (n.get("spearman") or {}).items() if r is not None}
+    if spearman:
+        out += ["Spearman with the true error over the (pose set, subsequence) pairs: "
+                + ", ".join(f"{m} {r:+.2f}" for m, r in spearman.items()) + "."]
+    return out + [""] + notes([e], lambda e: "note") + ([""] if e.get("note") else [])
+
+
+def selection_section(results: Path) -> list[str]:
+    entries = load("selection", results)
+    out = []
+    for e in sorted(entries, key=lambda e: (e["config"]["question"] != "sensitivity", e["config"]["preset"] != "default",
+                                            json.dumps(e["config"]))):
+        out += sensitivity_block(e) if e["config"]["question"] == "sensitivity" else vote_block(e)
+    return out or ["No selection results yet: run `benchmarks/selection.py`.", ""]
+
+
+# --- speed --------------------------------------------------------------------------------------------------------
+def scaleout_block(entries: list[dict[str, Any]]) -> list[str]:
+    out = ["### Bench scale-out", ""]
+    for e in entries:
+        c, n = e["config"], e["numbers"]
+        out += ["```", f"{PY}speed.py scaleout --preset {c['preset']} --runs {' '.join(c['runs'])}", "```",
+                provenance([e]), ""]
+        first = c["runs"][0]
+        out += table(["run", "wall s", f"speed-up over {first}", "metric jobs", "largest relative difference"],
+                     [[run, num(r["wall_s"], 1), f"x{n['runs'][first]['wall_s'] / r['wall_s']:.2f}",
+                       str(r.get("metric_jobs", "—")), f"{r['max_relative_difference']:.1e}"
+                       if r.get("max_relative_difference") is not None else "—"] for run, r in n["runs"].items()])
+        out += [""] + notes([e], lambda e: f"`{e['config']['preset']}`") + ([""] if e.get("note") else [])
+    return out
+
+
+def stages_block(entries: list[dict[str, Any]]) -> list[str]:
+    entries = sorted(entries, key=lambda e: (e["config"]["preset"], METHOD_ORDER.get(e["config"]["method"], 9),
+                                             str(e["config"]["threads"])))
+    presets = sorted({e["config"]["preset"] for e in entries})
+    methods = sorted({e["config"]["method"] for e in entries}, key=lambda m: (METHOD_ORDER.get(m, 9), m))
+    threads = sorted({str(e["config"]["threads"]) for e in entries})
+    out = ["### Optimizer wall time per stage", "", "```",
+           f"{PY}speed.py stages --preset {' '.join(presets)} --methods {' '.join(methods)} --threads {' '.join(threads)}",
+           "```", provenance(entries), ""]
+    rows = [[e["config"]["method"], e["config"]["preset"], str(e["config"]["threads"]), num(e["numbers"]["wall_s"], 0),
+             ", ".join(f"{k} {v:.0f}" for k, v in e["numbers"]["stage_wall_s"].items() if v is not None) or "—",
+             num(e["numbers"].get("peak_memory_mb") or e["numbers"].get("peak_rss_mb"), 0)] for e in entries]
+    out += table(["method", "preset", "threads", "wall s", "stages (s)", "peak memory MB"], rows)
+    return out + [""] + notes(entries, lambda e: e["config"]["method"]) + ([""] if any(e.get("note") for e in entries)
+                                                                          else [])
+
+
+def speed_section(results: Path) -> list[str]:
+    entries = load("speed", results)
+    scale = [e for e in entries if e["config"]["question"] == "scaleout"]
+    stage = [e for e in entries if e["config"]["question"] == "stages"]
+    out = (scaleout_block(scale) if scale else []) + (stages_block(stage) if stage else [])
+    return out or ["No speed results yet: run `benchmarks/speed.py`.", ""]
+
+
+# --- demo ---------------------------------------------------------------------------------------------------------
+def demo_section(results: Path) -> list[str]:
+    entries = sorted(load("demo_timing", results), key=lambda e: e["config"]["budget"] != "quick")
+    if not entries:
+        return ["No demo timings yet: run `benchmarks/demo_timing.py`.", ""]
+    budgets = " ".join(dict.fromkeys(e["config"]["budget"] for e in entries))
+    out = ["```", f"{PY}demo_timing.py --budgets {budgets}", "```", provenance(entries), ""]
+    rows = []
+    for e in entries:
+        n, t = e["numbers"], e["numbers"].get("timings_s") or {}
+        acc = n.get("vote_accuracy") or {}
+        truth = ", ".join(f"{p} {x:.3f}" for p, x in (n.get("true_error_m") or {}).items() if x is not None)
+        minutes, seconds = divmod(round(n["wall_s"]), 60)
+        rows.append([f"`drivepose demo{' --quick' if e['config']['budget'] == 'quick' else ''}`",
+                     f"{minutes} min {seconds:02d} s", num(n.get("cpu_s"), 0),
+                     f"{num(t.get('convert_s'), 0)} / {num(t.get('optimize_s'), 0)} / {num(t.get('bench_s'), 0)}",
+                     truth, f"{acc.get('hits')}/{acc.get('total')}", e["date"][:10]])
+    out += table(["command", "wall", "CPU s", "scene / optimizers / bench s", "true error m (mean)",
+                  "vote truly best", "date"], rows)
+    return out + [""] + notes(entries, lambda e: e["config"]["budget"]) + ([""] if any(e.get("note") for e in entries)
+                                                                          else [])
+
+
+SECTIONS: dict[str, Callable[[Path], list[str]]] = {"accuracy": accuracy_section, "selection": selection_section,
+                                                     "speed": speed_section, "demo_timing": demo_section}
+
+
+def render(text: str, results: Path) -> str:
+    for name, build in SECTIONS.items():
+        begin, end = f"<!-- generated: {name} -->", f"<!-- end generated: {name} -->"
+        body = "\n".join([begin, "", *build(results), end])
+        pattern = re.compile(re.escape(begin) + ".*?" + re.escape(end), re.S)
+        if pattern.search(text):
+            text = pattern.sub(lambda _: body, text)
+        else:
+            text = text.rstrip("\n") + "\n\n" + body + "\n"
+    return text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--readme", type=Path, default=README)
+    ap.add_argument("--results", type=Path, default=RESULTS)
+    ap.add_argument("--check", action="store_true", help="only check that the README is up to date")
+    args = ap.parse_args(argv)
+    old = args.readme.read_text() if args.readme.is_file() else "# Benchmarks\n"
+    new = render(old, args.results)
+    if args.check:
+        if new != old:
+            print(f"{args.readme} is not up to date: run {PY}make_readme.py", file=sys.stderr)
+            return 1
+        return 0
+    if new != old:
+        from drivepose.atomic import write_text
+
+        write_text(args.readme, new)
+        print(f"wrote {args.readme}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
