@@ -5,7 +5,7 @@ errors. Heavy libraries (torch, open3d, pycolmap) are imported only by the plugi
 """
 __version__ = "0.1.0"
 
-from .errors import DriveposeError  # noqa: E402
+from .errors import DriveposeError
 
 
 def open_scene(path):

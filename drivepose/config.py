@@ -34,8 +34,6 @@ import dataclasses
 import difflib
 import enum
 import functools
-import hashlib
-import json
 import subprocess
 import sys
 import types
@@ -63,7 +61,7 @@ class _Mismatch(Exception):
 
 
 # --- type resolution --------------------------------------------------------------------------------------
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hints(cls: type) -> dict[str, Any]:
     try:
         return typing.get_type_hints(cls)
@@ -131,7 +129,7 @@ def _untyped(v: Any) -> Any:
     return x
 
 
-def _coerce(v: Any, tp: Any, path: str, ctx: "_Context") -> Any:
+def _coerce(v: Any, tp: Any, path: str, ctx: _Context) -> Any:
     """`v` as a value of type `tp` (raises `_Mismatch` saying what was expected)."""
     if tp is Any or tp is object:
         return _untyped(v)
@@ -151,10 +149,9 @@ def _coerce(v: Any, tp: Any, path: str, ctx: "_Context") -> Any:
         return _coerce_enum(v, tp)
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return _coerce_dataclass(v, tp, path, ctx)
-    if origin in (list, typing.List, tuple, set, frozenset) or tp in (list, tuple, set, frozenset) or \
-            origin in _SEQUENCE_ORIGINS:
+    if origin in (list, tuple, set, frozenset) or tp in (list, tuple, set, frozenset) or origin in _SEQUENCE_ORIGINS:
         return _coerce_sequence(v, tp, origin, args, path, ctx)
-    if origin in (dict, typing.Dict) or tp is dict or origin in _MAPPING_ORIGINS:
+    if origin is dict or tp is dict or origin in _MAPPING_ORIGINS:
         return _coerce_mapping(v, args, path, ctx)
     # Anything else (a class the plugin chose): accept an instance, else try calling the type with the value.
     x = _value(v)
@@ -166,7 +163,7 @@ def _coerce(v: Any, tp: Any, path: str, ctx: "_Context") -> Any:
         raise _Mismatch(f"expected {type_name(tp)}, got {_describe(v)}") from None
 
 
-def _coerce_union(v: Any, tp: Any, args: tuple, path: str, ctx: "_Context") -> Any:
+def _coerce_union(v: Any, tp: Any, args: tuple, path: str, ctx: _Context) -> Any:
     if type(None) in args and (_value_or_none(v) is None):
         return None
     others = [a for a in args if a is not type(None)]
@@ -250,7 +247,7 @@ def _coerce_enum(v: Any, tp: type) -> enum.Enum:
     raise _Mismatch(f"expected one of {', '.join(repr(m.value) for m in tp)}, got {_describe(v)}")
 
 
-def _coerce_dataclass(v: Any, tp: type, path: str, ctx: "_Context") -> Any:
+def _coerce_dataclass(v: Any, tp: type, path: str, ctx: _Context) -> Any:
     x = _value(v)
     if isinstance(x, tp):
         return x
@@ -261,7 +258,7 @@ def _coerce_dataclass(v: Any, tp: type, path: str, ctx: "_Context") -> Any:
     return _build(tp, x, path, ctx)
 
 
-def _coerce_sequence(v: Any, tp: Any, origin: Any, args: tuple, path: str, ctx: "_Context") -> Any:
+def _coerce_sequence(v: Any, tp: Any, origin: Any, args: tuple, path: str, ctx: _Context) -> Any:
     x = _value(v)
     if not isinstance(x, (list, tuple)):
         raise _Mismatch(f"expected a list, got {_describe(v)}")
@@ -277,7 +274,7 @@ def _coerce_sequence(v: Any, tp: Any, origin: Any, args: tuple, path: str, ctx: 
     return items
 
 
-def _coerce_mapping(v: Any, args: tuple, path: str, ctx: "_Context") -> dict:
+def _coerce_mapping(v: Any, args: tuple, path: str, ctx: _Context) -> dict:
     x = _value(v)
     if not isinstance(x, dict):
         raise _Mismatch(f"expected a mapping, got {_describe(v)}")
@@ -424,7 +421,7 @@ def apply_overrides(data: dict, overrides: Iterable[str]) -> tuple[dict, set[str
     for text in overrides:
         parts, raw = parse_override(text)
         node = out
-        for i, p in enumerate(parts[:-1]):
+        for p in parts[:-1]:
             child = node.get(p)
             if isinstance(child, _Raw) and isinstance(child.parsed, dict):  # `--set a={b: 1} --set a.c=2`
                 child = dict(child.parsed)
@@ -592,7 +589,7 @@ def _field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _own_field_docs(cls: type) -> dict[str, str]:
     """The help texts written in the class body of `cls` itself."""
     import ast
@@ -660,6 +657,6 @@ def describe_config(cls: type, prefix: str = "", defaults: Any = None) -> list[F
     return out
 
 
-__all__ = ["load_config", "build_config", "unflatten", "read_config_file", "parse_override", "apply_overrides", "config_to_dict",
-           "config_hash", "execution_fields", "result_config_dict", "save_config", "git_commit", "describe_config",
-           "FieldInfo", "field_types", "type_name"]
+__all__ = ["load_config", "build_config", "unflatten", "read_config_file", "parse_override", "apply_overrides",
+           "config_to_dict", "config_hash", "execution_fields", "result_config_dict", "save_config", "git_commit",
+           "describe_config", "FieldInfo", "field_types", "type_name"]

@@ -115,7 +115,7 @@ class _Rays:
         return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
 
 
-_RAYS_CACHE: "OrderedDict[tuple, _Rays]" = OrderedDict()
+_RAYS_CACHE: OrderedDict[tuple, _Rays] = OrderedDict()
 
 
 def _camera_rays(camera: CameraModel) -> _Rays:
@@ -175,7 +175,8 @@ def _slab_hits(origin: np.ndarray, R_box_from_camera: np.ndarray, x: np.ndarray,
     return t_far >= t_near
 
 
-def camera_mask(camera: CameraModel, T_world_from_camera: np.ndarray, boxes: Boxes, margin_m: float = 0.5) -> np.ndarray:
+def camera_mask(camera: CameraModel, T_world_from_camera: np.ndarray, boxes: Boxes,
+                margin_m: float = 0.5) -> np.ndarray:
     """(H, W) bool, True where the ray through the pixel centre meets a box enlarged by `margin_m` on every side.
 
     Uses every row of `boxes` (pass `boxes_at(...)` for one frame). Exact for any box placement, counting the
@@ -227,7 +228,8 @@ def points_in_boxes(points_world: np.ndarray, boxes: Boxes, margin_m: float = 0.
     if p.ndim != 2 or p.shape[1] != 3:
         raise DriveposeError(f"points_world must be (N, 3), got {p.shape}", "points_in_boxes")
     inside = np.zeros(len(p), bool)
-    for T_world_from_box, size in zip(np.asarray(boxes.T_world_from_box, np.float64), np.asarray(boxes.size_lwh, np.float64)):
+    for T_world_from_box, size in zip(np.asarray(boxes.T_world_from_box, np.float64),
+                                      np.asarray(boxes.size_lwh, np.float64)):
         half = np.abs(size) / 2.0 + margin_m
         if (half < 0).any():
             continue

@@ -57,7 +57,7 @@ class Sensor:
         return d
 
     @classmethod
-    def from_dict(cls, name: str, d: Mapping[str, Any]) -> "Sensor":
+    def from_dict(cls, name: str, d: Mapping[str, Any]) -> Sensor:
         if d.get("kind") == "camera":
             return cls(name, "camera", int(d["width"]), int(d["height"]), np.asarray(d["K"], dtype=np.float64),
                        d.get("camera_model"), d.get("distortion"))
@@ -174,7 +174,7 @@ class PoseSet:
             return self.sensor_trajectories[sensor].at(timestamps_ns, outside)
         return self.T_world_from_rig(timestamps_ns, outside) @ self.T_rig_from_sensor(sensor)
 
-    def copy(self, name: str | None = None, **metadata: Any) -> "PoseSet":
+    def copy(self, name: str | None = None, **metadata: Any) -> PoseSet:
         return PoseSet(name or self.name, self.reference_sensor, {k: v.copy() for k, v in self.extrinsics.items()},
                        Trajectory(self.trajectory.timestamps_ns.copy(), self.trajectory.T_world_from_x.copy(),
                                   self.trajectory.where),
@@ -204,7 +204,7 @@ class Subsequence:
                 "last_index": int(self.last_index)}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "Subsequence":
+    def from_dict(cls, d: Mapping[str, Any]) -> Subsequence:
         return cls(str(d["id"]), int(d["start_ns"]), int(d["end_ns"]), float(d["length_m"]),
                    int(d["first_index"]), int(d["last_index"]))
 
@@ -225,16 +225,16 @@ class Boxes:
     category: np.ndarray  # (M,) str (unicode)
 
     @classmethod
-    def empty(cls) -> "Boxes":
+    def empty(cls) -> Boxes:
         return cls(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 4, 4)), np.zeros((0, 3)),
                    np.zeros(0, bool), np.zeros(0, "<U16"))
 
     def __len__(self) -> int:
         return len(self.timestamps_ns)
 
-    def select(self, mask: np.ndarray) -> "Boxes":
+    def select(self, mask: np.ndarray) -> Boxes:
         return Boxes(self.timestamps_ns[mask], self.instance_ids[mask], self.T_world_from_box[mask],
                      self.size_lwh[mask], self.moving[mask], self.category[mask])
 
-    def at_time(self, timestamp_ns: int, tolerance_ns: int = 0) -> "Boxes":
+    def at_time(self, timestamp_ns: int, tolerance_ns: int = 0) -> Boxes:
         return self.select(np.abs(self.timestamps_ns - int(timestamp_ns)) <= tolerance_ns)

@@ -41,8 +41,8 @@ def require_kiss_icp(needed_by: str = "KISS-ICP odometry", where: str = "drivepo
     """Import and return the `kiss_icp` package, or raise `MissingDependencyError` naming the extra to install."""
     try:
         import kiss_icp
-        import kiss_icp.config  # noqa: F401
-        import kiss_icp.kiss_icp  # noqa: F401
+        import kiss_icp.config
+        import kiss_icp.kiss_icp
     except ImportError:
         fix = INSTALL_HINT + (f" ({alternative})" if alternative else "")
         raise MissingDependencyError(f"{needed_by} needs the kiss-icp package, which is not installed", where,

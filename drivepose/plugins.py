@@ -160,7 +160,7 @@ def list_plugins(kind: str | None = None) -> list[PluginInfo]:
     kinds = list(KINDS) if kind is None else [_check_kind(kind)]
     out = []
     for k in kinds:
-        for name, infos in sorted(_discover(k).items()):
+        for _name, infos in sorted(_discover(k).items()):
             out.extend(infos)
     return out
 
@@ -266,7 +266,7 @@ def _import_target(info: PluginInfo) -> Any:
             raise PluginError(f"importing {info.kind} {info.name!r} failed: module {missing!r} not found", where,
                               fix) from None
         raise _missing(info, missing or str(e)) from None
-    except Exception as e:  # noqa: BLE001 - any import-time failure of plugin code, named with its target
+    except Exception as e:  # any import-time failure of plugin code, named with its target
         raise PluginError(f"importing {info.kind} {info.name!r} failed: {type(e).__name__}: {e}", where,
                           f"fix the plugin's module {module_name} (run `python -c 'import {module_name}'`)") from e
     for part in attr_path.split(".") if attr_path else []:
@@ -290,7 +290,7 @@ def check_protocol(kind: str, cls: Any, name: str | None = None) -> None:
     if missing:
         raise PluginError(f"{label} lacks {', '.join(missing)} of the {kind} protocol", where,
                           "see drivepose.plugin_api and docs/plugins.md")
-    config = getattr(cls, "Config")
+    config = cls.Config
     if not (isinstance(config, type) and is_dataclass(config)):
         raise PluginError(f"{label}: Config is not a dataclass", where, "decorate Config with @dataclass")
     methods = {"adapter": ("scenes", "convert"), "optimizer": ("run",), "metric": ("evaluate",)}[kind]

@@ -84,8 +84,8 @@ class RichProgress:
         if not self.enabled:
             yield _NullTask()
             return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress as RichBar, TextColumn, TimeElapsedColumn, \
-            TimeRemainingColumn
+        from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import Progress as RichBar
 
         if self._bar is None:
             self._bar = RichBar(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),

@@ -72,7 +72,8 @@ def perturbed(pose_set: PoseSet, name: str, seed: int = 1, angle_deg: float = 0.
         else:
             ext[s] = T @ se3.random_perturbation(rng, angle_deg, distance_m)
     traj = pose_set.trajectory
-    return PoseSet(name, pose_set.reference_sensor, ext, Trajectory(traj.timestamps_ns.copy(), traj.T_world_from_x.copy()),
+    return PoseSet(name, pose_set.reference_sensor, ext,
+                   Trajectory(traj.timestamps_ns.copy(), traj.T_world_from_x.copy()),
                    metadata={"perturbed_from": pose_set.name, "seed": seed})
 
 
@@ -166,17 +167,20 @@ class InterruptingProgress:
 # --- short real runs ------------------------------------------------------------------------------------------
 # The paper's joint optimisation: the field stages alone, without MOISST's (and SOAC's) default photometric stages
 # and acceptance test, for the tests of the field stages (test_photometric.py tests the rest).
-FIELD_ONLY_SCHEDULE = dict(photometric__enabled=False, refine__enabled=False, schedule__pose_warmup=0.2, acceptance__enabled=False)
+FIELD_ONLY_SCHEDULE = dict(photometric__enabled=False, refine__enabled=False, schedule__pose_warmup=0.2,
+                           acceptance__enabled=False)
 # The default schedule (photometric alignment, stage 1, stage 2, refinement) at a few iterations of everything.
-SHORT_DEFAULT_SCHEDULE = dict(calibration__camera_rays=128, calibration__lidar_rays=64, trajectory__camera_rays=64, trajectory__lidar_rays=128,
-                              sampling__camera_samples=6, sampling__lidar_surface_samples=4, sampling__lidar_free_samples=2, field__cell_sizes_m=[1.6],
-                              field__plane_channels=4, field__hidden=16, calibration__iterations=6, trajectory__iterations=4,
-                              trajectory__iterations_cold=4, execution__log_every=2, device="cpu", photometric__enabled=True,
-                              refine__enabled=True, photometric__iterations=4, photometric__blur_px=[2.0],
-                              refine__blur_px=[1.0], photometric__points=3000)
+SHORT_DEFAULT_SCHEDULE = dict(calibration__camera_rays=128, calibration__lidar_rays=64, trajectory__camera_rays=64,
+                              trajectory__lidar_rays=128, sampling__camera_samples=6, sampling__lidar_surface_samples=4,
+                              sampling__lidar_free_samples=2, field__cell_sizes_m=[1.6], field__plane_channels=4,
+                              field__hidden=16, calibration__iterations=6, trajectory__iterations=4,
+                              trajectory__iterations_cold=4, execution__log_every=2, device="cpu",
+                              photometric__enabled=True, refine__enabled=True, photometric__iterations=4,
+                              photometric__blur_px=[2.0], refine__blur_px=[1.0], photometric__points=3000)
 # The benchmark's tiny configuration of the two-stage optimizers (benchmarks/README.md "SOAC vs MOISST").
 TINY_CALIBRATION = dict(stage="calibration", device="cpu", calibration__iterations=300, calibration__camera_rays=1024,
-                        calibration__lidar_rays=512, sampling__camera_samples=16, execution__subsequence_workers=1, **FIELD_ONLY_SCHEDULE)
+                        calibration__lidar_rays=512, sampling__camera_samples=16, execution__subsequence_workers=1,
+                        **FIELD_ONLY_SCHEDULE)
 
 
 def tiny_calibration_run(optimizer_class, scene):
@@ -186,8 +190,8 @@ def tiny_calibration_run(optimizer_class, scene):
     from drivepose.progress import NullProgress
 
     init, gt = scene.pose_set("original"), scene.pose_set("ground_truth")
-    result = optimizer_class(configured(optimizer_class.Config, **TINY_CALIBRATION)).run(scene, init, scene.subsequences(), None,
-                                                                             NullProgress())
+    result = optimizer_class(configured(optimizer_class.Config, **TINY_CALIBRATION)).run(
+        scene, init, scene.subsequences(), None, NullProgress())
     before = np.array([se3.relative_error(init.extrinsics[s], gt.extrinsics[s]) for s in scene.cameras()])
     after = np.array([se3.relative_error(result.pose_set.extrinsics[s], gt.extrinsics[s]) for s in scene.cameras()])
     return (result, (float(np.median(before[:, 0])), float(np.median(after[:, 0]))),

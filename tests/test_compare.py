@@ -5,11 +5,18 @@ import json
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 from scene_helpers import extrinsics, rig_trajectory
+from scipy.spatial.transform import Rotation
 
-from drivepose.compare import (align_rigid, compare_pose_sets, extrinsic_summary, rig_spread,
-                               subsequence_trajectory_errors, summary_stats, trajectory_errors)
+from drivepose.compare import (
+    align_rigid,
+    compare_pose_sets,
+    extrinsic_summary,
+    rig_spread,
+    subsequence_trajectory_errors,
+    summary_stats,
+    trajectory_errors,
+)
 from drivepose.errors import DriveposeError
 from drivepose.geometry import se3
 from drivepose.model import PoseSet, Subsequence, Trajectory
@@ -219,7 +226,8 @@ def test_subsequence_trajectory_errors_align_each_subsequence():
     T[:20] = se3.make(Rotation.from_euler("z", 1.0, degrees=True).as_matrix(), [0.3, 0.0, 0.0]) @ T[:20]
     T[20:] = se3.make(np.eye(3), [0.0, -0.2, 0.1]) @ T[20:]
     est = with_trajectory(ref, T)
-    subs = [Subsequence("000", int(t[0]), int(t[19]), 0.0, 0, 19), Subsequence("001", int(t[20]), int(t[39]), 0.0, 20, 39),
+    subs = [Subsequence("000", int(t[0]), int(t[19]), 0.0, 0, 19),
+            Subsequence("001", int(t[20]), int(t[39]), 0.0, 20, 39),
             Subsequence("002", int(t[-1]) + 10**9, int(t[-1]) + 2 * 10**9, 0.0, 40, 50)]
     res = subsequence_trajectory_errors(est.trajectory, ref.trajectory, subs)
     assert set(res) == {"000", "001"}  # no sample of the estimate in 002

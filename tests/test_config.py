@@ -4,14 +4,21 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Literal, Optional
+from typing import Any, ClassVar, Literal
 
 import pytest
 import yaml
 
 from drivepose import __version__
-from drivepose.config import (build_config, config_hash, config_to_dict, describe_config, git_commit, load_config,
-                              save_config)
+from drivepose.config import (
+    build_config,
+    config_hash,
+    config_to_dict,
+    describe_config,
+    git_commit,
+    load_config,
+    save_config,
+)
 from drivepose.errors import ConfigError
 
 
@@ -34,7 +41,7 @@ class Config:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     name: str = "run"
     enabled: bool = True
-    max_points: Optional[int] = None
+    max_points: int | None = None
     image_size: tuple[int, int] = (96, 64)
     sensors: list[str] = field(default_factory=list)
     weights: dict[str, float] = field(default_factory=dict)
@@ -194,8 +201,8 @@ def test_describe_config_reads_types_defaults_and_docs():
 def test_config_defined_inside_a_function_with_string_annotations():
     @dataclass
     class Local:
-        n: "int" = 2
-        s: "list[float]" = field(default_factory=list)
+        n: "int" = 2  # noqa: UP037 - quoted on purpose: the test is about string annotations
+        s: "list[float]" = field(default_factory=list)  # noqa: UP037
 
     assert build_config(Local, {}, ["n=4", "s=[1, 2.5]"]) == Local(4, [1.0, 2.5])
 

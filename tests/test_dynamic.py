@@ -200,4 +200,5 @@ def test_boxes_at_exact_annotation_and_duplicates():
     dup = Boxes(np.r_[tr.timestamps_ns, 0], np.r_[tr.instance_ids, 7], np.concatenate([tr.T_world_from_box,
                 tr.T_world_from_box[2:]]), np.r_[tr.size_lwh, tr.size_lwh[2:]], np.r_[tr.moving, True],
                 np.concatenate([tr.category, ["car"]]))
-    np.testing.assert_allclose(boxes_at(dup, 500_000_000, 0).T_world_from_box, boxes_at(tr, 500_000_000, 0).T_world_from_box)
+    np.testing.assert_allclose(boxes_at(dup, 500_000_000, 0).T_world_from_box,
+                               boxes_at(tr, 500_000_000, 0).T_world_from_box)

@@ -20,7 +20,6 @@ from drivepose.parallel.executors import (
     make_executor,
 )
 
-
 METRICS = "gt_distance,closeness,picky"
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from scene_helpers import make_scene
 
 from drivepose import open_scene
 from drivepose.errors import DriveposeError
@@ -15,7 +16,6 @@ from drivepose.export.trajectory_files import read_kitti, read_tum
 from drivepose.geometry import se3
 from drivepose.model import PoseSet, Subsequence, Trajectory
 from drivepose.progress import NullProgress
-from scene_helpers import make_scene
 
 GL = np.diag([1.0, -1.0, -1.0, 1.0])
 

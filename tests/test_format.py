@@ -377,7 +377,8 @@ def test_pose_sets_side_by_side(scene_dir):
     got = s2.pose_set("refined")
     for sensor in s2.sensors:
         np.testing.assert_array_equal(got.extrinsics[sensor], refined.extrinsics[sensor])  # float64, bit for bit
-        np.testing.assert_array_equal(s2.pose_set("original").extrinsics[sensor], s.pose_set("original").extrinsics[sensor])
+        np.testing.assert_array_equal(s2.pose_set("original").extrinsics[sensor],
+                                      s.pose_set("original").extrinsics[sensor])
     np.testing.assert_array_equal(got.trajectory.T_world_from_x, refined.trajectory.T_world_from_x)
     assert got.metadata == refined.metadata
     with pytest.raises(DriveposeError, match="no pose set 'nope'"):

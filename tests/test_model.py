@@ -134,7 +134,8 @@ def test_pose_set_copy_is_independent():
     cp.sensor_trajectories["cam"].T_world_from_x[0, 0, 3] += 1
     assert not np.array_equal(cp.extrinsics["cam"], ps.extrinsics["cam"])
     assert not np.array_equal(cp.trajectory.T_world_from_x, ps.trajectory.T_world_from_x)
-    assert not np.array_equal(cp.sensor_trajectories["cam"].T_world_from_x, ps.sensor_trajectories["cam"].T_world_from_x)
+    assert not np.array_equal(cp.sensor_trajectories["cam"].T_world_from_x,
+                              ps.sensor_trajectories["cam"].T_world_from_x)
 
 
 # --- Sensor, Subsequence, Boxes -------------------------------------------------------------------------------
@@ -154,7 +155,7 @@ def test_sensor_validation_and_round_trip():
     with pytest.raises(DriveposeError, match="needs width, height and K"):
         Sensor("c", "camera", 100, 80)
     with pytest.raises(DriveposeError, match="is a lidar, not a camera"):
-        lidar.camera
+        _ = lidar.camera
 
 
 def test_subsequence_contains_and_round_trip():

@@ -11,7 +11,6 @@ from drivepose.parallel.executors import ProcessExecutor
 from drivepose.parallel.relay import ProgressRelay, QueueProgress, current_progress, job_scope
 
 
-
 def test_relay_replays_tasks_counts_fields_and_logs():
     q = queue.Queue()
     parent = Recorder()

@@ -233,7 +233,8 @@ def test_optimize_then_evaluate(site, scene):
     proc = cli(site, "evaluate", str(scene), "--poses", "original,shift_x", "--metrics", "mean_rig_speed", "--json")
     assert all(r["cached"] for r in json.loads(proc.stdout)["results"])  # rerun: nothing recomputed
 
-    proc = cli(site, "evaluate", str(scene), "--poses", "original", "--metrics", "mean_rig_speed", "--set", "mean_rig_speed.min_frames=10")
+    proc = cli(site, "evaluate", str(scene), "--poses", "original", "--metrics", "mean_rig_speed",
+               "--set", "mean_rig_speed.min_frames=10")
     assert proc.returncode == 0, proc.stderr
     assert "n/a" in proc.stdout and "only 4 poses" in proc.stdout and "↓" in proc.stdout
     proc = cli(site, "evaluate", str(scene), "--poses", "original", "--metrics", "mean_rig_sped")

@@ -127,7 +127,7 @@ class JobContext:
 class _JobProgress:
     """The context's progress for one job: the evaluation runner's "[1/1] metric on ..." line names the scene."""
 
-    def __init__(self, progress: Progress, job: "MetricJob"):
+    def __init__(self, progress: Progress, job: MetricJob):
         self._progress = progress
         self._job = job
 

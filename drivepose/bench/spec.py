@@ -27,7 +27,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Literal, Optional, Sequence
+from typing import Any, Callable, Literal, Sequence
 
 from ..errors import ConfigError
 
@@ -45,39 +45,39 @@ def safe_name(text: str) -> str:
 @dataclass
 class OptimizerFileEntry:
     method: str  # optimizer plugin name (`drivepose plugins list --kind optimizer`)
-    name: Optional[str] = None  # pose set it writes (default: the method name); a pose set of that name = done
+    name: str | None = None  # pose set it writes (default: the method name); a pose set of that name = done
     init: str = "original"  # pose set to start from
-    config: Dict[str, Any] = field(default_factory=dict)  # optimizer options
-    config_file: Optional[str] = None  # YAML file of optimizer options (relative to the benchmark file)
-    overrides: List[str] = field(default_factory=list)  # `key=value` like `drivepose optimize --set`
+    config: dict[str, Any] = field(default_factory=dict)  # optimizer options
+    config_file: str | None = None  # YAML file of optimizer options (relative to the benchmark file)
+    overrides: list[str] = field(default_factory=list)  # `key=value` like `drivepose optimize --set`
     subsequences: Any = None  # subsequences it optimizes (default: the benchmark's)
 
 
 @dataclass
 class DatasetFileEntry:
-    name: Optional[str] = None  # label (default: the adapter name, else "scenes")
-    scenes: List[str] = field(default_factory=list)  # scene folders (relative to the benchmark file)
-    adapter: Optional[str] = None  # convert with this adapter plugin first
-    source: Optional[str] = None  # the dataset root the adapter reads (none for synthetic)
-    scene_names: List[str] = field(default_factory=list)  # adapter scenes to convert (default: all it lists)
-    config: Dict[str, Any] = field(default_factory=dict)  # adapter options
-    overrides: List[str] = field(default_factory=list)  # adapter options as `key=value`
-    subsequence_preset: Optional[str] = None  # the dataset adapters' `subsequence_preset` (auto, kitti360, none ...)
-    root: Optional[str] = None  # where converted scenes go (default: <the file's out>/scenes/<dataset name>)
+    name: str | None = None  # label (default: the adapter name, else "scenes")
+    scenes: list[str] = field(default_factory=list)  # scene folders (relative to the benchmark file)
+    adapter: str | None = None  # convert with this adapter plugin first
+    source: str | None = None  # the dataset root the adapter reads (none for synthetic)
+    scene_names: list[str] = field(default_factory=list)  # adapter scenes to convert (default: all it lists)
+    config: dict[str, Any] = field(default_factory=dict)  # adapter options
+    overrides: list[str] = field(default_factory=list)  # adapter options as `key=value`
+    subsequence_preset: str | None = None  # the dataset adapters' `subsequence_preset` (auto, kitti360, none ...)
+    root: str | None = None  # where converted scenes go (default: <the file's out>/scenes/<dataset name>)
 
 
 @dataclass
 class BenchFile:
-    name: Optional[str] = None  # benchmark name (default: the file stem)
-    out: Optional[str] = None  # output folder (default: <file stem>-bench/ beside the file)
-    scenes: List[str] = field(default_factory=list)  # shorthand: one dataset of these scene folders
-    datasets: List[DatasetFileEntry] = field(default_factory=list)
+    name: str | None = None  # benchmark name (default: the file stem)
+    out: str | None = None  # output folder (default: <file stem>-bench/ beside the file)
+    scenes: list[str] = field(default_factory=list)  # shorthand: one dataset of these scene folders
+    datasets: list[DatasetFileEntry] = field(default_factory=list)
     subsequences: Any = "all"  # 'all' or a list of subsequence ids
     poses: Any = None  # pose sets to score in column order ('all' = every pose set); default [original]
-    optimizers: List[OptimizerFileEntry] = field(default_factory=list)
+    optimizers: list[OptimizerFileEntry] = field(default_factory=list)
     metrics: Any = "all"  # 'all', a list of names, or a mapping metric -> options
-    metric_config: Optional[str] = None  # YAML file metric -> options (as `drivepose evaluate --config`)
-    metric_overrides: List[str] = field(default_factory=list)  # `metric.key=value`
+    metric_config: str | None = None  # YAML file metric -> options (as `drivepose evaluate --config`)
+    metric_overrides: list[str] = field(default_factory=list)  # `metric.key=value`
     reference: str = "ground_truth"  # pose set of true poses (used where a scene has it)
     include_reference: bool = False  # show the reference as a column (never ranked, never voted for)
     true_error: Literal["absolute", "aligned"] = "absolute"  # sensor poses as stored, or after rigid alignment

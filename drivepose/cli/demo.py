@@ -21,7 +21,8 @@ from typing import Any
 
 import click
 
-from .common import emit_json, progress as make_progress
+from .common import emit_json
+from .common import progress as make_progress
 
 BUDGETS = ("full", "quick", "test")
 SCENE_PRESET = {"full": "default", "quick": "tiny", "test": "tiny"}
@@ -106,8 +107,15 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     import functools
 
     from drivepose import open_scene
-    from drivepose.bench.runner import (JobContext, MetricBatch, OptimizerJob, metric_batches, plan_metric_jobs,
-                                        probe_metric_job, run_bench)
+    from drivepose.bench.runner import (
+        JobContext,
+        MetricBatch,
+        OptimizerJob,
+        metric_batches,
+        plan_metric_jobs,
+        probe_metric_job,
+        run_bench,
+    )
     from drivepose.bench.spec import BenchSpec, DatasetEntry
     from drivepose.evaluation.runner import WHOLE_SCENE
     from drivepose.plugins import create_plugin
@@ -255,8 +263,8 @@ def print_summary(doc: dict[str, Any]) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the leaderboard document (with a `demo` section).")
 def demo(quick, out, executor, workers, address, as_json):
     """Synthetic scene -> every optimizer -> bench: leaderboard, vote, selection, plots and true errors."""
-    from drivepose.parallel.executors import make_executor
     from drivepose.errors import ConfigError
+    from drivepose.parallel.executors import make_executor
 
     budget = "quick" if quick else "full"
     hidden = os.environ.get("DRIVEPOSE_DEMO_BUDGET")

@@ -24,7 +24,8 @@ def info(scene_path: Path, as_json: bool) -> None:
         emit_json(summary)
         return
     console = Console()
-    console.print(f"[bold]{summary['name']}[/bold]  {summary['path']}  (source: {summary['source'].get('adapter', '?')})")
+    console.print(f"[bold]{summary['name']}[/bold]  {summary['path']}  "
+                  f"(source: {summary['source'].get('adapter', '?')})")
     t = Table(title="sensors")
     for col in ("name", "kind", "frames", "rate Hz", "size", "fx", "model", "masks"):
         t.add_column(col)

@@ -7,7 +7,8 @@ sensors/<sensor>/data/000000.png   camera images (8-bit RGB, or .jpg)    | LiDAR
 sensors/<sensor>/masks/000000.png  optional per-frame dynamic masks (255 = dynamic)
 pose_sets/<name>/pose_set.json     reference sensor, T_rig_from_sensor per sensor, provenance
 pose_sets/<name>/trajectory.npz    timestamps_ns (N,) int64, T_world_from_rig (N, 4, 4) float64
-pose_sets/<name>/sensor_trajectories.npz  optional per-sensor per-frame overrides <sensor>.timestamps_ns / .T_world_from_sensor
+pose_sets/<name>/sensor_trajectories.npz  optional per-sensor per-frame overrides
+                                   <sensor>.timestamps_ns / .T_world_from_sensor
 boxes.npz                          optional 3D boxes (world frame)
 subsequences.json                  list of subsequences
 ```
@@ -87,7 +88,7 @@ def _read_npy(path: Path) -> np.ndarray:
         raise _fail("file is missing", path, "reconvert the scene")
     try:
         data = np.load(path, allow_pickle=False)
-    except Exception as e:  # numpy raises ValueError, OSError, EOFError, tokenize errors ... on corrupt headers
+    except Exception as e:  # noqa: BLE001 - corrupt headers raise ValueError, OSError, EOFError, tokenize errors ...
         raise _fail(f"corrupt array file: {e or type(e).__name__}", path, "reconvert the scene") from None
     if not isinstance(data, np.ndarray):  # an .npz archive under an .npy name
         data.close()
@@ -104,7 +105,7 @@ def _read_npz(path: Path, fields: Sequence[str]) -> dict[str, np.ndarray]:
             raise ValueError("not an .npz archive")
         with z:
             arrays = {k: z[k] for k in z.files}
-    except Exception as e:  # BadZipFile, bad CRC, NotImplementedError (unknown compression), ValueError ...
+    except Exception as e:  # noqa: BLE001 - BadZipFile, bad CRC, NotImplementedError (unknown compression), ...
         raise _fail(f"corrupt array file: {e or type(e).__name__}", path, "reconvert the scene") from None
     missing = [f for f in fields if f not in arrays]
     if missing:
@@ -112,7 +113,7 @@ def _read_npz(path: Path, fields: Sequence[str]) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _check_frame_files(frames: "Frames", sensor_dir: Path) -> None:
+def _check_frame_files(frames: Frames, sensor_dir: Path) -> None:
     """Every frame (and mask) file named by the timestamps exists: one listing per folder, no stat per file."""
     for folder, ext, wanted in (("data", frames._ext, True), ("masks", ".png", frames._has_masks)):
         if not wanted or not len(frames):
@@ -163,7 +164,8 @@ def read_pose_set(directory: Path) -> PoseSet:
 
         # Validated separately so an error names the field that is wrong.
         _check_timestamps(arrays["timestamps_ns"], f"{traj_path}: timestamps_ns")
-        trajectory = Trajectory(arrays["timestamps_ns"], arrays["T_world_from_rig"], where=f"{traj_path}: T_world_from_rig")
+        trajectory = Trajectory(arrays["timestamps_ns"], arrays["T_world_from_rig"],
+                                where=f"{traj_path}: T_world_from_rig")
         sensor_trajectories = {}
         st_path = directory / "sensor_trajectories.npz"
         if st_path.exists():
@@ -266,7 +268,8 @@ class Scene:
 
     def _sensor(self, sensor: str) -> Sensor:
         if sensor not in self.sensors:
-            raise DriveposeError(f"scene has no sensor {sensor!r}", str(self.path), f"use one of {sorted(self.sensors)}")
+            raise DriveposeError(f"scene has no sensor {sensor!r}", str(self.path),
+                                 f"use one of {sorted(self.sensors)}")
         return self.sensors[sensor]
 
     def frames(self, sensor: str) -> Frames:
@@ -325,7 +328,8 @@ class Scene:
         if name not in self._pose_set_cache:
             directory = self.path / "pose_sets" / name
             if not (directory / "pose_set.json").is_file():
-                raise DriveposeError(f"scene has no pose set {name!r}", str(self.path), f"use one of {self.pose_sets()}")
+                raise DriveposeError(f"scene has no pose set {name!r}", str(self.path),
+                                     f"use one of {self.pose_sets()}")
             ps = read_pose_set(directory)
             unknown = set(ps.extrinsics) - set(self.sensors)
             if unknown:
@@ -417,7 +421,7 @@ class SceneWriter:
         self._masks: set[str] = set()
         self._pose_sets: list[str] = []
 
-    def __enter__(self) -> "SceneWriter":
+    def __enter__(self) -> SceneWriter:
         self.dir = self._ctx.__enter__()
         return self
 
@@ -471,7 +475,8 @@ class SceneWriter:
         s = self._sensors[sensor]
         pts = np.asarray(points, dtype=np.float32)
         if pts.ndim != 2 or pts.shape[1] != len(s.point_columns):
-            raise DriveposeError(f"scan {i} has shape {pts.shape}, expected (N, {len(s.point_columns)})", f"sensor {sensor}")
+            raise DriveposeError(f"scan {i} has shape {pts.shape}, expected (N, {len(s.point_columns)})",
+                                 f"sensor {sensor}")
         if not np.isfinite(pts).all():
             raise DriveposeError(f"scan {i} has non-finite points", f"sensor {sensor}", "drop them before writing")
         np.save(self.frame_path(sensor, i), pts, allow_pickle=False)

@@ -34,7 +34,8 @@ class CameraModel:
         if self.model == "opencv":
             extra = set(self.distortion or {}) - set(OPENCV_KEYS)
             if extra:
-                raise DriveposeError(f"unknown distortion keys {sorted(extra)}", "camera.distortion", f"use {OPENCV_KEYS}")
+                raise DriveposeError(f"unknown distortion keys {sorted(extra)}", "camera.distortion",
+                                     f"use {OPENCV_KEYS}")
 
     @property
     def coeffs(self) -> tuple[float, float, float, float, float]:
@@ -133,14 +134,15 @@ class CameraModel:
 
     def in_image(self, uv: np.ndarray) -> np.ndarray:
         """Pixels whose nearest pixel centre lies inside the image."""
-        return (uv[..., 0] >= -0.5) & (uv[..., 0] < self.width - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < self.height - 0.5)
+        return ((uv[..., 0] >= -0.5) & (uv[..., 0] < self.width - 0.5)
+                & (uv[..., 1] >= -0.5) & (uv[..., 1] < self.height - 0.5))
 
     def pixel_centers(self, stride: int = 1) -> np.ndarray:
         """(H*W, 2) pixel-centre coordinates, row-major, (u, v) = (col, row)."""
         v, u = np.mgrid[0 : self.height : stride, 0 : self.width : stride]
         return np.stack([u.ravel(), v.ravel()], axis=-1).astype(np.float64)
 
-    def scaled(self, factor: float) -> "CameraModel":
+    def scaled(self, factor: float) -> CameraModel:
         """The same camera for an image resized by `factor` (e.g. 0.5 for --downscale 2)."""
         # Scale about the image corner (-0.5, -0.5) so pixel areas, not centres, line up.
         K = self.K.copy()

@@ -42,7 +42,8 @@ def skew(v: torch.Tensor) -> torch.Tensor:
 
 def vee(S: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) -> (..., 3): the vector of the skew-symmetric part of S (inverse of `skew`)."""
-    return 0.5 * torch.stack([S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], -1)
+    return 0.5 * torch.stack([S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0],
+                              S[..., 1, 0] - S[..., 0, 1]], -1)
 
 
 def _poly(t2: torch.Tensor, coeffs: tuple[float, ...]) -> torch.Tensor:

@@ -15,6 +15,7 @@ from drivepose.config import result_config_dict
 from drivepose.hashing import content_hash
 from drivepose.model import PoseSet, Subsequence
 
+
 def checkpoint_filename(method: str) -> str:
     """The checkpoint file of an optimizer in its workdir: `<method>_checkpoint.pt`."""
     return f"{method}_checkpoint.pt"

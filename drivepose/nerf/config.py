@@ -16,7 +16,7 @@ Adam step of lr 0.1 moves an extrinsic by ~0.1 unit.
 """
 from dataclasses import dataclass
 from dataclasses import field as _field
-from typing import ClassVar, List, Literal
+from typing import ClassVar, Literal
 
 from drivepose.errors import ConfigError
 
@@ -43,7 +43,7 @@ class SamplingConfig:
 class FieldConfig:
     """The scene field (multi-resolution tri-planes + tiny MLP decoders) and its learning rates."""
 
-    cell_sizes_m: List[float] = _field(default_factory=lambda: [1.6, 0.4, 0.1])  # tri-plane levels, coarse to fine
+    cell_sizes_m: list[float] = _field(default_factory=lambda: [1.6, 0.4, 0.1])  # tri-plane levels, coarse to fine
     plane_channels: int = 8  # feature channels per plane
     plane_combine: Literal["product", "sum"] = "product"  # how a level's three plane samples combine
     max_plane_resolution: int = 1024  # cap of samples per plane axis
@@ -164,7 +164,7 @@ class PhotometricConfig:
     enabled: bool = True  # run it before stage 1
     solver: Literal["adam", "lbfgs"] = "adam"  # L-BFGS measured worse (docs/experiments.md)
     iterations: int = 400  # solver iterations over all pyramid levels
-    blur_px: List[float] = _field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])  # image pyramid, coarse to fine
+    blur_px: list[float] = _field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])  # image pyramid, coarse to fine
     points: int = 30000  # LiDAR points per subsequence
     lr: float = 0.1  # Adam learning rate of E_cor (units)
 
@@ -174,7 +174,7 @@ class RefineConfig:
     """After stage 2: the photometric alignment again, with each subsequence's refined trajectory applied."""
 
     enabled: bool = True  # run the refinement
-    blur_px: List[float] = _field(default_factory=lambda: [1.0, 0.5])  # near the optimum: the fine levels only
+    blur_px: list[float] = _field(default_factory=lambda: [1.0, 0.5])  # near the optimum: the fine levels only
     lr_scale: float = 0.3  # photometric.lr times this (smaller steps)
     points: int = 0  # LiDAR points per subsequence (0: photometric.points)
     # Adam rate (units) of T_cor's per-sample residuals: the trajectory moves with E_cor (cameras and scans

@@ -100,7 +100,7 @@ class SubsequenceData:
     def _load_cameras(self, scene, init: PoseSet, subsequence: Subsequence) -> None:
         """Every camera image inside the subsequence (padded to one size), its valid pixels and base pose."""
         device = self.device
-        images, masks_valid, base, sensor_of, tau, ts_img, frame_of = [], [], [], [], [], [], []
+        images, masks_valid, sensor_of, ts_img, frame_of = [], [], [], [], []
         self.camera_dirs: list[torch.Tensor] = []  # per camera sensor: (H*W, 3) unit directions, camera frame
         self.camera_size: list[tuple[int, int]] = []
         self.camera_models = [scene.sensors[cam].camera for cam in self.cameras]  # intrinsics (projection)

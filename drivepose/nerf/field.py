@@ -47,7 +47,8 @@ def trunc_exp(x: torch.Tensor) -> torch.Tensor:
 
 
 class AffineAppearance(nn.Module):
-    """Per camera, colour' = colour * (1 + gain) + bias, per channel; `weight` (n, 6) = (gain, bias), zero = identity."""
+    """Per camera, colour' = colour * (1 + gain) + bias, per channel; `weight` (n, 6) = (gain, bias),
+    zero = identity."""
 
     def __init__(self, n_appearance: int):
         super().__init__()

@@ -49,8 +49,8 @@ class SubsequenceModel(nn.Module):
         self.field = make_field(seed)
         self.sky = self._make_sky()
         self.trajectory = TrajectoryCorrection(data.knot_tau, p.trajectory_frequencies, p.trajectory_hidden,
-                                               p.trajectory_layers, p.translation_unit_m, p.trajectory_rotation_unit_rad,
-                                               p.trajectory_residuals)
+                                               p.trajectory_layers, p.translation_unit_m,
+                                               p.trajectory_rotation_unit_rad, p.trajectory_residuals)
         self.sampling = config.sampling
 
     def reset_field(self, seed: int) -> None:

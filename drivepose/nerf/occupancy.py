@@ -22,7 +22,8 @@ class OccupancyGrid:
         self.bbox_max = torch.tensor(list(bbox_max), dtype=torch.float32, device=device)
         extent = np.asarray(bbox_max, dtype=np.float64) - np.asarray(bbox_min, dtype=np.float64)
         self.shape = tuple(int(s) for s in np.maximum(np.ceil(extent / voxel_size), 1).astype(int))
-        idx = np.floor((np.asarray(points_local, dtype=np.float64) - np.asarray(bbox_min)) / voxel_size).astype(np.int64)
+        idx = np.floor((np.asarray(points_local, dtype=np.float64) - np.asarray(bbox_min))
+                       / voxel_size).astype(np.int64)
         keep = ((idx >= 0) & (idx < np.asarray(self.shape))).all(axis=1)
         idx = idx[keep]
         occ = torch.zeros(self.shape, dtype=torch.float32)
@@ -41,7 +42,7 @@ class OccupancyGrid:
         self._coarse_volume = coarse.permute(2, 1, 0)[None, None].contiguous().to(device)
         self._coarse_extent = torch.tensor(coarse.shape, dtype=torch.float32, device=device) * self._coarse_voxel
 
-    def rebuilt(self, points_local: np.ndarray) -> "OccupancyGrid":
+    def rebuilt(self, points_local: np.ndarray) -> OccupancyGrid:
         """The same box, voxels and dilation over other points (e.g. the scans moved by a refined trajectory)."""
         return OccupancyGrid(points_local, self.bbox_min.cpu().numpy(), self.bbox_max.cpu().numpy(), self.voxel_size,
                              self.dilation, device=self.bbox_min.device)
@@ -105,7 +106,8 @@ class OccupancyGrid:
             tfh = torch.gather(tf, 1, first)[:, 0]
             # end of the occupied run: the first free sample after the first occupied one (or the window's end)
             after = (torch.arange(n_fine, device=o.device)[None, :] > first) & ~occ_f
-            last = torch.where(after.any(-1), after.to(torch.uint8).argmax(-1), torch.full_like(first[:, 0], n_fine - 1))
+            last = torch.where(after.any(-1), after.to(torch.uint8).argmax(-1),
+                               torch.full_like(first[:, 0], n_fine - 1))
             tfe = torch.gather(tf, 1, last[:, None])[:, 0]
             t_hit[idx] = torch.where(fine_found, tfh, t_hit[idx])
             t_end[idx] = torch.where(fine_found, tfe, t_end[idx])

@@ -56,13 +56,13 @@ class PhotometricSettings:
     trajectory_rotation_prior: float = 1e-3  # on the rotation residuals
 
     @classmethod
-    def alignment(cls, config) -> "PhotometricSettings":
+    def alignment(cls, config) -> PhotometricSettings:
         """Stage 0 (`config.photometric`): the initial trajectory, every pyramid level."""
         p = config.photometric
         return cls(solver=p.solver, iterations=p.iterations, blur_px=tuple(p.blur_px), lr=p.lr, max_points=p.points)
 
     @classmethod
-    def refinement(cls, config) -> "PhotometricSettings":
+    def refinement(cls, config) -> PhotometricSettings:
         """The refinement after stage 2 (`config.refine`): the fine levels, smaller steps, a trainable trajectory."""
         p, r = config.photometric, config.refine
         return cls(solver=p.solver, iterations=p.iterations, blur_px=tuple(r.blur_px), lr=p.lr * r.lr_scale,
@@ -70,7 +70,7 @@ class PhotometricSettings:
                    trajectory_rotation_prior=r.trajectory_rotation_prior)
 
     @classmethod
-    def acceptance(cls, config) -> "PhotometricSettings":
+    def acceptance(cls, config) -> PhotometricSettings:
         """The held-out test (`config.acceptance`): the refinement's finest level, its own number of points."""
         return cls(blur_px=(float(config.refine.blur_px[-1]),), max_points=config.acceptance.points)
 

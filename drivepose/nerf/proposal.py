@@ -1,9 +1,10 @@
 """Proposal-style sampling for camera rays without LiDAR: where along a ray to put the samples that carry gradients.
 
 The two-stage optimizers put camera samples around the first occupied voxel of a LiDAR occupancy grid
-(`occupancy.py`). A method without LiDAR (the Nerfacto-style baseline) must find the surface from the field itself, the way nerfstudio's
-nerfacto does with its proposal sampler (Barron et al., mip-NeRF 360; nerfstudio `ProposalNetworkSampler` with
-`UniformLinDispPiecewiseSampler` for the first round and `PDFSampler` afterwards). In spirit, not in code:
+(`occupancy.py`). A method without LiDAR (the Nerfacto-style baseline) must find the surface from the field
+itself, the way nerfstudio's nerfacto does with its proposal sampler (Barron et al., mip-NeRF 360; nerfstudio
+`ProposalNetworkSampler` with `UniformLinDispPiecewiseSampler` for the first round and `PDFSampler` afterwards).
+In spirit, not in code:
 
 1. `lindisp_edges`: bin edges spaced uniformly in a *contracted* distance s(t) = t / L for t < L and
    2 - L / t beyond (linear near the camera, uniform in disparity far away, like nerfstudio's piecewise sampler
@@ -104,7 +105,7 @@ def proposal_edges(density: Callable[[torch.Tensor], torch.Tensor], origins: tor
     """
     N = origins.shape[0]
     edges = lindisp_edges(near, far, rounds[0], linear_until_m, generator)
-    for k, n_next in enumerate([*rounds[1:], n_final]):
+    for n_next in [*rounds[1:], n_final]:
         t, delta = midpoints(edges)
         x = origins[:, None, :] + t[:, :, None] * dirs[:, None, :]
         sigma = density(x.reshape(-1, 3)).view(N, -1)

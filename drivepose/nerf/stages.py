@@ -66,7 +66,8 @@ class TwoStageRun:
         self.subsequences = subsequences or [whole_scene_subsequence(init)]
         self.lidars = [s for s in scene.lidars() if s in init.extrinsics]
         if not self.lidars:
-            raise DriveposeError(f"{self.method} needs a LiDAR", f"scene {scene.name}", "use a scene with a LiDAR sensor")
+            raise DriveposeError(f"{self.method} needs a LiDAR", f"scene {scene.name}",
+                                 "use a scene with a LiDAR sensor")
         self.cameras = [s for s in scene.cameras() if s in init.extrinsics]
         self.corrected = [s for s in [*self.cameras, *self.lidars] if s != init.reference_sensor]
         self.config_dict = dataclasses.asdict(config)

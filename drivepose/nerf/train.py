@@ -19,10 +19,10 @@ import torch
 
 from drivepose.errors import OptimizerDivergedError
 
-from .encoding import coarse_to_fine_weights
-from .pose import ExtrinsicCorrection
 from . import schedule
+from .encoding import coarse_to_fine_weights
 from .model import SubsequenceModel
+from .pose import ExtrinsicCorrection
 
 
 @dataclass
@@ -160,7 +160,7 @@ class StageRunner:
         return {"trajectory_lr": t, "extrinsic_lr": e, "blur_px": blur, "round": r, "round_progress": q}
 
     # --- the loop --------------------------------------------------------------------------------------------
-    def run(self, progress, save: Callable[["StageRunner"], None] | None = None) -> None:
+    def run(self, progress, save: Callable[[StageRunner], None] | None = None) -> None:
         c, s = self.cfg, self.spec
         K = len(s.models)
         n_cam, n_lidar = max(1, s.camera_rays // K), max(1, s.lidar_rays // K)
@@ -180,7 +180,8 @@ class StageRunner:
                 poses_train = lrs["trajectory_lr"] > 0 or lrs["extrinsic_lr"] > 0
                 eps = schedule.log_decay(lrs["round_progress"], c.losses.line_of_sight_eps_start_m,
                                          c.losses.line_of_sight_eps_end_m)
-                geometry_only = lrs["round_progress"] < s.geometry_warmup  # pin the density on the LiDAR before colour and poses
+                # pin the density on the LiDAR before colour and poses
+                geometry_only = lrs["round_progress"] < s.geometry_warmup
                 total = torch.zeros((), device=self.device)
                 stats = {"rgb_mse": 0.0, "depth_l1": 0.0, "los": 0.0, "hit_fraction": 0.0}
                 for m, group in zip(s.models, s.groups):
@@ -219,7 +220,8 @@ class StageRunner:
                     self.extrinsic_opt.step()
                 if not _all_finite([self.extrinsic.params, *self.trajectory_params]):
                     raise OptimizerDivergedError(f"a pose correction became non-finite at iteration {it} of {s.name}",
-                                                 s.method, "lower pose.extrinsic_lr / pose.trajectory_lr, or check the inputs")
+                                                 s.method,
+                                                 "lower pose.extrinsic_lr / pose.trajectory_lr, or check the inputs")
                 for k, v in stats.items():
                     acc[k] = acc.get(k, 0.0) + v
                 acc["loss"] = acc.get("loss", 0.0) + float(total.detach())
@@ -252,8 +254,9 @@ class StageRunner:
         value = float(total.detach())
         s, c = self.spec, self.cfg
         if not math.isfinite(value):
-            raise OptimizerDivergedError(f"the loss became {value} at iteration {it} of {s.name}", s.method,
-                                         "lower the learning rates (field.grid_lr, pose.extrinsic_lr, pose.trajectory_lr)")
+            raise OptimizerDivergedError(
+                f"the loss became {value} at iteration {it} of {s.name}", s.method,
+                "lower the learning rates (field.grid_lr, pose.extrinsic_lr, pose.trajectory_lr)")
         self.ema_loss = value if self.ema_loss is None else 0.9 * self.ema_loss + 0.1 * value
         start = max(b for b in self.round_iterations[:-1] if b <= it)
         if it - start >= max(20, int(0.05 * s.iterations)):
@@ -261,7 +264,8 @@ class StageRunner:
                 parts = ", ".join(f"{k} {v:.4g}" for k, v in self.last_stats.items())
                 raise OptimizerDivergedError(
                     f"the loss blew up at iteration {it} of {s.name}: {value:.4g} vs a best running average of "
-                    f"{self.best_loss:.4g} ({parts})", s.method, "lower the learning rates or raise safety.divergence_factor")
+                    f"{self.best_loss:.4g} ({parts})", s.method,
+                    "lower the learning rates or raise safety.divergence_factor")
             self.best_loss = min(self.best_loss, self.ema_loss)
 
     def _twists(self) -> dict[str, list[float]]:
@@ -278,11 +282,13 @@ class StageRunner:
                 tw = m.trajectory.twists(m.trajectory.knots)
                 traj_cm.append(float(torch.linalg.vector_norm(tw[:, :3], dim=-1).mean()) * 100.0)
         for sensor, mg in mags.items():
-            if mg["rot_deg"] > self.cfg.safety.max_correction_deg or mg["trans_cm"] > 100.0 * self.cfg.safety.max_correction_m:
+            if (mg["rot_deg"] > self.cfg.safety.max_correction_deg
+                    or mg["trans_cm"] > 100.0 * self.cfg.safety.max_correction_m):
                 raise OptimizerDivergedError(
                     f"the extrinsic correction of {sensor} reached {mg['rot_deg']:.2f} deg / {mg['trans_cm']:.1f} cm "
-                    f"in {self.spec.name}", self.spec.method, "lower pose.extrinsic_lr, or raise safety.max_correction_deg / _m if the "
-                    "initial calibration is really that far off")
+                    f"in {self.spec.name}", self.spec.method,
+                    "lower pose.extrinsic_lr, or raise safety.max_correction_deg / _m if the initial calibration is "
+                    "really that far off")
         entry = {"iteration": self.iteration, "time_s": round(elapsed, 3), **{k: float(v) for k, v in avg.items()},
                  "psnr": float(-10.0 * math.log10(max(avg.get("rgb_mse", 1.0), 1e-10))),
                  "corrections": {k: [round(v["rot_deg"], 5), round(v["trans_cm"], 4)] for k, v in mags.items()},

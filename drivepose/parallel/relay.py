@@ -53,7 +53,7 @@ class WorkerProgress:
 
 
 class _QueueTask:
-    def __init__(self, owner: "QueueProgress", task_id: int):
+    def __init__(self, owner: QueueProgress, task_id: int):
         self._owner = owner
         self._id = task_id
         self.completed = 0.0

@@ -93,7 +93,7 @@ def load_lpips(net: str = "alex", device: str = "cpu", pnet_rand: bool = False, 
             warnings.simplefilter("ignore", UserWarning)  # torchvision's `pretrained=` deprecation notices
             torch.manual_seed(seed)
             model = lpips.LPIPS(net=net, pnet_rand=pnet_rand, spatial=spatial, verbose=False).to(device).eval()
-    except Exception as e:  # a broken install: say what failed rather than crash the evaluation
+    except Exception as e:  # noqa: BLE001 - a broken install: say what failed rather than crash the evaluation
         return f"lpips failed to load ({type(e).__name__}: {e})"
 
     def distance(image_a: np.ndarray, image_b: np.ndarray):

@@ -47,7 +47,7 @@ seconds (`workdir` is unused).
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Dict, Literal, Optional, Sequence
+from typing import Any, ClassVar, Literal, Sequence
 
 import numpy as np
 
@@ -58,17 +58,17 @@ ANCHORS = ("se3", "first", "smooth")
 class Config:
     """KISS-ICP LiDAR odometry of the reference LiDAR, anchored to the init trajectory."""
 
-    lidar: Optional[str] = None  # LiDAR to register (None: the reference sensor, else the scene's only LiDAR)
-    max_range: Optional[float] = None  # m; points farther away are dropped (None: kiss-icp's default, 100 m)
-    min_range: Optional[float] = None  # m; points closer are dropped (None: kiss-icp's default, 0 m)
-    voxel_size: Optional[float] = None  # m; kiss-icp map voxel (None: kiss-icp's default, max_range / 100)
+    lidar: str | None = None  # LiDAR to register (None: the reference sensor, else the scene's only LiDAR)
+    max_range: float | None = None  # m; points farther away are dropped (None: kiss-icp's default, 100 m)
+    min_range: float | None = None  # m; points closer are dropped (None: kiss-icp's default, 0 m)
+    voxel_size: float | None = None  # m; kiss-icp map voxel (None: kiss-icp's default, max_range / 100)
     deskew: bool = True  # deskew scans that have per-point times (column `time_column`, s relative to the scan)
     time_column: str = "time_offset_s"  # the point column holding per-point times in seconds from the scan timestamp
     anchor: Literal["se3", "first", "smooth"] = "smooth"  # how the odometry is tied to the init trajectory (module)
     anchor_window_s: float = 0.1  # `smooth` anchor: Gaussian sigma (s) of the low-pass of odometry vs init
     threads: int = 0  # kiss-icp threads (0: all cores; fixed by the first kiss-icp run of a process)
     max_alignment_rms_m: float = 2.0  # an anchoring residual above this is a failed odometry (raises)
-    kiss_icp: Dict[str, Any] = field(default_factory=dict)  # other kiss-icp KISSConfig fields, by dotted name
+    kiss_icp: dict[str, Any] = field(default_factory=dict)  # other kiss-icp KISSConfig fields, by dotted name
 
     def __post_init__(self):
         if self.anchor not in ANCHORS:
@@ -89,16 +89,16 @@ class Config:
 
 class KissIcpOptimizer:
     name: ClassVar[str] = "kiss-icp"
-    requires: ClassVar[Dict[str, str]] = {"kiss_icp": "kiss-icp"}
+    requires: ClassVar[dict[str, str]] = {"kiss_icp": "kiss-icp"}
     Config: ClassVar[type] = Config
     # `drivepose demo`: the anchor that improves the synthetic scenes' `original` (docs/experiments.md, kiss-icp)
     demo_overrides: ClassVar[dict[str, list[str]]] = {budget: ["anchor=smooth", "anchor_window_s=0.2"]
                                                       for budget in ("full", "quick")}
 
-    def __init__(self, config: Optional[Config] = None):
+    def __init__(self, config: Config | None = None):
         self.config = config or Config()
 
-    def run(self, scene: Any, init: Any, subsequences: Sequence[Any], workdir: Optional[Path], progress: Any):
+    def run(self, scene: Any, init: Any, subsequences: Sequence[Any], workdir: Path | None, progress: Any):
         """A new pose set: the init trajectory replaced by anchored KISS-ICP odometry on each subsequence."""
         return _run(self.config, scene, init, list(subsequences), progress)
 
@@ -150,7 +150,7 @@ def _local_linear(t_s: np.ndarray, values: np.ndarray, sigma_s: float) -> np.nda
     return out
 
 
-def _residual(T_a: np.ndarray, T_b: np.ndarray) -> Dict[str, float]:
+def _residual(T_a: np.ndarray, T_b: np.ndarray) -> dict[str, float]:
     from drivepose.geometry import se3
 
     rot, trans = se3.relative_error(T_a, T_b)
@@ -182,7 +182,7 @@ class _Setup:
     """What every subsequence's registration reads: the LiDAR, the kiss-icp settings, scan and rig times."""
 
     lidar: str
-    time_index: Optional[int]  # the point column of per-point times used to deskew (None: no deskewing)
+    time_index: int | None  # the point column of per-point times used to deskew (None: no deskewing)
     kiss_config: Any  # the effective kiss-icp settings (KISSConfig)
     T_rig_from_lidar: np.ndarray  # the init extrinsic of the LiDAR
     lidar_t: np.ndarray  # scan timestamps (ns)
@@ -212,7 +212,7 @@ def _pieces(subsequences: list, setup: _Setup) -> list:
 
 
 def _register_piece(c: Config, scene: Any, setup: _Setup, start: int, end: int, sub_id: str,
-                    corrections: "_Corrections", progress: Any) -> Dict[str, Any]:
+                    corrections: "_Corrections", progress: Any) -> dict[str, Any]:
     """Register one subsequence's scans, anchor them to the init and add the rig pose corrections; return its
     record entry (scans, span, residuals, rig poses), or a `skipped` one with fewer than 2 scans."""
     from drivepose.geometry import se3
@@ -227,7 +227,7 @@ def _register_piece(c: Config, scene: Any, setup: _Setup, start: int, end: int, 
     T_odo = _odometry(c, scene, setup, sel, sub_id, progress)
     T_init_lidar = interpolate_poses(rig_t, setup.T_init_rig, t_sel, "clamp", "init trajectory") @ \
         setup.T_rig_from_lidar
-    entry: Dict[str, Any] = {"scans": int(len(sel)), "start_ns": int(t_sel[0]), "end_ns": int(t_sel[-1])}
+    entry: dict[str, Any] = {"scans": int(len(sel)), "start_ns": int(t_sel[0]), "end_ns": int(t_sel[-1])}
     T_world_from_lidar = _anchor(c, T_odo, T_init_lidar, t_sel, sub_id, entry)
     T_world_from_rig = se3.orthonormalize(T_world_from_lidar @ se3.inverse(setup.T_rig_from_lidar))
     entry["rig_poses"] = corrections.add(t_sel, T_world_from_rig)
@@ -257,7 +257,7 @@ def _odometry(c: Config, scene: Any, setup: _Setup, sel: np.ndarray, sub_id: str
 
 
 def _anchor(c: Config, T_odo: np.ndarray, T_init_lidar: np.ndarray, t_sel: np.ndarray, sub_id: str,
-            entry: Dict[str, Any]) -> np.ndarray:
+            entry: dict[str, Any]) -> np.ndarray:
     """`T_world_from_lidar`: the odometry anchored to the init LiDAR poses as `c.anchor` says. Records the
     alignment residual (and the anchored one) in `entry`; raises when the alignment shows a failed odometry."""
     from drivepose.errors import OptimizerDivergedError
@@ -328,11 +328,11 @@ class _Corrections:
         return T_out
 
 
-def _registered_scans(per_piece: Dict[str, Any]) -> int:
+def _registered_scans(per_piece: dict[str, Any]) -> int:
     return sum(e["scans"] for e in per_piece.values() if "alignment" in e)
 
 
-def _corrected_trajectory(scene: Any, setup: _Setup, per_piece: Dict[str, Any],
+def _corrected_trajectory(scene: Any, setup: _Setup, per_piece: dict[str, Any],
                           corrections: _Corrections) -> np.ndarray:
     """The output `T_world_from_rig` at the init rig times; raises when nothing was registered or it is not
     finite."""
@@ -348,8 +348,8 @@ def _corrected_trajectory(scene: Any, setup: _Setup, per_piece: Dict[str, Any],
     return T_out
 
 
-def _record(c: Config, setup: _Setup, per_piece: Dict[str, Any], corrections: _Corrections,
-            seconds: float) -> Dict[str, Any]:
+def _record(c: Config, setup: _Setup, per_piece: dict[str, Any], corrections: _Corrections,
+            seconds: float) -> dict[str, Any]:
     """The run's record: settings, scans, wall time, residuals, how many rig poses changed, per subsequence."""
     from drivepose import odometry
 

@@ -56,7 +56,8 @@ def test_distortion_matches_opencv_formula():
     r2 = x * x + y * y
     k1, k2, p1, p2, k3 = (DIST[k] for k in ("k1", "k2", "p1", "p2", "k3"))
     radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
-    expected = [x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y]
+    expected = [x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y]
     np.testing.assert_allclose(cam.distort(np.array([[x, y]]))[0], expected, rtol=1e-14)
     np.testing.assert_allclose(cam.undistort(cam.distort(np.array([[x, y]]))), [[x, y]], atol=1e-10)
     assert cam.is_distorted

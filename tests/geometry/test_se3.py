@@ -43,7 +43,8 @@ def test_compose_and_naming_convention(rng):
     np.testing.assert_allclose(T_world_from_sensor, T_world_from_rig @ T_rig_from_sensor)
     p_sensor = rng.normal(size=(7, 3))
     np.testing.assert_allclose(se3.transform_points(T_world_from_sensor, p_sensor),
-                               se3.transform_points(T_world_from_rig, se3.transform_points(T_rig_from_sensor, p_sensor)),
+                               se3.transform_points(T_world_from_rig,
+                                                    se3.transform_points(T_rig_from_sensor, p_sensor)),
                                atol=1e-12)
     # composition is associative and broadcasts over batches
     A, B, C = random_T(rng, 4), random_T(rng, 4), random_T(rng)

@@ -85,7 +85,8 @@ def test_make_inverse_transform_points(rng):
     torch.testing.assert_close(st.inverse(T).numpy(), se3.inverse(T_np))
     torch.testing.assert_close(st.inverse(T) @ T, torch.eye(4, dtype=T.dtype).expand(6, 4, 4), atol=1e-12, rtol=0)
     p = rng.normal(size=(6, 10, 3))
-    np.testing.assert_allclose(st.transform_points(T, torch.tensor(p)).numpy(), se3.transform_points(T_np, p), atol=1e-12)
+    np.testing.assert_allclose(st.transform_points(T, torch.tensor(p)).numpy(),
+                               se3.transform_points(T_np, p), atol=1e-12)
     np.testing.assert_allclose(st.transform_points(T[0], torch.tensor(p[0])).numpy(),
                                se3.transform_points(T_np[0], p[0]), atol=1e-12)
     # one transform per point

@@ -11,13 +11,13 @@ import pytest
 pytest.importorskip("pycolmap")
 pytest.importorskip("open3d")
 
-from drivepose import open_scene  # noqa: E402
-from drivepose.geometry import se3  # noqa: E402
-from drivepose.model import PoseSet  # noqa: E402
-from drivepose.progress import NullProgress  # noqa: E402
-from drivepose_metrics._cache import STATS  # noqa: E402
-from drivepose_metrics.colmap import ReprojectionError, TrackLength  # noqa: E402
-from drivepose_metrics.lidar import PointToMesh, Precision  # noqa: E402
+from drivepose import open_scene
+from drivepose.geometry import se3
+from drivepose.model import PoseSet
+from drivepose.progress import NullProgress
+from drivepose_metrics._cache import STATS
+from drivepose_metrics.colmap import ReprojectionError, TrackLength
+from drivepose_metrics.lidar import PointToMesh, Precision
 
 SHIFT = (2.0, 0.20)  # degrees, metres on every camera extrinsic
 

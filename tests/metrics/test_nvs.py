@@ -10,19 +10,28 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("skimage")
 
-from drivepose import open_scene  # noqa: E402
-from drivepose.geometry import se3  # noqa: E402
-from drivepose.model import PoseSet, Subsequence  # noqa: E402
-from drivepose.progress import NullProgress  # noqa: E402
-from drivepose_metrics._cache import STATS  # noqa: E402
-from drivepose_metrics.nvs import Lpips, LpipsConfig, Psnr, PsnrConfig, Ssim, SsimConfig  # noqa: E402
-from drivepose_metrics.nvs import scores  # noqa: E402
-from scene_helpers import configured  # noqa: E402
+from scene_helpers import configured
+
+from drivepose import open_scene
+from drivepose.geometry import se3
+from drivepose.model import PoseSet, Subsequence
+from drivepose.progress import NullProgress
+from drivepose_metrics._cache import STATS
+from drivepose_metrics.nvs import (
+    Lpips,
+    LpipsConfig,
+    Psnr,
+    PsnrConfig,
+    Ssim,
+    SsimConfig,
+    scores,
+)
 
 # Small but enough for the field to fit the tiny scene's 96x64 images to ~21 dB on the whole scene: measured
 # 21.3 dB (ground truth) vs 20.7 dB (2-degree shift), ~75 s per fit on the 2-core machine at load 12; with 100
 # iterations of coarser cells the gap vanished (underfit fields do not tell pose sets apart).
-FIT = dict(iterations=150, camera_rays=512, lidar_rays=256, sampling__camera_samples=16, sampling__far_m=30.0, device="cpu")
+FIT = dict(iterations=150, camera_rays=512, lidar_rays=256, sampling__camera_samples=16, sampling__far_m=30.0,
+           device="cpu")
 SHIFT_DEG = 2.0
 
 
@@ -117,10 +126,12 @@ def test_the_three_metrics_share_one_fit(scene, workdir, psnr_runs):
     assert STATS["nvs_fit.reused"] == before["nvs_fit.reused"] + 1
     assert mv_ssim.details["fit_cached"] is True and 0.0 < mv_ssim.value <= 1.0
     assert ssim_s < 0.2 * psnr_s, (ssim_s, psnr_s)
-    bad = Ssim(configured(SsimConfig, **FIT)).evaluate(scene, shifted(gt, scene, SHIFT_DEG), None, workdir, NullProgress())
+    bad = Ssim(configured(SsimConfig, **FIT)).evaluate(
+        scene, shifted(gt, scene, SHIFT_DEG), None, workdir, NullProgress())
     assert bad.details["fit_cached"] is True and bad.value < mv_ssim.value
     # LPIPS with a random backbone: no weights needed, a finite distance from the same renders
-    mv = Lpips(configured(LpipsConfig, **FIT, backbone__pnet_rand=True)).evaluate(scene, gt, None, workdir, NullProgress())
+    mv = Lpips(configured(LpipsConfig, **FIT, backbone__pnet_rand=True)).evaluate(
+        scene, gt, None, workdir, NullProgress())
     assert mv.available, mv.reason
     assert np.isfinite(mv.value) and mv.value > 0.0 and mv.details["fit_cached"] is True
     assert mv.details["lpips_pnet_rand"] is True
@@ -128,15 +139,17 @@ def test_the_three_metrics_share_one_fit(scene, workdir, psnr_runs):
     # another fit option is another fit (the key covers the fit fields)
     from drivepose_metrics.nvs.fit import fit_key
 
-    assert fit_key(scene, gt, None, configured(PsnrConfig, **{**FIT, "iterations": 201})) != \
-        fit_key(scene, gt, None, configured(LpipsConfig, **FIT, backbone__net="vgg"))
-    assert fit_key(scene, gt, None, configured(SsimConfig, **FIT)) == fit_key(scene, gt, None, configured(LpipsConfig, **FIT, backbone__seed=3))
+    assert (fit_key(scene, gt, None, configured(PsnrConfig, **{**FIT, "iterations": 201}))
+            != fit_key(scene, gt, None, configured(LpipsConfig, **FIT, backbone__net="vgg")))
+    assert (fit_key(scene, gt, None, configured(SsimConfig, **FIT))
+            == fit_key(scene, gt, None, configured(LpipsConfig, **FIT, backbone__seed=3)))
 
 
 def test_missing_lpips_weights_give_an_unavailable_result(scene, tmp_path, monkeypatch):
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))  # an empty hub folder: no AlexNet weights
     before = STATS["nvs_fit.computed"]
-    mv = Lpips(configured(LpipsConfig, **FIT)).evaluate(scene, scene.pose_set("ground_truth"), None, tmp_path, NullProgress())
+    mv = Lpips(configured(LpipsConfig, **FIT)).evaluate(
+        scene, scene.pose_set("ground_truth"), None, tmp_path, NullProgress())
     assert mv.value is None and not mv.available
     expected = tmp_path / "torch" / "hub" / "checkpoints" / "alexnet-owt-7be5be79.pth"
     assert str(expected) in mv.reason and "alexnet-owt-7be5be79.pth in $TORCH_HOME/hub/checkpoints" in mv.reason
@@ -168,7 +181,8 @@ def test_no_lidar_is_unavailable(tmp_path):
     from scene_helpers import make_scene
 
     scene = open_scene(make_scene(tmp_path / "nolidar", n_frames=4, cameras=1, lidar=False))
-    mv = Psnr(configured(PsnrConfig, **FIT)).evaluate(scene, scene.pose_set("ground_truth"), None, tmp_path, NullProgress())
+    mv = Psnr(configured(PsnrConfig, **FIT)).evaluate(
+        scene, scene.pose_set("ground_truth"), None, tmp_path, NullProgress())
     assert mv.value is None and "no LiDAR" in mv.reason
 
 

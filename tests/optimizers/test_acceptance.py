@@ -7,13 +7,14 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from scene_helpers import configured  # noqa: E402
+
 from drivepose.format.v1 import open_scene  # noqa: E402
 from drivepose.geometry import se3  # noqa: E402
 from drivepose.nerf.acceptance import block_z  # noqa: E402
 from drivepose.nerf.photometric import _spread_points  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
-from scene_helpers import configured  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +70,7 @@ def _stage0_then_test(scene, init_name):
     from drivepose.nerf.stages import TwoStageRun
 
     cfg = configured(MoisstOptimizer.Config, device="cpu", stage="calibration", photometric__iterations=160,
-                                 photometric__blur_px=[4.0, 2.0, 1.0], photometric__points=8000, acceptance__points=8000)
+                     photometric__blur_px=[4.0, 2.0, 1.0], photometric__points=8000, acceptance__points=8000)
     init = scene.pose_set(init_name)
     run = TwoStageRun(cfg, scene, init, scene.subsequences(), None, NullProgress())
     torch.manual_seed(0)

@@ -17,17 +17,17 @@ import pytest
 
 pytest.importorskip("kiss_icp")
 
-from drivepose import odometry  # noqa: E402
-from drivepose.cli.main import main  # noqa: E402
-from drivepose.compare import compare_pose_sets  # noqa: E402
-from drivepose.config import build_config  # noqa: E402
-from drivepose.errors import ConfigError, MissingDependencyError, OptimizerDivergedError  # noqa: E402
-from drivepose.format.v1 import open_scene  # noqa: E402
-from drivepose.geometry import se3  # noqa: E402
-from drivepose.plugins import load_plugin  # noqa: E402
-from drivepose.progress import NullProgress  # noqa: E402
-from drivepose.testing import check_optimizer, check_registered  # noqa: E402
-from drivepose_optimizers.kiss_icp import KissIcpOptimizer  # noqa: E402
+from drivepose import odometry
+from drivepose.cli.main import main
+from drivepose.compare import compare_pose_sets
+from drivepose.config import build_config
+from drivepose.errors import ConfigError, MissingDependencyError, OptimizerDivergedError
+from drivepose.format.v1 import open_scene
+from drivepose.geometry import se3
+from drivepose.plugins import load_plugin
+from drivepose.progress import NullProgress
+from drivepose.testing import check_optimizer, check_registered
+from drivepose_optimizers.kiss_icp import KissIcpOptimizer
 
 LIDAR = "lidar_top"
 

@@ -6,27 +6,31 @@ Tests assert behaviour, not speed or benchmark accuracy (benchmarks/moisst_accur
 from __future__ import annotations
 
 import dataclasses
+from unittest import mock
 
 import numpy as np
 import pytest
-from unittest import mock
 
 torch = pytest.importorskip("torch")
+
+from scene_helpers import FIELD_ONLY_SCHEDULE, InterruptingProgress, configured, tiny_calibration_run  # noqa: E402
+from scene_helpers import Interrupt as _Interrupt  # noqa: E402
 
 from drivepose.errors import ConfigError, OptimizerDivergedError  # noqa: E402
 from drivepose.format.v1 import open_scene  # noqa: E402
 from drivepose.geometry import se3  # noqa: E402
 from drivepose.model import Subsequence  # noqa: E402
+from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist_to_transform  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
-from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection, twist_to_transform  # noqa: E402
-from scene_helpers import FIELD_ONLY_SCHEDULE, configured  # noqa: E402
 
 # Small everything: these tests check wiring, not accuracy.
-FAST = dict(calibration__camera_rays=256, calibration__lidar_rays=128, trajectory__camera_rays=128, trajectory__lidar_rays=256, sampling__camera_samples=8, sampling__lidar_surface_samples=6, sampling__lidar_free_samples=2,
-            field__cell_sizes_m=[1.6, 0.4], field__plane_channels=4, field__hidden=16, calibration__iterations=30,
-            trajectory__iterations=10, trajectory__iterations_cold=10, execution__checkpoint_every=10, execution__log_every=5,
-            device="cpu", execution__subsequence_workers=1,  # stage 2 in this process (test_subsequence_workers_*: the pool)
+FAST = dict(calibration__camera_rays=256, calibration__lidar_rays=128, trajectory__camera_rays=128,
+            trajectory__lidar_rays=256, sampling__camera_samples=8, sampling__lidar_surface_samples=6,
+            sampling__lidar_free_samples=2, field__cell_sizes_m=[1.6, 0.4], field__plane_channels=4, field__hidden=16,
+            calibration__iterations=30, trajectory__iterations=10, trajectory__iterations_cold=10,
+            execution__checkpoint_every=10, execution__log_every=5, device="cpu",
+            execution__subsequence_workers=1,  # stage 2 in this process (test_subsequence_workers_*: the pool)
             **FIELD_ONLY_SCHEDULE)  # these tests are about the field stages
 
 
@@ -123,7 +127,8 @@ def test_trajectory_gradient_matches_finite_differences_at_zero():
 
 
 def test_twist_is_translation_then_rotation_vector():
-    T = twist_to_transform(torch.tensor([[0.1, 0.2, 0.3, 0.0, 0.0, np.pi / 2]], dtype=torch.float64))[0].detach().numpy()
+    twist = torch.tensor([[0.1, 0.2, 0.3, 0.0, 0.0, np.pi / 2]], dtype=torch.float64)
+    T = twist_to_transform(twist)[0].detach().numpy()
     assert np.allclose(T[:3, 3], [0.1, 0.2, 0.3])
     assert np.allclose(T[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
 
@@ -138,8 +143,8 @@ def test_residuals_interpolate_linearly_between_knots():
 
 # --- gradient flow between subsequences and stages ----------------------------------------------------------
 def test_shared_extrinsic_gets_gradient_from_every_subsequence(scene):
-    from drivepose.nerf.model import SubsequenceModel
     from drivepose.nerf.data import SubsequenceData
+    from drivepose.nerf.model import SubsequenceModel
 
     cfg = fast_config()
     init = scene.pose_set("original")
@@ -157,7 +162,6 @@ def test_shared_extrinsic_gets_gradient_from_every_subsequence(scene):
 
 
 def test_shared_extrinsic_collects_both_subsequences_in_one_stage(scene):
-    from drivepose.nerf.train import StageRunner
 
     captured = {}
     original_step = torch.optim.Adam.step
@@ -169,7 +173,8 @@ def test_shared_extrinsic_collects_both_subsequences_in_one_stage(scene):
                     captured.setdefault("grads", []).append(p.grad.clone())
         return original_step(self, *a, **k)
 
-    cfg = fast_config(calibration__iterations=12, schedule__pose_warmup=0.0, schedule__trajectory_start=0.0, schedule__pose_ramp=0.0, stage="calibration")
+    cfg = fast_config(calibration__iterations=12, schedule__pose_warmup=0.0, schedule__trajectory_start=0.0,
+                      schedule__pose_ramp=0.0, stage="calibration")
     with mock.patch.object(torch.optim.Adam, "step", spy):
         result = MoisstOptimizer(cfg).run(scene, scene.pose_set("original"), halves(scene), None, NullProgress())
     assert result.record["stages"]["calibration"]["subsequences"] == ["a", "b"]
@@ -196,7 +201,7 @@ def test_extrinsic_is_frozen_in_the_trajectory_stage(scene):
 
 @pytest.mark.parametrize("schedule", [
     dict(),  # joint stage 1 (E_cor trains, shared): here; stage 2 in the workers
-    dict(schedule__pose_warmup=1.0),  # E_cor frozen (MOISST's default): stage 1 split, both stages of a subsequence in a worker
+    dict(schedule__pose_warmup=1.0),  # E_cor frozen (MOISST's default): stage 1 split, a worker runs both stages
     dict(calibration__per_subsequence=True),  # split too: each worker's E_cor row comes back
 ], ids=["joint", "split-frozen", "split-per-subsequence"])
 def test_subsequence_workers_give_the_same_result_as_one_process(scene, tmp_path, schedule):
@@ -244,7 +249,8 @@ def test_split_stage_1_keeps_each_subsequences_budget_and_can_be_turned_off(scen
     assert specs[0].name == "calibration:a" and specs[0].iterations == 30
     assert (specs[0].camera_rays, specs[0].lidar_rays) == (128, 64)  # 256 / 128 split over the 2 subsequences
     for schedule in (dict(schedule__pose_warmup=1.0, calibration__split=False), dict(schedule__pose_warmup=0.2),
-                     dict(schedule__pose_warmup=1.0, calibration__rounds=2, calibration__later_pose_warmup=0.6)):  # E_cor trains: joint
+                     dict(schedule__pose_warmup=1.0, calibration__rounds=2,
+                          calibration__later_pose_warmup=0.6)):  # E_cor trains: joint
         assert not TwoStageRun(fast_config(**schedule), scene, init, subs, None, NullProgress()).split_calibration
     joint = MoisstOptimizer(fast_config(schedule__pose_warmup=1.0, calibration__split=False, stage="calibration")).run(
         scene, init, subs, None, NullProgress())
@@ -267,11 +273,12 @@ def test_split_stage_1_alone_keeps_the_fields_for_a_later_stage_2(scene, tmp_pat
             MoisstOptimizer(cfg).run(scene, init, subs, tmp_path / f"w{workers}", NullProgress())
     finally:
         torch.set_num_threads(threads)
-    saved = [MoisstRun(fast_config(schedule__pose_warmup=1.0, stage="calibration", execution__subsequence_workers=w), scene, init, subs,
-                     tmp_path / f"w{w}", NullProgress()) for w in (1, 2)]
+    saved = [MoisstRun(fast_config(schedule__pose_warmup=1.0, stage="calibration", execution__subsequence_workers=w),
+                       scene, init, subs, tmp_path / f"w{w}", NullProgress()) for w in (1, 2)]
     assert all(run.restore() for run in saved)
     here, pooled = saved
-    assert here.state.completed == sorted(pooled.state.completed) == ["calibration:a", "calibration:b"]  # pooled: as finished
+    assert (here.state.completed == sorted(pooled.state.completed)
+            == ["calibration:a", "calibration:b"])  # pooled: as finished
     assert set(here.state.saved_models) == set(pooled.state.saved_models) == {"a", "b"}
     for sub_id, state in here.state.saved_models.items():
         assert all(torch.equal(t, pooled.state.saved_models[sub_id][n]) for n, t in state.items())
@@ -324,9 +331,6 @@ def test_per_subsequence_calibration_outputs_the_median_and_per_frame_camera_pos
 
 
 # --- checkpoint / resume / determinism ----------------------------------------------------------------------
-from scene_helpers import Interrupt as _Interrupt, InterruptingProgress, tiny_calibration_run  # noqa: E402
-
-
 @pytest.mark.parametrize("rounds,pose_warmup", [(1, 0.2), (2, 0.2), (1, 1.0)])
 def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, rounds, pose_warmup):
     init = scene.pose_set("original")
@@ -353,8 +357,8 @@ def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, rounds, pose_w
 
 # --- safety -------------------------------------------------------------------------------------------------
 def test_divergence_stops_the_run_with_a_clear_error(scene):
-    cfg = fast_config(pose__extrinsic_lr=500.0, pose__extrinsic_lr_final=500.0, schedule__pose_warmup=0.0, schedule__pose_ramp=0.0,
-                      stage="calibration")
+    cfg = fast_config(pose__extrinsic_lr=500.0, pose__extrinsic_lr_final=500.0, schedule__pose_warmup=0.0,
+                      schedule__pose_ramp=0.0, stage="calibration")
     with pytest.raises(OptimizerDivergedError, match="extrinsic correction"):
         MoisstOptimizer(cfg).run(scene, scene.pose_set("original"), scene.subsequences(), None, NullProgress())
 
@@ -462,7 +466,8 @@ def test_a_new_round_starts_from_a_fresh_field_and_keeps_the_poses(scene):
     from drivepose.nerf.model import SubsequenceModel
     from drivepose.nerf.train import StageRunner, StageSpec
 
-    cfg = fast_config(calibration__rounds=2, calibration__first_round_fraction=0.5, schedule__pose_warmup=0.0, schedule__pose_ramp=0.0)
+    cfg = fast_config(calibration__rounds=2, calibration__first_round_fraction=0.5, schedule__pose_warmup=0.0,
+                      schedule__pose_ramp=0.0)
     data = SubsequenceData(scene, scene.pose_set("original"), scene.subsequences()[0], scene.cameras(),
                            scene.lidars(), torch.device("cpu"))
     model = SubsequenceModel(data, cfg, seed=0)

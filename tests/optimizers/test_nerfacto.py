@@ -14,6 +14,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from scene_helpers import Interrupt as _Interrupt  # noqa: E402  (tests/scene_helpers.py)
+from scene_helpers import InterruptingProgress  # noqa: E402
+
 from drivepose.cli.main import main  # noqa: E402
 from drivepose.config import build_config  # noqa: E402
 from drivepose.errors import ConfigError, OptimizerDivergedError  # noqa: E402
@@ -29,9 +32,9 @@ from drivepose_optimizers.nerfacto.optimizer import pose_lr  # noqa: E402
 from drivepose_optimizers.nerfacto.output import build_pose_set, mean_extrinsic  # noqa: E402
 
 # Small everything: these check wiring, not accuracy.
-FAST = ["device=cpu", "iterations=10", "camera_rays=128", "sampling.proposal_samples=[8,8]", "sampling.camera_samples=8",
-        "field.cell_sizes_m=[1.6,0.4]", "field.plane_channels=4", "field.hidden=16", "box.along_m=25", "box.lateral_m=12",
-        "box.above_m=10", "execution.checkpoint_every=5", "execution.log_every=5"]
+FAST = ["device=cpu", "iterations=10", "camera_rays=128", "sampling.proposal_samples=[8,8]",
+        "sampling.camera_samples=8", "field.cell_sizes_m=[1.6,0.4]", "field.plane_channels=4", "field.hidden=16",
+        "box.along_m=25", "box.lateral_m=12", "box.above_m=10", "execution.checkpoint_every=5", "execution.log_every=5"]
 
 
 def config(*overrides: str) -> NerfactoOptimizer.Config:
@@ -232,8 +235,9 @@ def test_per_image_rotation_errors_go_down(scene):
     init = per_image_perturbed(scene, gt, 2.0)
     sub = scene.subsequences()[0]
     cfg = build_config(NerfactoOptimizer.Config, {}, [
-        "device=cpu", "iterations=160", "camera_rays=512", "sampling.proposal_samples=[24,12]", "sampling.camera_samples=12",
-        "field.cell_sizes_m=[1.6,0.4,0.2]", "box.along_m=25", "box.lateral_m=12", "box.above_m=14", "execution.log_every=40"])
+        "device=cpu", "iterations=160", "camera_rays=512", "sampling.proposal_samples=[24,12]",
+        "sampling.camera_samples=12", "field.cell_sizes_m=[1.6,0.4,0.2]", "box.along_m=25", "box.lateral_m=12",
+        "box.above_m=14", "execution.log_every=40"])
     result = NerfactoOptimizer(cfg).run(scene, init, [sub], None, NullProgress())
     before, after = per_image_errors(scene, init, gt, sub), per_image_errors(scene, result.pose_set, gt, sub)
     assert all(b[0] == pytest.approx(2.0) for b in before.values())
@@ -278,9 +282,6 @@ def test_config_is_validated():
 
 
 # --- checkpoint / resume -----------------------------------------------------------------------------------------
-from scene_helpers import Interrupt as _Interrupt, InterruptingProgress  # noqa: E402  (tests/scene_helpers.py)
-
-
 def test_checkpoint_resume_gives_the_same_result(scene, tmp_path, conformance_result):
     init = scene.pose_set("original")
     cfg = config()

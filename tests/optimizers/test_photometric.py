@@ -7,13 +7,14 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from scene_helpers import SHORT_DEFAULT_SCHEDULE, configured  # noqa: E402
+
 from drivepose.format.v1 import open_scene  # noqa: E402
 from drivepose.geometry import se3  # noqa: E402
 from drivepose.geometry.camera import CameraModel  # noqa: E402
 from drivepose.nerf.photometric import project  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
-from scene_helpers import SHORT_DEFAULT_SCHEDULE, configured  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +55,10 @@ def _errors(scene, pose_set):
 def _run(scene, init, **overrides):
     from drivepose.nerf.stages import TwoStageRun
 
-    cfg = configured(MoisstOptimizer.Config, **{"device": "cpu", "photometric__enabled": True, "photometric__solver": "adam",
-                                    "photometric__iterations": 240, "photometric__blur_px": [4.0, 2.0, 1.0],
-                                    "photometric__points": 15000, **overrides})
+    cfg = configured(MoisstOptimizer.Config, **{"device": "cpu", "photometric__enabled": True,
+                                                "photometric__solver": "adam", "photometric__iterations": 240,
+                                                "photometric__blur_px": [4.0, 2.0, 1.0], "photometric__points": 15000,
+                                                **overrides})
     run = TwoStageRun(cfg, scene, init, scene.subsequences(), None, NullProgress())
     torch.manual_seed(0)
     run.photometric_stage()
@@ -80,8 +82,8 @@ def test_alignment_halves_the_rotation_error_and_moves_only_the_cameras(scene):
 
 def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp_path):
     init = scene.pose_set("original")
-    first = MoisstOptimizer(configured(MoisstOptimizer.Config, **SHORT_DEFAULT_SCHEDULE)).run(scene, init, scene.subsequences(),
-                                                                                   tmp_path, NullProgress())
+    first = MoisstOptimizer(configured(MoisstOptimizer.Config, **SHORT_DEFAULT_SCHEDULE)).run(
+        scene, init, scene.subsequences(), tmp_path, NullProgress())
     stages = list(first.record["stages"])
     # E_cor frozen in stage 1 (MOISST's default): split, calibration:<id> then trajectory:<id> per subsequence
     sub = scene.subsequences()[0].id
@@ -89,8 +91,8 @@ def test_final_refinement_runs_after_the_trajectory_stage_and_resumes(scene, tmp
         < stages.index("photometric_refine")
     assert all(np.isfinite(T).all() for T in first.pose_set.extrinsics.values())
     # finished: from the checkpoint (a fresh config of the same values)
-    again = MoisstOptimizer(configured(MoisstOptimizer.Config, **SHORT_DEFAULT_SCHEDULE)).run(scene, init, scene.subsequences(),
-                                                                                   tmp_path, NullProgress())
+    again = MoisstOptimizer(configured(MoisstOptimizer.Config, **SHORT_DEFAULT_SCHEDULE)).run(
+        scene, init, scene.subsequences(), tmp_path, NullProgress())
     for s in init.extrinsics:
         assert np.array_equal(again.pose_set.extrinsics[s], first.pose_set.extrinsics[s])
 

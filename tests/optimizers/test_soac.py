@@ -5,12 +5,21 @@ Tests assert behaviour, not speed or benchmark accuracy (benchmarks/optimizers_a
 """
 from __future__ import annotations
 
+from unittest import mock
 
 import numpy as np
 import pytest
-from unittest import mock
 
 torch = pytest.importorskip("torch")
+
+from scene_helpers import (  # noqa: E402
+    FIELD_ONLY_SCHEDULE,
+    SHORT_DEFAULT_SCHEDULE,
+    InterruptingProgress,
+    configured,
+    tiny_calibration_run,
+)
+from scene_helpers import Interrupt as _Interrupt  # noqa: E402
 
 from drivepose.format.v1 import open_scene  # noqa: E402
 from drivepose.geometry import se3  # noqa: E402
@@ -19,13 +28,13 @@ from drivepose.model import Subsequence  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose.testing import check_optimizer, check_registered  # noqa: E402
 from drivepose_optimizers.soac import SoacOptimizer  # noqa: E402
-from scene_helpers import FIELD_ONLY_SCHEDULE, SHORT_DEFAULT_SCHEDULE, configured  # noqa: E402
 
 # Small everything: these tests check wiring, not accuracy.
-FAST = dict(calibration__camera_rays=256, calibration__lidar_rays=128, trajectory__camera_rays=128, trajectory__lidar_rays=256, sampling__camera_samples=8,
-            sampling__lidar_surface_samples=6, sampling__lidar_free_samples=2, field__cell_sizes_m=[1.6, 0.4], field__plane_channels=4, field__hidden=16,
-            calibration__iterations=20, trajectory__iterations=5, trajectory__iterations_cold=5, execution__checkpoint_every=10,
-            execution__log_every=5, device="cpu",
+FAST = dict(calibration__camera_rays=256, calibration__lidar_rays=128, trajectory__camera_rays=128,
+            trajectory__lidar_rays=256, sampling__camera_samples=8, sampling__lidar_surface_samples=6,
+            sampling__lidar_free_samples=2, field__cell_sizes_m=[1.6, 0.4], field__plane_channels=4, field__hidden=16,
+            calibration__iterations=20, trajectory__iterations=5, trajectory__iterations_cold=5,
+            execution__checkpoint_every=10, execution__log_every=5, device="cpu",
             **FIELD_ONLY_SCHEDULE)  # these tests check SOAC's model (its default schedule: test_default_schedule_*)
 # camera axes (x right, y down, z forward) in a frame whose x is forward, z up
 R_FORWARD_FROM_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -61,7 +70,8 @@ def build_model(scene, sub, config):
 def test_conformance_and_registration(tiny_scene_master):
     check_registered("optimizer", "soac", SoacOptimizer)
     assert SoacOptimizer.requires == {"torch": "nerf"}
-    quick = {**FAST, "calibration__iterations": 10, "trajectory__iterations": 3, "schedule__pose_warmup": 0.0, "schedule__pose_ramp": 0.0}
+    quick = {**FAST, "calibration__iterations": 10, "trajectory__iterations": 3, "schedule__pose_warmup": 0.0,
+             "schedule__pose_ramp": 0.0}
     overrides = [f"{k.replace('__', '.')}={v}" for k, v in quick.items() if k != "field__cell_sizes_m"] + \
         ["field.cell_sizes_m=[1.6, 0.4]"]
     result = check_optimizer(SoacOptimizer, tiny_scene_master, overrides=overrides, max_seconds=300)
@@ -257,9 +267,6 @@ def test_shared_extrinsic_gets_gradient_from_every_subsequence(scene):
 
 
 # --- checkpoint / resume ------------------------------------------------------------------------------------
-from scene_helpers import Interrupt as _Interrupt, InterruptingProgress, tiny_calibration_run  # noqa: E402
-
-
 def test_checkpoint_resume_gives_the_same_result(scene, tmp_path):
     """The per-camera fields and skies round-trip through the checkpoint (the stage logic is MOISST's, tested
     there across stage boundaries); one subsequence, stage 1 only, to keep it cheap."""

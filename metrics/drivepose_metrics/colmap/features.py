@@ -3,8 +3,9 @@
 One database per scene and feature configuration, in `<cache>/features-<key>/database.db`, covering every frame
 of the selected cameras; every pose set and every subsequence reuses it (a subsequence triangulates only its own
 images). It is built under the lock `<cache>/.features-<key>.lock`, so processes that ask for it at the same time
-(the bench's workers) wait for one build and then only read it; it is never replaced once complete. The key hashes the image names, sizes and modification times (images and masks), the COLMAP camera of
-each sensor, the feature/matching fields of the config and the pycolmap version.
+(the bench's workers) wait for one build and then only read it; it is never replaced once complete. The key
+hashes the image names, sizes and modification times (images and masks), the COLMAP camera of each sensor, the
+feature/matching fields of the config and the pycolmap version.
 
 Image names in the database are paths relative to `SCENE/sensors/` (`cam_front/data/000012.png`), so the image
 folder handed to COLMAP is `SCENE/sensors`. Cameras: one COLMAP camera per sensor, `PINHOLE` for pinhole sensors
@@ -305,5 +306,5 @@ def _count_verified(db: Any) -> int:
     try:
         _, geometries = db.read_two_view_geometries()
         return int(sum(1 for g in geometries if len(g.inlier_matches) > 0))
-    except Exception:  # the binding's return type changed across versions; the count is informative only
+    except Exception:  # noqa: BLE001 - the binding's return type changed across versions; the count is informative only
         return int(db.num_verified_image_pairs())

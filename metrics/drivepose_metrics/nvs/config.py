@@ -9,7 +9,7 @@ poses. The three metrics share ONE field fit and rendering when their fit settin
 """
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal, Tuple
+from typing import Any, ClassVar, Literal
 
 from drivepose.config import result_config_dict
 from drivepose.nerf.config import FIELD_FIT_RENAMED, FieldFitConfig, PoseConfig, ScheduleConfig
@@ -29,7 +29,7 @@ class NvsConfig(FieldFitConfig):
     lidar_rays: int = 1024  # LiDAR rays per iteration
     holdout_every: int = 2  # per camera, one frame out of this many is held out (2 = the paper's one in two)
     holdout_offset: int = 1  # position of the held-out frame in each group (0-based, time order per camera)
-    cameras: Tuple[str, ...] = ()  # cameras to train on and score; empty = every camera of the pose set
+    cameras: tuple[str, ...] = ()  # cameras to train on and score; empty = every camera of the pose set
     min_held_out_images: int = 1  # fewer held-out images in the subsequence: the metric is unavailable
     render_chunk: int = 4096  # rays per rendering chunk (memory and cache use only)
     # the poses are exact as far as the metric knows: the density is pinned by the LiDAR first (geometry_warmup)

@@ -10,7 +10,6 @@ only score them.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import time
@@ -185,9 +184,9 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
         no_corrections = ExtrinsicCorrection([], 1, cfg.pose.translation_unit_m, cfg.pose.rotation_unit_rad).to(device)
         spec = StageSpec(f"NVS field ({poses.name}, {unit.id})", [model], [0], cfg.iterations, calibrate=False,
                          seed=cfg.seed, pose_warmup=1.0, trajectory_start=1.0,
-                         coarse_to_fine=(cfg.schedule.coarse_to_fine_start, cfg.schedule.coarse_to_fine_end), frequencies=(0.0, 0.0),
-                         trajectory_from_cameras=False, camera_rays=cfg.camera_rays, lidar_rays=cfg.lidar_rays,
-                         geometry_warmup=cfg.schedule.geometry_warmup, method="nvs")
+                         coarse_to_fine=(cfg.schedule.coarse_to_fine_start, cfg.schedule.coarse_to_fine_end),
+                         frequencies=(0.0, 0.0), trajectory_from_cameras=False, camera_rays=cfg.camera_rays,
+                         lidar_rays=cfg.lidar_rays, geometry_warmup=cfg.schedule.geometry_warmup, method="nvs")
         runner = StageRunner(spec, no_corrections, cfg, device)
         t1 = time.perf_counter()
         try:

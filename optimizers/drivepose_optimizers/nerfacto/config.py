@@ -8,7 +8,7 @@ eps 1e-15, ExponentialDecayScheduler to 1e-4 over 5000 steps). The field is driv
 """
 from dataclasses import dataclass
 from dataclasses import field as _field
-from typing import ClassVar, List
+from typing import ClassVar
 
 from drivepose.errors import ConfigError
 from drivepose.nerf.config import FieldConfig, SafetyConfig
@@ -31,7 +31,7 @@ class CameraPoseConfig:
 class ProposalSamplingConfig:
     """Proposal-style sampling along camera rays (drivepose.nerf.proposal)."""
 
-    proposal_samples: List[int] = _field(default_factory=lambda: [64, 32])  # density-only rounds, no gradient
+    proposal_samples: list[int] = _field(default_factory=lambda: [64, 32])  # density-only rounds, no gradient
     camera_samples: int = 24  # final samples per ray (these carry gradients)
     linear_until_m: float = 5.0  # samples are linear in distance up to here, then uniform in disparity
     uniform_mix: float = 0.1  # share of each resampling PDF spread uniformly (keeps exploring free space)

@@ -28,7 +28,6 @@ from drivepose.nerf.device import resolve_device
 from drivepose.nerf.losses import photometric_loss
 from drivepose.nerf.proposal import distortion_loss
 from drivepose.nerf.session import peak_memory_mb, run_session, whole_scene_subsequence
-
 from drivepose.plugin_api import OptimizerResult
 
 from .camera_opt import ImagePoseCorrection, apply_in_world
@@ -212,7 +211,8 @@ class _Run:
             else torch.zeros((), device=self.device)
         reg = fit.correction.regulariser(c.pose.trans_l2_penalty, c.pose.rot_l2_penalty)
         loss = c.losses.rgb_weight * l_rgb + c.losses.distortion_weight * l_dist + reg
-        self._guard(loss, it, fit.name, fit.state, {"rgb_mse": float(l_rgb.detach()), "distortion": float(l_dist.detach())})
+        self._guard(loss, it, fit.name, fit.state,
+                    {"rgb_mse": float(l_rgb.detach()), "distortion": float(l_dist.detach())})
         fit.field_opt.zero_grad(set_to_none=True)
         fit.pose_opt.zero_grad(set_to_none=True)
         loss.backward()

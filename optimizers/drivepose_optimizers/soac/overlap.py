@@ -18,6 +18,7 @@ rendering gives the gradients).
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import numpy as np
 import torch
 import torch.nn.functional as F
