@@ -36,6 +36,10 @@ def num(x: float | None, digits: int = 2) -> str:
     return "—" if x is None else f"{x:.{digits}f}"
 
 
+def signed(x: float | None) -> str:
+    return "—" if x is None else f"{x:+.2f}"
+
+
 def spread(values: list[float | None], digits: int = 2) -> str:
     """`mean (min–max)` over seeds; the value alone for one seed."""
     xs = [x for x in values if x is not None]
@@ -55,7 +59,7 @@ def provenance(entries: list[dict[str, Any]]) -> str:
         m = e["machine"]
         text = f"{m.get('cpu') or 'CPU model not recorded'}, {m.get('cores')} cores"
         if m.get("torch_threads"):
-            text += f", {m['torch_threads']} torch threads"
+            text += f", {plural(m['torch_threads'], 'torch thread')}"
         text += f", GPU {m['gpu']}" if m.get("gpu") else ", no GPU"
         if text not in machines:
             machines.append(text)
@@ -69,7 +73,16 @@ def provenance(entries: list[dict[str, Any]]) -> str:
 
 
 def notes(entries: list[dict[str, Any]], label: Callable[[dict[str, Any]], str]) -> list[str]:
-    return [f"- {label(e)}: {e['note']}" for e in entries if e.get("note")]
+    """One line per distinct note, naming the entries it belongs to."""
+    by_note: dict[str, list[str]] = {}
+    for e in entries:
+        if e.get("note"):
+            by_note.setdefault(e["note"], []).append(label(e))
+    return [f"- {', '.join(labels)}: {note}" for note, labels in by_note.items()]
+
+
+def plural(n: int, word: str) -> str:
+    return f"{n} {word}" + ("" if n == 1 else "s")
 
 
 def table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -120,6 +133,21 @@ def per_seed_rows(entries: list[dict[str, Any]]) -> list[list[str]]:
     return rows
 
 
+def run_notes(entries: list[dict[str, Any]]) -> list[str]:
+    """The entries' notes, each once, with the runs it applies to: `soac (2:0.2 seeds 0, 1, 2; 5:0.5 seed 0)`."""
+    runs: dict[str, dict[str, dict[str, list[int]]]] = {}
+    for e in entries:
+        if e.get("note"):
+            c = e["config"]
+            runs.setdefault(e["note"], {}).setdefault(c["method"], {}).setdefault(c["level"], []).append(c["seed"])
+    out = []
+    for note, methods in runs.items():
+        which = ", ".join(f"{m} (" + "; ".join(f"{lv} {'seed' if len(s) == 1 else 'seeds'} {', '.join(map(str, s))}"
+                                               for lv, s in levels.items()) + ")" for m, levels in methods.items())
+        out.append(f"- {which}: {note}")
+    return out
+
+
 def accuracy_command(entries: list[dict[str, Any]]) -> str:
     c0 = entries[0]["config"]
     methods = sorted({e["config"]["method"] for e in entries}, key=lambda m: (METHOD_ORDER.get(m, 9), m))
@@ -155,7 +183,7 @@ def accuracy_section(results: Path) -> list[str]:
         out += table(["method", "level", "seed", "ext. rot deg median (max)", "ext. trans cm median (max)",
                       "ATE cm", "every camera better", "wall s", "date"], per_seed_rows(group))
         out += ["", "</details>", ""]
-        out += notes(group, lambda e: f"{e['config']['method']} {e['config']['level']} seed {e['config']['seed']}")
+        out += run_notes(group)
         out += [""] if out[-1] else []
     return out or ["No accuracy results yet: run `benchmarks/accuracy.py`.", ""]
 
@@ -167,9 +195,9 @@ def sensitivity_table(numbers: dict[str, Any], series: str) -> list[str]:
     for unit, per_series in numbers["units"].items():
         for metric, m in (per_series.get(series) or {}).items():
             values = m.get("values") or [None] * len(levels)
-            rows.append([unit, metric, *(num(v, 4 if v is not None and abs(v) < 1 else 3) for v in values),
+            rows.append([unit, metric, *("—" if v is None else f"{v:.4g}" for v in values),
                          {True: "yes", False: "no", None: "—"}[m.get("ground_truth_best")],
-                         {True: "yes", False: "no", None: "—"}[m.get("monotonic")], num(m.get("spearman"))])
+                         {True: "yes", False: "no", None: "—"}[m.get("monotonic")], signed(m.get("spearman"))])
     return table(["unit", "metric", *(f"{lv:g}x" for lv in levels), "ground truth best", "monotonic",
                   "Spearman with true error"], rows)
 
@@ -179,7 +207,7 @@ def sensitivity_block(e: dict[str, Any]) -> list[str]:
     command = (f"{PY}selection.py --questions sensitivity --preset {c['preset']} --draws {c['draws']} "
                f"--series {' '.join(c['series'])} --metrics {','.join(c['metrics'])}"
                + "".join(f" --set {o}" for o in c["metric_overrides"]))
-    out = [f"### Sensitivity: {', '.join(c['metrics'])} on `{c['preset']}`, {c['draws']} draw(s) per level", "",
+    out = [f"### Sensitivity: {', '.join(c['metrics'])} on `{c['preset']}`, {plural(c['draws'], 'draw')} per level", "",
            "```", command, "```", provenance([e]), ""]
     for series in c["series"]:
         angle, distance = n["series_at_level_1"][series]
@@ -190,7 +218,7 @@ def sensitivity_block(e: dict[str, Any]) -> list[str]:
     if pooled:
         out += ["Spearman with the true error, every pose set and unit pooled: "
                 + ", ".join(f"{m} {r:+.2f}" for m, r in pooled.items()) + ".", ""]
-    return out + notes([e], lambda e: "note") + ([""] if e.get("note") else [])
+    return out + ([f"Note: {e['note']}", ""] if e.get("note") else [])
 
 
 def vote_block(e: dict[str, Any]) -> list[str]:
@@ -214,14 +242,14 @@ def vote_block(e: dict[str, Any]) -> list[str]:
     if spearman:
         out += ["Spearman with the true error over the (pose set, subsequence) pairs: "
                 + ", ".join(f"{m} {r:+.2f}" for m, r in spearman.items()) + "."]
-    return out + [""] + notes([e], lambda e: "note") + ([""] if e.get("note") else [])
+    return out + [""] + ([f"Note: {e['note']}", ""] if e.get("note") else [])
 
 
 def selection_section(results: Path) -> list[str]:
     entries = load("selection", results)
     out = []
     for e in sorted(entries, key=lambda e: (e["config"]["question"] != "sensitivity", e["config"]["preset"] != "default",
-                                            json.dumps(e["config"]))):
+                                            e["date"], json.dumps(e["config"]))):
         out += sensitivity_block(e) if e["config"]["question"] == "sensitivity" else vote_block(e)
     return out or ["No selection results yet: run `benchmarks/selection.py`.", ""]
 
