@@ -43,7 +43,8 @@ def summary(doc: dict[str, Any]) -> dict[str, Any]:
     return {"timings_s": doc["demo"]["timings"],
             "true_error_m": {p: mean.get(TRUE_ERROR, {}).get(p) for p in data["ranked"]},
             "extrinsic_rotation_deg": {p: mean.get("extrinsic_rotation_deg", {}).get(p) for p in data["ranked"]},
-            "vote": {v["subsequence"]: {"winner": v["winner"], "truly_best": v.get("truly_best")} for v in data["vote"]},
+            "vote": {v["subsequence"]: {"winner": v["winner"], "truly_best": v.get("truly_best")}
+                     for v in data["vote"]},
             "vote_accuracy": truth.get("vote_accuracy"),
             "skipped": [s["optimizer"] for s in doc["demo"]["skipped"]],
             "metric_results": {"computed": doc["stats"]["computed"], "reused": doc["stats"]["cached"]}}

@@ -248,8 +248,11 @@ def vote_block(e: dict[str, Any]) -> list[str]:
 def selection_section(results: Path) -> list[str]:
     entries = load("selection", results)
     out = []
-    for e in sorted(entries, key=lambda e: (e["config"]["question"] != "sensitivity", e["config"]["preset"] != "default",
-                                            e["date"], json.dumps(e["config"]))):
+    def order(e: dict[str, Any]) -> tuple:
+        c = e["config"]
+        return c["question"] != "sensitivity", c["preset"] != "default", e["date"], json.dumps(c)
+
+    for e in sorted(entries, key=order):
         out += sensitivity_block(e) if e["config"]["question"] == "sensitivity" else vote_block(e)
     return out or ["No selection results yet: run `benchmarks/selection.py`.", ""]
 
@@ -273,11 +276,11 @@ def scaleout_block(entries: list[dict[str, Any]]) -> list[str]:
 def stages_block(entries: list[dict[str, Any]]) -> list[str]:
     entries = sorted(entries, key=lambda e: (e["config"]["preset"], METHOD_ORDER.get(e["config"]["method"], 9),
                                              str(e["config"]["threads"])))
-    presets = sorted({e["config"]["preset"] for e in entries})
+    preset = entries[0]["config"]["preset"]
     methods = sorted({e["config"]["method"] for e in entries}, key=lambda m: (METHOD_ORDER.get(m, 9), m))
     threads = sorted({str(e["config"]["threads"]) for e in entries})
-    out = ["### Optimizer wall time per stage", "", "```",
-           f"{PY}speed.py stages --preset {' '.join(presets)} --methods {' '.join(methods)} --threads {' '.join(threads)}",
+    out = [f"### Optimizer wall time per stage, `{preset}` preset", "", "```",
+           f"{PY}speed.py stages --preset {preset} --methods {' '.join(methods)} --threads {' '.join(threads)}",
            "```", provenance(entries), ""]
     rows = [[e["config"]["method"], e["config"]["preset"], str(e["config"]["threads"]), num(e["numbers"]["wall_s"], 0),
              ", ".join(f"{k} {v:.0f}" for k, v in e["numbers"]["stage_wall_s"].items() if v is not None) or "—",
@@ -291,7 +294,9 @@ def speed_section(results: Path) -> list[str]:
     entries = load("speed", results)
     scale = [e for e in entries if e["config"]["question"] == "scaleout"]
     stage = [e for e in entries if e["config"]["question"] == "stages"]
-    out = (scaleout_block(scale) if scale else []) + (stages_block(stage) if stage else [])
+    out = scaleout_block(scale) if scale else []
+    for preset in sorted({e["config"]["preset"] for e in stage}, key=lambda p: p != "default"):
+        out += stages_block([e for e in stage if e["config"]["preset"] == preset])
     return out or ["No speed results yet: run `benchmarks/speed.py`.", ""]
 
 

@@ -28,7 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from _common import (RESULTS, WORK, Results, derived_pose_set, drivepose, optimizer_overrides, synthetic_scene)
+from _common import RESULTS, WORK, Results, derived_pose_set, drivepose, optimizer_overrides, synthetic_scene
 
 METRICS = "reprojection,track-length,p2m,prec"
 LEVELS = (0.5, 1.0, 2.0)
@@ -85,7 +85,8 @@ def bench(scene_path: Path, poses: list[str], args: argparse.Namespace, out: Pat
            "--no-plots", "--no-select", "--out", str(out), "--executor", args.executor]
     cmd += ["--workers", str(args.workers)] if args.workers else []
     cmd += [a for o in args.metric_overrides for a in ("--set", o)]
-    cmd += [a for o in optimizer_overrides("default", VOTE_OPTIMIZER) for a in ("--optimizer-set", f"{VOTE_OPTIMIZER}.{o}")]
+    kiss = optimizer_overrides("default", VOTE_OPTIMIZER)
+    cmd += [a for o in kiss for a in ("--optimizer-set", f"{VOTE_OPTIMIZER}.{o}")]
     return drivepose(cmd).doc
 
 

@@ -28,8 +28,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from _common import (RESULTS, WORK, Results, derived_pose_set, drivepose, machine, optimizer_overrides,
-                     synthetic_scene)
+from _common import RESULTS, WORK, Results, derived_pose_set, drivepose, machine, optimizer_overrides, synthetic_scene
 
 METRICS = "reprojection,track-length,p2m,prec"
 SEED = 0
