@@ -40,7 +40,9 @@ def summary(doc: dict[str, Any]) -> dict[str, Any]:
     data = doc["datasets"][0]
     truth = data.get("ground_truth") or {}
     mean = data["mean"]["values"]
+    optimizers = doc["demo"]["optimizers"]
     return {"timings_s": doc["demo"]["timings"],
+            "optimizer_wall_s": {name: o.get("wall_time_s") for name, o in optimizers.items()},
             "true_error_m": {p: mean.get(TRUE_ERROR, {}).get(p) for p in data["ranked"]},
             "extrinsic_rotation_deg": {p: mean.get("extrinsic_rotation_deg", {}).get(p) for p in data["ranked"]},
             "vote": {v["subsequence"]: {"winner": v["winner"], "truly_best": v.get("truly_best")}
