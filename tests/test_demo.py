@@ -38,6 +38,7 @@ class Broken(NeedsMissing):
     """Fails inside `run` (in a worker process)."""
     name = "broken"
     requires = {}
+    demo_overrides = {"quick": ["iterations=12"]}  # `test` falls back to `quick`
 
     def run(self, scene, init, subsequences, workdir, progress):
         assert self.config.iterations == 12, "the demo's test budget reaches the plugin's config"

@@ -12,7 +12,6 @@ redrawn only when their inputs changed (a hash in `plots/.inputs.json`).
 """
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 from typing import Any, Sequence
@@ -127,9 +126,11 @@ def _inputs_hash(doc: dict[str, Any], scenes: Sequence[tuple[str, str, Any]]) ->
     fields = ("name", "columns", "ranked", "rows", "improved", "metrics")
     keep = [{k: d.get(k) for k in fields} for d in doc["datasets"]]
     hashes = {label: {p: pose_set_hash(scene.pose_set(p)) for p in scene.pose_sets()} for _, label, scene in scenes}
-    text = json.dumps({"datasets": keep, "pose_sets": hashes, "metrics": doc["metrics"], "version": 1},
-                      sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    from ..hashing import content_hash
+
+    # through JSON: the document's values as written (anything unusual as text), whatever their Python types
+    inputs = json.loads(json.dumps({"datasets": keep, "pose_sets": hashes, "metrics": doc["metrics"]}, default=str))
+    return content_hash("plots", 1, inputs)
 
 
 def write_plots(doc: dict[str, Any], scenes: Sequence[tuple[str, str, Any]], out_dir: Path,

@@ -104,29 +104,35 @@ def try_optimizer_job(job: Any, context: Any) -> dict[str, Any]:
 
 def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, Any]:
     """Scene -> optimizers -> bench into `out`; the leaderboard document with a `demo` section."""
-    import functools
-
-    from drivepose import open_scene
-    from drivepose.bench.runner import (
-        JobContext,
-        MetricBatch,
-        OptimizerJob,
-        metric_batches,
-        plan_metric_jobs,
-        probe_metric_job,
-        run_bench,
-    )
-    from drivepose.bench.spec import BenchSpec, DatasetEntry
-    from drivepose.evaluation.runner import WHOLE_SCENE
-    from drivepose.plugins import create_plugin
+    from drivepose.atomic import write_json
+    from drivepose.evaluation.runner import jsonable
 
     started = time.perf_counter()
     timings: dict[str, float] = {}
     out = Path(out).resolve()
+    scene_path = _demo_scene(out, budget, progress, timings)
+    entries, skipped = discover_optimizers(budget)
+    metric_options = metric_overrides(budget)
+    optimized, subsequences = _optimize(scene_path, entries, budget, metric_options, executor, progress, timings)
+    for name, info in optimized.items():
+        if info["status"] == "failed":
+            skipped.append({"optimizer": name, "reason": f"failed: {info['reason']}"})
+    ran = [e for e in entries if optimized[e.name]["status"] != "failed"]
+    doc, spec = _bench(out, scene_path, budget, ran, subsequences, metric_options, executor, progress, timings)
+    timings["total_s"] = round(time.perf_counter() - started, 1)
+    doc["demo"] = {"budget": budget, "scene": str(scene_path), "preset": SCENE_PRESET[budget], "seed": SEED,
+                   "optimizers": optimized, "metric_overrides": spec.metric_overrides, "skipped": skipped,
+                   "timings": timings, "executor": executor.describe()}
+    write_json(out / "demo.json", jsonable(doc["demo"]))
+    return doc
+
+
+def _demo_scene(out: Path, budget: str, progress: Any, timings: dict[str, float]) -> Path:
+    """The synthetic scene of the budget under `out` (kept when it exists)."""
+    from drivepose.plugins import create_plugin
+
     preset = SCENE_PRESET[budget]
-    # 1. the synthetic scene (kept when it exists)
-    adapter_options = [f"preset={preset}", f"seed={SEED}"]
-    adapter = create_plugin("adapter", "synthetic", overrides=adapter_options)
+    adapter = create_plugin("adapter", "synthetic", overrides=[f"preset={preset}", f"seed={SEED}"])
     scene_path = out / "scenes" / adapter.scenes(None)[0]
     t0 = time.perf_counter()
     if not (scene_path / "scene.json").is_file():
@@ -137,8 +143,19 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     else:
         progress.log(f"reusing the scene {scene_path}")
     timings["convert_s"] = round(time.perf_counter() - t0, 1)
-    # 2. every optimizer that loads, with its demo config; failures become notes
-    entries, skipped = discover_optimizers(budget)
+    return scene_path
+
+
+def _optimize(scene_path: Path, entries: list[Any], budget: str, metric_options: list[str], executor: Any,
+              progress: Any, timings: dict[str, float]) -> tuple[dict[str, dict[str, Any]], Any]:
+    """Every optimizer that has no pose set yet, with its demo config (failures become notes), and beside them the
+    metric batches of the pose sets that exist from the start. Returns (what happened per optimizer, the
+    subsequences the demo runs on)."""
+    import functools
+
+    from drivepose import open_scene
+    from drivepose.bench.runner import JobContext, MetricBatch, OptimizerJob
+
     scene = open_scene(scene_path)
     existing = set(scene.pose_sets())
     # the test budget optimizes and scores the first subsequence only
@@ -146,21 +163,11 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     order = {name: i for i, name in enumerate(RUN_FIRST)}
     todo: list[Any] = sorted((OptimizerJob("synthetic", str(scene_path), e, subsequences) for e in entries
                               if e.name not in existing), key=lambda j: order.get(j.entry.name, len(order)))
-    optimized: dict[str, dict[str, Any]] = {e.name: {"method": e.method, "overrides": e.overrides,
-                                                     "status": "reused" if e.name in existing else "run"}
-                                            for e in entries}
-    metric_options = metric_overrides(budget)
+    optimized = {e.name: {"method": e.method, "overrides": e.overrides,
+                          "status": "reused" if e.name in existing else "run"} for e in entries}
     context = JobContext("all", None, metric_options, False, progress)
-    # Beside the optimizers, the metric batches of the pose sets that exist from the start (original, ground truth:
-    # the same jobs, with the same cache keys, as the bench below plans; it then finds them stored), so that no
-    # worker idles until the slowest optimizer ends. Only with parallel executors: in-process it changes nothing.
-    prefetch: list[Any] = []
-    if todo and not executor.in_process:
-        sub_ids = [s.id for s in scene.subsequences()] if subsequences == "all" else list(subsequences)
-        jobs = plan_metric_jobs("synthetic", scene, sub_ids or [WHOLE_SCENE],
-                                [p for p in ("original", "ground_truth") if p in existing],
-                                list(context.metrics.values()))
-        prefetch = metric_batches([j for j in jobs if probe_metric_job(j, context) is None])
+    prefetch = _metric_batches_beside(scene, subsequences, existing, context) if todo and not executor.in_process \
+        else []
     t0 = time.perf_counter()
     if todo:
         with progress.task("optimize" + (" + metrics of original, ground_truth" if prefetch else ""),
@@ -170,39 +177,48 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
             for job, summary in executor.map(functools.partial(demo_job, context=context), todo + prefetch):
                 if isinstance(job, MetricBatch):
                     progress.log(f"computed {job.label}")
-                    task.advance(1)
-                    continue
-                info = optimized[job.entry.name]
-                if "error" in summary:
-                    info.update(status="failed", reason=summary["error"])
-                    progress.log(f"{job.entry.name} failed and is left out: {summary['error']}")
                 else:
-                    info["wall_time_s"] = round(float(summary["wall_time_s"]), 1)
-                    progress.log(f"optimized {job.entry.name} in {summary['wall_time_s']:.0f} s")
+                    _note_optimizer(optimized[job.entry.name], job.entry.name, summary, progress)
                 task.advance(1)
     timings["optimize_s"] = round(time.perf_counter() - t0, 1)
     timings["metric_batches_beside"] = len(prefetch)
-    for name, info in optimized.items():
-        if info["status"] == "failed":
-            skipped.append({"optimizer": name, "reason": f"failed: {info['reason']}"})
-    ran = [e for e in entries if optimized[e.name]["status"] != "failed"]
-    # 3. the bench: every available metric on every pose set, vote, selection, plots, ground truth
+    return optimized, subsequences
+
+
+def _metric_batches_beside(scene: Any, subsequences: Any, existing: set[str], context: Any) -> list[Any]:
+    """The metric batches of the pose sets that exist from the start (original, ground truth: the same jobs, with
+    the same cache keys, as the bench plans; it then finds them stored), so that no worker idles until the slowest
+    optimizer ends. Only worth it with parallel executors."""
+    from drivepose.bench.runner import metric_batches, plan_metric_jobs, probe_metric_job
+    from drivepose.evaluation.runner import WHOLE_SCENE
+
+    sub_ids = [s.id for s in scene.subsequences()] if subsequences == "all" else list(subsequences)
+    jobs = plan_metric_jobs("synthetic", scene, sub_ids or [WHOLE_SCENE],
+                            [p for p in ("original", "ground_truth") if p in existing], list(context.metrics.values()))
+    return metric_batches([j for j in jobs if probe_metric_job(j, context) is None])
+
+
+def _note_optimizer(info: dict[str, Any], name: str, summary: dict[str, Any], progress: Any) -> None:
+    if "error" in summary:
+        info.update(status="failed", reason=summary["error"])
+        progress.log(f"{name} failed and is left out: {summary['error']}")
+    else:
+        info["wall_time_s"] = round(float(summary["wall_time_s"]), 1)
+        progress.log(f"optimized {name} in {summary['wall_time_s']:.0f} s")
+
+
+def _bench(out: Path, scene_path: Path, budget: str, ran: list[Any], subsequences: Any, metric_options: list[str],
+           executor: Any, progress: Any, timings: dict[str, float]) -> tuple[dict[str, Any], Any]:
+    """`drivepose bench` with every available metric on every pose set: vote, selection, plots, ground truth."""
+    from drivepose.bench.runner import run_bench
+    from drivepose.bench.spec import BenchSpec, DatasetEntry
+
     spec = BenchSpec(f"demo-{budget}", [DatasetEntry("synthetic", [scene_path])], out,
-                     ["original"] + [e.name for e in ran], ran, subsequences, "all",
-                     metric_overrides=metric_options)
+                     ["original"] + [e.name for e in ran], ran, subsequences, "all", metric_overrides=metric_options)
     t0 = time.perf_counter()
     doc = run_bench(spec, progress, executor=executor)
     timings["bench_s"] = round(time.perf_counter() - t0, 1)
-    timings["total_s"] = round(time.perf_counter() - started, 1)
-    doc["demo"] = {"budget": budget, "scene": str(scene_path), "preset": preset, "seed": SEED,
-                   "optimizers": optimized, "metric_overrides": spec.metric_overrides, "skipped": skipped,
-                   "timings": timings,
-                   "executor": executor.describe()}
-    from drivepose.atomic import write_json
-    from drivepose.evaluation.runner import jsonable
-
-    write_json(out / "demo.json", jsonable(doc["demo"]))
-    return doc
+    return doc, spec
 
 
 TRUE_COLUMNS = (("true_error", "true error m"), ("extrinsic_rotation_deg", "extrinsic rot. deg"),

@@ -28,8 +28,8 @@ from drivepose_metrics.nvs import (
 )
 
 # Small but enough for the field to fit the tiny scene's 96x64 images to ~21 dB on the whole scene: measured
-# 21.3 dB (ground truth) vs 20.7 dB (2-degree shift), ~75 s per fit on the 2-core machine at load 12; with 100
-# iterations of coarser cells the gap vanished (underfit fields do not tell pose sets apart).
+# 21.3 dB (ground truth) vs 20.7 dB (2-degree shift); with 100 iterations of coarser cells the gap vanished
+# (underfit fields do not tell pose sets apart).
 FIT = dict(iterations=150, camera_rays=512, lidar_rays=256, sampling__camera_samples=16, sampling__far_m=30.0,
            device="cpu")
 SHIFT_DEG = 2.0
@@ -153,7 +153,7 @@ def test_missing_lpips_weights_give_an_unavailable_result(scene, tmp_path, monke
     assert mv.value is None and not mv.available
     expected = tmp_path / "torch" / "hub" / "checkpoints" / "alexnet-owt-7be5be79.pth"
     assert str(expected) in mv.reason and "alexnet-owt-7be5be79.pth in $TORCH_HOME/hub/checkpoints" in mv.reason
-    assert "lpips_pnet_rand" in mv.reason
+    assert "backbone.pnet_rand" in mv.reason
     assert STATS["nvs_fit.computed"] == before  # it says so before paying for a fit
 
 
@@ -162,7 +162,7 @@ def test_lpips_unavailable_through_the_evaluation_runner(tiny_scene, monkeypatch
 
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
     scene = open_scene(tiny_scene)
-    metrics = prepare_metrics("lpips", overrides=[f"lpips.{k}={v}" for k, v in FIT.items()])
+    metrics = prepare_metrics("lpips", overrides=[f"lpips.{k.replace('__', '.')}={v}" for k, v in FIT.items()])
     evaluation = run_evaluation(scene, "ground_truth", metrics, subsequences=scene.subsequences()[0].id,
                                 progress=NullProgress())
     (result,) = evaluation.results

@@ -67,6 +67,7 @@ def test_replayed_draws_are_the_photometric_stages_points(scene):
 
 def _stage0_then_test(scene, init_name):
     """Stage 0 (the photometric alignment) alone, then the acceptance test: the cheapest real result."""
+    from drivepose.nerf.result import run_result
     from drivepose.nerf.stages import TwoStageRun
 
     cfg = configured(MoisstOptimizer.Config, device="cpu", stage="calibration", photometric__iterations=160,
@@ -76,7 +77,7 @@ def _stage0_then_test(scene, init_name):
     torch.manual_seed(0)
     run.photometric_stage()
     run.acceptance_stage()
-    return init, run.result(1.0), run.records
+    return init, run_result(run, 1.0), run.state.records
 
 
 @pytest.mark.slow

@@ -13,6 +13,7 @@ from drivepose.format.v1 import open_scene  # noqa: E402
 from drivepose.geometry import se3  # noqa: E402
 from drivepose.geometry.camera import CameraModel  # noqa: E402
 from drivepose.nerf.photometric import project  # noqa: E402
+from drivepose.nerf.result import run_result  # noqa: E402
 from drivepose.progress import NullProgress  # noqa: E402
 from drivepose_optimizers.moisst import MoisstOptimizer  # noqa: E402
 
@@ -69,14 +70,14 @@ def _run(scene, init, **overrides):
 def test_alignment_halves_the_rotation_error_and_moves_only_the_cameras(scene):
     init = scene.pose_set("original")
     run = _run(scene, init)
-    result = run.result(1.0)
+    result = run_result(run, 1.0)
     before, after = _errors(scene, init), _errors(scene, result.pose_set)
     assert np.median(after[:, 0]) <= 0.5 * np.median(before[:, 0]), (before, after)
     assert (after[:, 0] < before[:, 0]).all()  # every camera's rotation better
     assert np.median(after[:, 1]) < np.median(before[:, 1])
     lidar = init.reference_sensor
     assert np.array_equal(result.pose_set.extrinsics[lidar], init.extrinsics[lidar])
-    log = run.records["photometric"]["log"]
+    log = run.state.records["photometric"]["log"]
     assert [lvl["blur_px"] for lvl in log] == [4.0, 2.0, 1.0] and all(lvl["observations"] > 1000 for lvl in log)
 
 
