@@ -177,7 +177,7 @@ SHORT_DEFAULT_SCHEDULE = dict(calibration__camera_rays=128, calibration__lidar_r
                               trajectory__iterations_cold=4, execution__log_every=2, device="cpu",
                               photometric__enabled=True, refine__enabled=True, photometric__iterations=4,
                               photometric__blur_px=[2.0], refine__blur_px=[1.0], photometric__points=3000)
-# The benchmark's tiny configuration of the two-stage optimizers (benchmarks/README.md "SOAC vs MOISST").
+# A tiny configuration of the two-stage optimizers: stage 1 alone, the paper's field-only schedule.
 TINY_CALIBRATION = dict(stage="calibration", device="cpu", calibration__iterations=300, calibration__camera_rays=1024,
                         calibration__lidar_rays=512, sampling__camera_samples=16, execution__subsequence_workers=1,
                         **FIELD_ONLY_SCHEDULE)

@@ -3,7 +3,7 @@
 True error of a pose set on a subsequence (the number the vote is checked against, `TRUE_ERROR`):
 the mean, over every frame of every sensor inside the subsequence, of
 `translation error (m) + w x rotation error (deg)` of `T_world_from_sensor` against the reference, with
-w = `rotation_weight_m_per_deg` (0.1 m/deg by default, as in benchmarks/metrics_sensitivity.py). `absolute` uses the
+w = `rotation_weight_m_per_deg` (0.1 m/deg by default). `absolute` uses the
 poses as stored; `aligned` first applies the rigid transform that best maps the pose set's rig poses of the
 subsequence onto the reference's (`drivepose.compare.align_poses`), because the ground-truth-free metrics cannot see a
 rigid motion of a whole subsequence. The other columns come from `drivepose.compare`: mean extrinsic rotation /

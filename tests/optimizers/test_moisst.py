@@ -1,7 +1,7 @@
 """MOISST optimizer: pose parametrisation, gradient flow between stages and subsequences, checkpoint/resume,
 divergence guard, output assembly, and a short end-to-end run on the tiny synthetic scene.
 
-Tests assert behaviour, not speed or benchmark accuracy (benchmarks/moisst_accuracy.py measures those).
+Tests assert behaviour, not speed or benchmark accuracy (benchmarks/accuracy.py measures those).
 """
 from __future__ import annotations
 
@@ -420,7 +420,7 @@ def test_tiny_run_halves_the_calibration_error(scene):
 
     The field-only schedule (the paper's joint optimisation). MOISST's default halves the rotation in 240 steps of
     stage 0 (test_photometric.py); its translation halves on tiny only with the full budget (20 -> 7.0 cm in 1500
-    iterations, 5 min: benchmarks/README.md, moisst_cuda.sh's CPU try), not with 300 (11.4 cm), so no test here."""
+    iterations, 5 min), not with 300 (11.4 cm), so no test here."""
     result, (rot_b, rot_a), (tr_b, tr_a) = tiny_calibration_run(MoisstOptimizer, scene)
     assert rot_a <= 0.5 * rot_b, (rot_b, rot_a)
     assert tr_a <= 0.5 * tr_b, (tr_b, tr_a)

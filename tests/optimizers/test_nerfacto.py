@@ -2,7 +2,7 @@
 proposal sampling, the per-frame output with its derived extrinsic and spread, accuracy on a perturbed tiny scene,
 the NaN guard, and checkpoint/resume.
 
-Tests assert behaviour, not speed or benchmark accuracy (benchmarks/optimizers_accuracy.py measures those).
+Tests assert behaviour, not speed or benchmark accuracy (benchmarks/accuracy.py measures those).
 """
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Stage 0 / final refinement of the neural-field optimizers: LiDAR-anchored photometric alignment of the camera
-extrinsics (drivepose/nerf/photometric.py). Accuracy on the default preset: benchmarks/moisst_accuracy.py."""
+extrinsics (drivepose/nerf/photometric.py). Accuracy on the default preset: benchmarks/accuracy.py."""
 from __future__ import annotations
 
 import numpy as np

@@ -1,7 +1,7 @@
 """SOAC optimizer: conformance, the overlap computation on hand-made rigs, gradient routing (a camera's field learns
 from that camera only, the shared E_cor from every subsequence), checkpoint/resume, and a short tiny-preset run.
 
-Tests assert behaviour, not speed or benchmark accuracy (benchmarks/optimizers_accuracy.py measures those).
+Tests assert behaviour, not speed or benchmark accuracy (benchmarks/accuracy.py measures those).
 """
 from __future__ import annotations
 
@@ -299,10 +299,9 @@ def test_config_is_validated():
 # --- a short real run ---------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_tiny_run_improves_the_calibration(scene):
-    """The benchmark's tiny configuration (calibration stage, 300 iterations; benchmarks/README.md "Optimizers side
-    by side": median rotation 2.00 -> 0.90 deg, translation 20.0 -> 15.2 cm on seed 0) must cut the median rotation
-    error by 30 % and not worsen the median translation error. ~2 min on a quiet 2-core machine, 8 under load;
-    shorter runs (120 iterations of 512 rays) did not improve reliably."""
+    """The tiny configuration (`TINY_CALIBRATION`: stage 1 alone, 300 iterations, the field-only schedule; median
+    rotation 2.00 -> 0.90 deg, translation 20.0 -> 15.2 cm on seed 0) must cut the median rotation error by 30 % and
+    not worsen the median translation error. Shorter runs (120 iterations of 512 rays) did not improve reliably."""
     result, (rot_b, rot_a), (tr_b, tr_a) = tiny_calibration_run(SoacOptimizer, scene)
     assert rot_a <= 0.7 * rot_b, (rot_b, rot_a)
     assert tr_a <= 0.95 * tr_b, (tr_b, tr_a)
