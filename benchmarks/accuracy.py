@@ -9,7 +9,8 @@
 For each level (`rotation_deg:translation_m`: the synthetic adapter's exact extrinsic error of every camera,
 `extrinsic_rotation_deg` / `extrinsic_translation_m`; the trajectory keeps the preset's drift and jitter) and seed,
 `drivepose convert synthetic` makes the scene once under `--work`; then for each method `drivepose optimize` runs
-from `--init` (default `original`) into pose set `bench-<method>-<hash of the configuration>`, and
+from `--init` (default `original`), with the same seed where the optimizer has one, into pose set
+`bench-<method>-<hash of the configuration>`, and
 `drivepose.compare` measures the result and the init against `ground_truth` (which the optimizers never read):
 extrinsic rotation / translation error of every camera (median, mean, worst), the rig trajectory's ATE after rigid
 alignment (whole drive, and per subsequence), RPE, the per-image camera pose error (per-frame poses included), the
@@ -87,6 +88,17 @@ def run_config(args: argparse.Namespace, method: str, seed: int, level: str) -> 
     return config
 
 
+def optimizer_seed(config: dict[str, Any]) -> list[str]:
+    """`seed=<the entry's seed>` for an optimizer whose config has a seed: a seed of the benchmark is the scene's
+    and the optimizer's (its random draws of rays, points and initialisations), so the spread over seeds covers
+    both."""
+    from drivepose.optimization import config_fields
+    from drivepose.plugins import load_plugin
+
+    return [f"seed={config['seed']}"] if "seed" in config_fields(load_plugin("optimizer", config["method"]).Config) \
+        else []
+
+
 def pose_set_name(config: dict[str, Any]) -> str:
     digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:10]
     return f"bench-{config['method']}-{digest}"
@@ -101,7 +113,7 @@ def optimize(scene_path: Path, config: dict[str, Any], rerun: bool) -> dict[str,
     exists = name in open_scene(scene_path).pose_sets()
     cost: dict[str, Any] = {"cpu_s": None, "peak_rss_mb": None}
     if rerun or not exists or not record_path.is_file():
-        sets = [a for o in config["overrides"] for a in ("--set", o)]
+        sets = [a for o in [*optimizer_seed(config), *config["overrides"]] for a in ("--set", o)]
         device = ["--device", config["device"]] if "device" in config else []
         run = drivepose(["optimize", str(scene_path), "--method", config["method"], "--init", config["init"],
                          "--out-poses", name, *sets, *device, *(["--overwrite"] if exists else [])])
