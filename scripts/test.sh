@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Lints the tree with ruff (pyproject.toml [tool.ruff]), then runs the whole test suite (about 13.5 minutes on
+# Lints the tree with ruff (pyproject.toml [tool.ruff]), then runs the whole test suite (6-12 minutes on
 # 2 cores). Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
