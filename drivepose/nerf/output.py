@@ -29,7 +29,7 @@ class SubsequenceCorrection:
     t0_ns: int  # the time normalisation of its T_cor
     t1_ns: int
     twist_fn: object  # callable: normalised tau (N,) float64 -> (N, 6) twists (metres, radians)
-    extrinsic_twists: dict[str, np.ndarray] | None = None  # per-subsequence E_cor (per_subsequence_calibration)
+    extrinsic_twists: dict[str, np.ndarray] | None = None  # per-subsequence E_cor (calibration.per_subsequence)
 
     def tau(self, t_ns: np.ndarray) -> np.ndarray:
         return 2.0 * (np.asarray(t_ns, np.int64) - self.t0_ns).astype(np.float64) / max(self.t1_ns - self.t0_ns, 1) - 1
