@@ -278,11 +278,17 @@ RENAMED_KEYS = {
 NerfConfig.RENAMED_KEYS = RENAMED_KEYS
 
 
-class _Checker:
-    """`check(cond, key, what, fix)` raising a `ConfigError` that names the config class and the dotted key."""
+class ConfigChecker:
+    """`check(cond, key, what, fix)` raising a `ConfigError` that names the config (`label`; default its class
+    name, or for a plugin's `Config` its package: `soac`) and the dotted key; plus the checks several configs
+    share. Plugin validators use it too."""
 
-    def __init__(self, config):
-        self.where = f"{type(config).__name__} config"
+    def __init__(self, config, label: str | None = None):
+        cls = type(config)
+        if label is None:
+            label = cls.__module__.split(".")[-2] if cls.__name__ == "Config" and "." in cls.__module__ \
+                else cls.__name__
+        self.where = f"{label} config"
 
     def __call__(self, cond: bool, key: str, what: str, fix: str) -> None:
         if not cond:
@@ -298,19 +304,25 @@ class _Checker:
             value = getattr(section, name)
             self(0.0 <= value <= 1.0, f"{prefix}{name}", f"{prefix}{name} = {value}", "use a fraction 0..1")
 
+    def device(self, device: str) -> None:
+        self(device in ("auto", "cpu") or device.startswith("cuda"), "device", f"unknown device {device!r}",
+             "use auto, cpu or cuda")
+
+    def cell_sizes(self, field: FieldConfig) -> None:
+        cells = field.cell_sizes_m
+        self(len(cells) >= 1 and all(c > 0 for c in cells), "field.cell_sizes_m", f"cell sizes {cells}",
+             "give one or more positive sizes, coarse to fine")
+
 
 def validate_field_fit(config: FieldFitConfig) -> FieldFitConfig:
     """The checks every field fit needs; raises a `ConfigError` naming the key and the fix."""
-    check = _Checker(config)
-    check(config.device in ("auto", "cpu") or config.device.startswith("cuda"), "device",
-          f"unknown device {config.device!r}", "use auto, cpu or cuda")
+    check = ConfigChecker(config)
+    check.device(config.device)
     check.at_least(config.sampling, "sampling.", "camera_samples lidar_surface_samples lidar_free_samples")
     check.at_least(config.field, "field.", "plane_channels hidden")
     check.at_least(config.execution, "execution.", "log_every")
     check.at_least(config.execution, "execution.", "subsequence_workers", 0)
-    cells = config.field.cell_sizes_m
-    check(len(cells) >= 1 and all(c > 0 for c in cells), "field.cell_sizes_m", f"cell sizes {cells}",
-          "give one or more positive sizes, coarse to fine")
+    check.cell_sizes(config.field)
     check.fractions(config.schedule, "schedule.", "geometry_warmup pose_warmup trajectory_start coarse_to_fine_start "
                     "coarse_to_fine_end frequency_start frequency_end")
     check(config.sampling.near_m < config.sampling.far_m, "sampling.near_m", "sampling.near_m is not below far_m",
@@ -321,7 +333,7 @@ def validate_field_fit(config: FieldFitConfig) -> FieldFitConfig:
 def validate(config: NerfConfig) -> NerfConfig:
     """`validate_field_fit`, then the two-stage run's own checks."""
     validate_field_fit(config)
-    check = _Checker(config)
+    check = ConfigChecker(config)
     check(config.stage in ("calibration", "trajectory", "both"), "stage", f"unknown stage {config.stage!r}",
           "use calibration, trajectory or both")
     check.at_least(config.calibration, "calibration.", "iterations camera_rays lidar_rays")

@@ -88,20 +88,15 @@ def frozen_poses(config: NvsConfig) -> NvsConfig:
 
 def validate(config: NvsConfig) -> NvsConfig:
     """The shared field checks, then the protocol's own; a `ConfigError` names the field and the fix."""
-    from drivepose.errors import ConfigError
-    from drivepose.nerf.config import validate_field_fit
+    from drivepose.nerf.config import ConfigChecker, validate_field_fit
 
     validate_field_fit(config)
-    where = f"{type(config).__name__} config"
-    for name in ("iterations", "camera_rays", "lidar_rays", "render_chunk", "min_held_out_images"):
-        if getattr(config, name) < 1:
-            raise ConfigError(f"{name} = {getattr(config, name)}", f"{where}: {name}", "use at least 1")
-    if config.holdout_every < 2:
-        raise ConfigError(f"holdout_every = {config.holdout_every}", f"{where}: holdout_every",
-                          "use 2 or more (2 = one frame in two held out)")
-    if not 0 <= config.holdout_offset < config.holdout_every:
-        raise ConfigError(f"holdout_offset = {config.holdout_offset}", f"{where}: holdout_offset",
-                          f"use 0 .. {config.holdout_every - 1}")
+    check = ConfigChecker(config)
+    check.at_least(config, "", "iterations camera_rays lidar_rays render_chunk min_held_out_images")
+    check(config.holdout_every >= 2, "holdout_every", f"holdout_every = {config.holdout_every}",
+          "use 2 or more (2 = one frame in two held out)")
+    check(0 <= config.holdout_offset < config.holdout_every, "holdout_offset",
+          f"holdout_offset = {config.holdout_offset}", f"use 0 .. {config.holdout_every - 1}")
     return config
 
 

@@ -10,8 +10,7 @@ from dataclasses import dataclass
 from dataclasses import field as _field
 from typing import ClassVar
 
-from drivepose.errors import ConfigError
-from drivepose.nerf.config import FieldConfig, SafetyConfig
+from drivepose.nerf.config import ConfigChecker, FieldConfig, SafetyConfig
 
 
 @dataclass
@@ -100,27 +99,17 @@ class Config:
 
 
 def validate(config: Config) -> Config:
-    def check(cond, key, what, fix):
-        if not cond:
-            raise ConfigError(what, f"nerfacto config: {key}", fix)
-
-    def at_least_one(section, prefix, names):
-        for name in names.split():
-            value = getattr(section, name)
-            check(value >= 1, f"{prefix}{name}", f"{prefix}{name} = {value}", "use at least 1")
-
+    check = ConfigChecker(config, "nerfacto")
     s, p, f = config.sampling, config.pose, config.field
-    check(config.device in ("auto", "cpu") or config.device.startswith("cuda"), "device",
-          f"unknown device {config.device!r}", "use auto, cpu or cuda")
-    at_least_one(config, "", "iterations camera_rays")
-    at_least_one(s, "sampling.", "camera_samples")
-    at_least_one(f, "field.", "plane_channels hidden")
-    at_least_one(config.execution, "execution.", "log_every")
-    at_least_one(p, "pose.", "lr_decay_steps")
+    check.device(config.device)
+    check.at_least(config, "", "iterations camera_rays")
+    check.at_least(s, "sampling.", "camera_samples")
+    check.at_least(f, "field.", "plane_channels hidden")
+    check.at_least(config.execution, "execution.", "log_every")
+    check.at_least(p, "pose.", "lr_decay_steps")
     check(len(s.proposal_samples) >= 1 and all(n >= 2 for n in s.proposal_samples), "sampling.proposal_samples",
           f"proposal rounds {s.proposal_samples}", "give one or more sample counts of at least 2")
-    check(len(f.cell_sizes_m) >= 1 and all(c > 0 for c in f.cell_sizes_m), "field.cell_sizes_m",
-          f"cell sizes {f.cell_sizes_m}", "give one or more positive sizes, coarse to fine")
+    check.cell_sizes(f)
     check(f.appearance == "embedding", "field.appearance", f"field.appearance = {f.appearance!r}",
           "nerfacto supports the per-camera embedding only: use embedding")
     check(0.0 <= p.warmup <= 1.0, "pose.warmup", f"pose.warmup = {p.warmup}", "use a fraction 0..1")

@@ -27,6 +27,7 @@ from drivepose.nerf.data import SubsequenceData
 from drivepose.nerf.device import resolve_device
 from drivepose.nerf.losses import photometric_loss
 from drivepose.nerf.proposal import distortion_loss
+from drivepose.nerf.run_state import cpu_state
 from drivepose.nerf.session import peak_memory_mb, run_session, whole_scene_subsequence
 from drivepose.plugin_api import OptimizerResult
 
@@ -69,10 +70,6 @@ class _Fit:
     def checkpoint_state(self) -> dict[str, Any]:
         return {**self.state, "model": cpu_state(self.model), "correction": cpu_state(self.correction),
                 "field_opt": self.field_opt.state_dict(), "pose_opt": self.pose_opt.state_dict()}
-
-
-def cpu_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
-    return {n: t.detach().cpu() for n, t in module.state_dict().items()}
 
 
 class _Run:

@@ -10,9 +10,8 @@ No `from __future__ import annotations`: the CLI's `--set` coercion reads the re
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from drivepose.errors import ConfigError
 from drivepose.nerf.config import RENAMED_KEYS as NERF_RENAMED_KEYS
-from drivepose.nerf.config import NerfConfig
+from drivepose.nerf.config import ConfigChecker, NerfConfig
 from drivepose.nerf.config import validate as validate_nerf
 
 
@@ -39,13 +38,7 @@ class Config(NerfConfig):
 
 def validate(config: Config) -> Config:
     validate_nerf(config)
-    o = config.overlap
-
-    def check(cond, key, value, fix):
-        if not cond:
-            raise ConfigError(f"{key} = {value}", f"{type(config).__name__} config: {key}", fix)
-
-    check(o.weight >= 0, "overlap.weight", o.weight, "use 0 or more")
-    check(o.stride_px >= 1, "overlap.stride_px", o.stride_px, "use at least 1")
-    check(o.tolerance_m >= 0, "overlap.tolerance_m", o.tolerance_m, "use 0 or more")
+    check = ConfigChecker(config)
+    check.at_least(config.overlap, "overlap.", "weight tolerance_m", 0)
+    check.at_least(config.overlap, "overlap.", "stride_px")
     return config
