@@ -53,6 +53,13 @@ def optimizer_overrides(budget: str, method: str) -> list[str]:
 
 
 # --- where and how a number was measured --------------------------------------------------------------------------
+def pose_set_name(prefix: str, config: dict[str, Any]) -> str:
+    """The pose set a benchmark configuration writes: `prefix-` and the configuration's content hash."""
+    from drivepose.hashing import content_hash
+
+    return f"{prefix}-{content_hash(config, length=10)}"
+
+
 def utc_now() -> str:
     return time.strftime("%Y-%m-%dT%H:%MZ", time.gmtime())
 

@@ -26,13 +26,21 @@ interrupted optimizer resumes from its checkpoints in the scene's run folder.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 from pathlib import Path
 from typing import Any
 
-from _common import RESULTS, WORK, CommandFailed, Results, drivepose, optimizer_overrides, synthetic_scene
+from _common import (
+    RESULTS,
+    WORK,
+    CommandFailed,
+    Results,
+    drivepose,
+    optimizer_overrides,
+    pose_set_name,
+    synthetic_scene,
+)
 
 METHODS = ("moisst", "soac", "nerfacto", "kiss-icp")
 LEVELS = ("2:0.2", "5:0.5")  # the synthetic default preset's error, and a harder one
@@ -99,16 +107,11 @@ def optimizer_seed(config: dict[str, Any]) -> list[str]:
         else []
 
 
-def pose_set_name(config: dict[str, Any]) -> str:
-    digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:10]
-    return f"bench-{config['method']}-{digest}"
-
-
 def optimize(scene_path: Path, config: dict[str, Any], rerun: bool) -> dict[str, Any]:
     """Run `drivepose optimize` unless its pose set and record exist; the record and what the run cost."""
     from drivepose import open_scene
 
-    name = pose_set_name(config)
+    name = pose_set_name(f"bench-{config['method']}", config)
     record_path = scene_path / "runs" / name / "record.json"
     exists = name in open_scene(scene_path).pose_sets()
     cost: dict[str, Any] = {"cpu_s": None, "peak_rss_mb": None}

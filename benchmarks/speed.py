@@ -21,14 +21,23 @@ Each configuration is one entry of `--out`; a rerun replaces it.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import shutil
 import sys
 from pathlib import Path
 from typing import Any
 
-from _common import RESULTS, WORK, Results, derived_pose_set, drivepose, machine, optimizer_overrides, synthetic_scene
+from _common import (
+    RESULTS,
+    WORK,
+    Results,
+    derived_pose_set,
+    drivepose,
+    machine,
+    optimizer_overrides,
+    pose_set_name,
+    synthetic_scene,
+)
 
 METRICS = "reprojection,track-length,p2m,prec"
 SEED = 0
@@ -137,7 +146,7 @@ def stages(args: argparse.Namespace, results: Results) -> None:
             overrides = optimizer_overrides(args.budget, method)
             config = {"question": "stages", "method": method, "preset": args.preset, "seed": SEED, "level": "2:0.2",
                       "budget": args.budget, "overrides": overrides, "threads": threads}
-            name = "speed-" + hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:10]
+            name = pose_set_name("speed", config)
             env = {} if threads == "auto" else {"OMP_NUM_THREADS": str(threads)}
             done = drivepose(["optimize", str(scene), "--method", method, "--out-poses", name, "--overwrite",
                               *[a for o in overrides for a in ("--set", o)]], env=env)
