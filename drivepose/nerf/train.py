@@ -69,7 +69,8 @@ def blur_levels(sigma0: float) -> list[float]:
     return levels
 
 
-def _iteration_seed(seed: int, stage: str, iteration: int) -> int:
+def iteration_seed(seed: int, stage: str, iteration: int) -> int:
+    """The random seed of one iteration of a stage: a run resumed from a checkpoint draws what it would have."""
     return (seed * 1_000_003 + zlib.crc32(stage.encode()) * 7919 + iteration) % (2**63 - 1)
 
 
@@ -176,7 +177,7 @@ class StageRunner:
                 if it in self.round_iterations[1:-1]:
                     self._start_round(self.round_iterations.index(it))
                 lrs = self._apply_schedules(p)
-                gen.manual_seed(_iteration_seed(s.seed, s.name, it))
+                gen.manual_seed(iteration_seed(s.seed, s.name, it))
                 poses_train = lrs["trajectory_lr"] > 0 or lrs["extrinsic_lr"] > 0
                 eps = schedule.log_decay(lrs["round_progress"], c.losses.line_of_sight_eps_start_m,
                                          c.losses.line_of_sight_eps_end_m)
@@ -245,7 +246,7 @@ class StageRunner:
         """Round r >= 1 of a calibration stage: fresh fields (so no colour painted with the earlier, wrong poses
         survives) and fresh optimizer moments; the pose corrections found so far are kept."""
         for k, m in enumerate(self.spec.models):
-            m.reset_field(_iteration_seed(self.spec.seed, f"{self.spec.name}:round{r}", k))
+            m.reset_field(iteration_seed(self.spec.seed, f"{self.spec.name}:round{r}", k))
         for opt in (self.field_opt, self.trajectory_opt, self.extrinsic_opt):
             opt.state.clear()
         self.best_loss, self.ema_loss = math.inf, None

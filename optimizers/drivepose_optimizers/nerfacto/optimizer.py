@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +28,7 @@ from drivepose.nerf.losses import photometric_loss
 from drivepose.nerf.proposal import distortion_loss
 from drivepose.nerf.run_state import cpu_state
 from drivepose.nerf.session import peak_memory_mb, run_session, whole_scene_subsequence
+from drivepose.nerf.train import iteration_seed
 from drivepose.plugin_api import OptimizerResult
 
 from .camera_opt import ImagePoseCorrection, apply_in_world
@@ -36,10 +36,6 @@ from .model import CameraOnlyModel, ProposalSettings, camera_box
 from .output import build_pose_set
 
 METHOD = "nerfacto"
-
-
-def _iteration_seed(seed: int, name: str, iteration: int) -> int:
-    return (seed * 1_000_003 + zlib.crc32(name.encode()) * 7919 + iteration) % (2**63 - 1)
 
 
 def pose_lr(c, iteration: int) -> float:
@@ -197,7 +193,7 @@ class _Run:
         fit.field_opt.param_groups[1]["lr"] = c.field.mlp_lr * f
         lr_pose = pose_lr(c, it)
         fit.pose_opt.param_groups[0]["lr"] = lr_pose
-        gen.manual_seed(_iteration_seed(c.seed, fit.name, it))
+        gen.manual_seed(iteration_seed(c.seed, fit.name, it))
         batch = fit.data.sample_pixels(c.camera_rays, gen)
         base = fit.base[batch["image"]]
         T = fit.correction.apply(base, batch["image"]) if lr_pose > 0 else base  # warm-up: no pose graph at all
