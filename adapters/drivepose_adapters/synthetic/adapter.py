@@ -16,7 +16,8 @@ from drivepose.model import PoseSet, Trajectory
 from drivepose.progress import Progress
 
 from . import render, rig, shading, traffic, world
-from .config import LIDAR_NAME, Config, resolve, scene_name
+from .config import Config, resolve, scene_name
+from .rigs import RigSpec
 from .road import EgoPath, Road, SpeedProfile
 
 EPOCH_NS = 1_600_000_000_123_456_000  # first sweep (2020-09-13), an ordinary int64 ns timestamp
@@ -77,6 +78,7 @@ class SceneModel:
     """Everything generated before rendering (also handy in tests and notebooks)."""
 
     config: Config
+    rig: RigSpec
     road: Road
     table: world.ObjectTable
     geometry: world.Geometry
@@ -109,24 +111,26 @@ def build(config: Config) -> SceneModel:
     ego_s = speed(np.arange(n) / (n - 1))
     gt_trajectory = Trajectory(lidar_ns, ego.T_world_from_rig(road, ego_s), "ground_truth trajectory")
 
+    spec = rig.rig_spec(c)
+    lidar_name = spec.lidar.name
     rig_rng = _rng(c.seed, "rig")
-    sensors = rig.sensors(c, rig_rng)
-    gt_extrinsics = rig.ground_truth_extrinsics(c, rig_rng)
-    camera_ns = rig.camera_timestamps(lidar_ns, c, _rng(c.seed, "timing"))
+    sensors = rig.sensors(spec, c, rig_rng)
+    gt_extrinsics = rig.ground_truth_extrinsics(spec, rig_rng)
+    camera_ns = rig.camera_timestamps(lidar_ns, spec, _rng(c.seed, "timing"))
 
     err_rng = _rng(c.seed, "extrinsic_error")
     deltas = {}
-    orig_extrinsics = {LIDAR_NAME: gt_extrinsics[LIDAR_NAME].copy()}
+    orig_extrinsics = {lidar_name: gt_extrinsics[lidar_name].copy()}
     for s in sensors:
-        if s.name == LIDAR_NAME:
+        if s.name == lidar_name:
             continue
         delta = se3.random_perturbation(err_rng, c.extrinsic_rotation_deg, c.extrinsic_translation_m)
         deltas[s.name] = delta
         orig_extrinsics[s.name] = gt_extrinsics[s.name] @ delta
     perturbation = rig.trajectory_perturbation(lidar_ns, c, _rng(c.seed, "trajectory_error"))
-    ground_truth = PoseSet("ground_truth", LIDAR_NAME, gt_extrinsics, gt_trajectory,
+    ground_truth = PoseSet("ground_truth", lidar_name, gt_extrinsics, gt_trajectory,
                            metadata={"source": "synthetic ground truth (exact)"})
-    original = PoseSet("original", LIDAR_NAME, orig_extrinsics, perturbation.apply(gt_trajectory),
+    original = PoseSet("original", lidar_name, orig_extrinsics, perturbation.apply(gt_trajectory),
                        metadata={"source": "synthetic ground truth perturbed, see scene metadata 'synthetic'"})
 
     moving = traffic.moving_cars(_rng(c.seed, "traffic"), road, table, c.moving_objects, lidar_ns, ego_s,
@@ -134,7 +138,7 @@ def build(config: Config) -> SceneModel:
     boxes = traffic.boxes(layout.parked, moving, lidar_ns)
     kinds, colours, params = table.arrays()
     shader = shading.Shader(_rng(c.seed, "shading"), kinds, colours, params, layout.crosswalks, road.theta0)
-    return SceneModel(c, road, table, geometry, layout, sensors, lidar_ns, camera_ns, ground_truth, original,
+    return SceneModel(c, spec, road, table, geometry, layout, sensors, lidar_ns, camera_ns, ground_truth, original,
                       deltas, perturbation, moving, boxes, shader)
 
 
@@ -163,7 +167,7 @@ def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
         "perturbation": {
             "convention": "T_rig_from_sensor[original] = T_rig_from_sensor[ground_truth] @ T_delta; "
                           "T_world_from_rig[original] = (R_drift R, t + drift + jitter), world frame",
-            "reference_sensor": LIDAR_NAME,
+            "reference_sensor": model.rig.lidar.name,
             "extrinsics": extrinsics,
             "trajectory": {
                 "drift_max_m": float(np.linalg.norm(p.drift_m, axis=1).max()),
@@ -175,8 +179,11 @@ def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
             },
         },
         "mesh": {"path": MESH_PATH, "frame": "world", "triangles": mesh_triangles} if mesh_triangles else None,
-        "camera_time_offsets_ns": {name: rig.camera_offset_ns(i) for i, name in enumerate(model.camera_ns)},
+        "rig": model.rig.dataset or "generic",
+        "camera_trigger": model.rig.trigger,
+        "camera_time_offsets_ns": _camera_offsets_ns(model.rig),
         "camera_time_jitter_ns": rig.CAMERA_JITTER_NS,
+        "keyframes": rig.keyframes(model.lidar_ns, model.camera_ns, model.rig),
         "sun_direction_world": model.shader.sun.tolist(),
         "moving_objects": len(model.moving),
         "parked_cars": len(model.layout.parked),
@@ -214,8 +221,10 @@ class SyntheticAdapter:
             model = build(c)
             renderer = _renderer(model)
         timings["build"] = time.perf_counter() - t0
-        with SceneWriter(out, name=name, reference_sensor=LIDAR_NAME,
-                         source={"adapter": "synthetic", "preset": c.preset, "seed": int(c.seed)}) as w:
+        source = {"adapter": "synthetic", "preset": c.preset, "seed": int(c.seed)}
+        if c.dataset is not None:  # the dataset this drive is shaped like (per-dataset defaults, e.g. downscale)
+            source.update(dataset=c.dataset, image_scale=float(c.image_scale) if c.width is None else None)
+        with SceneWriter(out, name=name, reference_sensor=model.rig.lidar.name, source=source) as w:
             for s in model.sensors:
                 w.add_sensor(s, model.lidar_ns if s.kind == "lidar" else model.camera_ns[s.name])
             w.add_pose_set(model.ground_truth)
@@ -232,6 +241,15 @@ class SyntheticAdapter:
         return out
 
 
+def _camera_offsets_ns(spec: RigSpec) -> dict[str, int]:
+    """Each camera's nominal delay after the sweep that triggers it."""
+    if spec.trigger == "offsets":
+        return {cam.name: rig.camera_offset_ns(i) for i, cam in enumerate(spec.cameras)}
+    if spec.trigger == "with_lidar":
+        return {cam.name: 0 for cam in spec.cameras}
+    return {cam.name: rig.lidar_pass_offset_ns(cam.yaw_deg, spec.lidar.rate_hz) for cam in spec.cameras}
+
+
 def _renderer(model: SceneModel) -> render.Renderer:
     """The ray caster of the static street with its shading."""
     V, F, L, O = model.geometry.arrays()
@@ -244,14 +262,15 @@ def _write_lidar_sweeps(w: SceneWriter, model: SceneModel, renderer: render.Rend
                         progress: Progress) -> None:
     """Render and write every LiDAR sweep at the ground-truth poses (moving cars' points removed if asked)."""
     c, gt = model.config, model.ground_truth
-    directions = render.lidar_directions(c.lidar_beams, c.lidar_azimuth_steps, c.lidar_min_elevation_deg,
-                                         c.lidar_max_elevation_deg)
-    T_lidar = gt.T_world_from_sensor(LIDAR_NAME, model.lidar_ns)
+    lidar = model.rig.lidar
+    directions = render.lidar_directions(lidar.beams, lidar.azimuth_steps, lidar.min_elevation_deg,
+                                         lidar.max_elevation_deg)
+    T_lidar = gt.T_world_from_sensor(lidar.name, model.lidar_ns)
 
     def sweep(i: int) -> np.ndarray:
         t_ns = int(model.lidar_ns[i])
         dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
-        pts = renderer.render_lidar(directions, T_lidar[i], c.lidar_max_range_m, dyn, c.lidar_range_noise_m,
+        pts = renderer.render_lidar(directions, T_lidar[i], lidar.max_range_m, dyn, lidar.range_noise_m,
                                     _rng(c.seed, "lidar_noise", i))
         if c.remove_dynamic_points and model.moving:
             pts = dynamic.filter_scan(pts, T_lidar[i], dynamic.boxes_at(model.boxes, t_ns),
@@ -260,7 +279,7 @@ def _write_lidar_sweeps(w: SceneWriter, model: SceneModel, renderer: render.Rend
 
     with progress.task("rendering LiDAR", total=len(model.lidar_ns)) as task:
         for i, pts in enumerate(_ordered_map(sweep, range(len(model.lidar_ns)), threads)):
-            w.write_points(LIDAR_NAME, i, pts)
+            w.write_points(lidar.name, i, pts)
             task.advance(1)
 
 

@@ -1,7 +1,7 @@
 """Sensor rig (ground-truth extrinsics and intrinsics) and the perturbation that makes the `original` pose set."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -9,63 +9,121 @@ from scipy.spatial.transform import Rotation
 from drivepose.geometry import se3
 from drivepose.model import Sensor, Trajectory
 
-from .config import CAMERA_LAYOUT, LIDAR_NAME, LIDAR_POSITION, Config
+from .config import Config
+from .rigs import (
+    DATASET_RIGS,
+    GENERIC_LIDAR_NAME,
+    GENERIC_LIDAR_POSITION,
+    CameraSpec,
+    LidarSpec,
+    RigSpec,
+    generic_rig,
+    scaled,
+)
 
 # OpenCV camera axes (x right, y down, z forward) of a camera looking along the rig's +x.
 R_RIG_FROM_CAMERA_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-CAMERA_PITCH_DOWN_DEG = 3.0
 CAMERA_JITTER_NS = 300_000
 DISTORTION = {"k1": -0.08, "k2": 0.015, "p1": 0.0008, "p2": -0.0006, "k3": 0.0}
 
 
-def camera_names(config: Config) -> list[str]:
-    return list(CAMERA_LAYOUT)[: config.cameras]
+def rig_spec(config: Config) -> RigSpec:
+    """The rig of a resolved config: the dataset's (cameras, sizes and LiDAR as the config sets them) or the
+    generic street rig."""
+    c = config
+    if c.dataset is None:
+        lidar = LidarSpec(GENERIC_LIDAR_NAME, GENERIC_LIDAR_POSITION, c.lidar_beams, c.lidar_azimuth_steps,
+                          c.lidar_min_elevation_deg, c.lidar_max_elevation_deg, c.lidar_max_range_m, c.rate_hz,
+                          c.lidar_range_noise_m)
+        return generic_rig(c.cameras, c.width, c.height, c.hfov_deg, lidar)
+    spec = DATASET_RIGS[c.dataset].with_cameras(c.cameras)
+    lidar = replace(spec.lidar, beams=c.lidar_beams, azimuth_steps=c.lidar_azimuth_steps,
+                    min_elevation_deg=c.lidar_min_elevation_deg, max_elevation_deg=c.lidar_max_elevation_deg,
+                    max_range_m=c.lidar_max_range_m, rate_hz=c.rate_hz, range_noise_m=c.lidar_range_noise_m)
+    return replace(spec, lidar=lidar, cameras=tuple(_sized(cam, c) for cam in spec.cameras))
 
 
-def intrinsics(config: Config) -> np.ndarray:
-    f = (config.width / 2) / np.tan(np.radians(config.hfov_deg) / 2)
-    return np.array([[f, 0.0, (config.width - 1) / 2], [0.0, f, (config.height - 1) / 2], [0.0, 0.0, 1.0]])
+def _sized(camera: CameraSpec, c: Config) -> CameraSpec:
+    camera = replace(camera, width=c.width, height=c.height) if c.width is not None else scaled(camera, c.image_scale)
+    return replace(camera, hfov_deg=c.hfov_deg) if c.hfov_deg is not None else camera
 
 
-def sensors(config: Config, rng: np.random.Generator) -> list[Sensor]:
-    out = [Sensor(LIDAR_NAME, "lidar", point_columns=("x", "y", "z", "intensity"))]
-    K = intrinsics(config)
-    for name in camera_names(config):
+def intrinsics(camera: CameraSpec) -> np.ndarray:
+    f = (camera.width / 2) / np.tan(np.radians(camera.hfov_deg) / 2)
+    return np.array([[f, 0.0, (camera.width - 1) / 2], [0.0, f, (camera.height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def sensors(spec: RigSpec, config: Config, rng: np.random.Generator) -> list[Sensor]:
+    out = [Sensor(spec.lidar.name, "lidar", point_columns=("x", "y", "z", "intensity"))]
+    for cam in spec.cameras:
         dist = None
         if config.distortion:
             dist = {k: round(v * float(rng.uniform(0.85, 1.15)), 6) for k, v in DISTORTION.items()}
-        out.append(Sensor(name, "camera", config.width, config.height, K.copy(),
+        out.append(Sensor(cam.name, "camera", cam.width, cam.height, intrinsics(cam),
                           "opencv" if dist else "pinhole", dist))
     return out
 
 
-def ground_truth_extrinsics(config: Config, rng: np.random.Generator) -> dict[str, np.ndarray]:
+def ground_truth_extrinsics(spec: RigSpec, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """`T_rig_from_sensor` of every sensor: nominal mounting plus a small per-seed mounting error (< 1 deg)."""
     def wobble(max_deg):
         axis = rng.normal(size=3)
         return Rotation.from_rotvec(axis / np.linalg.norm(axis) * np.radians(rng.uniform(0, max_deg))).as_matrix()
 
-    T = {LIDAR_NAME: se3.make(wobble(0.8), np.array(LIDAR_POSITION))}
-    for name in camera_names(config):
-        yaw, position = CAMERA_LAYOUT[name]
-        R = Rotation.from_euler("ZY", [yaw, CAMERA_PITCH_DOWN_DEG], degrees=True).as_matrix() @ wobble(0.6)
-        T[name] = se3.make(R @ R_RIG_FROM_CAMERA_FORWARD, np.array(position) + rng.uniform(-0.02, 0.02, 3))
+    T = {spec.lidar.name: se3.make(wobble(0.8), np.array(spec.lidar.position_m))}
+    for cam in spec.cameras:
+        R = Rotation.from_euler("ZY", [cam.yaw_deg, cam.pitch_down_deg], degrees=True).as_matrix() @ wobble(0.6)
+        T[cam.name] = se3.make(R @ R_RIG_FROM_CAMERA_FORWARD, np.array(cam.position_m) + rng.uniform(-0.02, 0.02, 3))
     return T
 
 
-def camera_timestamps(lidar_ns: np.ndarray, config: Config, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Per camera: each sweep's time plus a camera-specific offset of a few ms (and +-0.3 ms jitter); the last
-    sweep has no images, so every camera time lies inside the reference trajectory."""
+def camera_timestamps(lidar_ns: np.ndarray, spec: RigSpec, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Per camera: its image times (see `rigs` for the triggers), each with +-0.3 ms of jitter. No image follows
+    the last sweep, so every camera time lies inside the reference trajectory."""
     out = {}
-    for i, name in enumerate(camera_names(config)):
-        jitter = rng.integers(-CAMERA_JITTER_NS, CAMERA_JITTER_NS + 1, len(lidar_ns) - 1)
-        out[name] = lidar_ns[:-1] + camera_offset_ns(i) + jitter
+    for i, cam in enumerate(spec.cameras):
+        if spec.trigger == "offsets":
+            base = lidar_ns[:-1] + camera_offset_ns(i)
+        elif spec.trigger == "with_lidar":
+            base = lidar_ns[:-1]
+        else:
+            base = lidar_ns[:-1] + lidar_pass_offset_ns(cam.yaw_deg, spec.lidar.rate_hz)
+            if spec.camera_rate_hz is not None and spec.camera_rate_hz < spec.lidar.rate_hz:
+                base = base[_nearest_to_clock(base, spec.camera_rate_hz)]
+        jitter = rng.integers(-CAMERA_JITTER_NS, CAMERA_JITTER_NS + 1, len(base))
+        out[cam.name] = base + jitter
     return out
 
 
 def camera_offset_ns(index: int) -> int:
-    """Nominal delay of camera `index` after each sweep: 2.5 ms, 6.5 ms, 10.5 ms, ..."""
+    """Generic rig: nominal delay of camera `index` after each sweep: 2.5 ms, 6.5 ms, 10.5 ms, ..."""
     return int((2.5 + 4.0 * index) * 1e6)
+
+
+def lidar_pass_offset_ns(yaw_deg: float, spin_hz: float) -> int:
+    """When a LiDAR spinning clockwise (seen from above) from straight ahead at the sweep's time passes a camera
+    looking at `yaw_deg` (counter-clockwise from ahead)."""
+    return int(round(((-yaw_deg) % 360.0) / 360.0 / spin_hz * 1e9))
+
+
+def _nearest_to_clock(candidates_ns: np.ndarray, rate_hz: float) -> np.ndarray:
+    """Indices of the candidate trigger times nearest to a `rate_hz` clock started at the first one (unique)."""
+    clock = candidates_ns[0] + np.arange(0, candidates_ns[-1] - candidates_ns[0] + 1, 1e9 / rate_hz)
+    nearest = np.abs(candidates_ns[None, :] - clock[:, None]).argmin(axis=1)
+    return np.unique(nearest)
+
+
+def keyframes(lidar_ns: np.ndarray, camera_ns: dict[str, np.ndarray], spec: RigSpec) -> dict[str, list[int]] | None:
+    """nuScenes-style keyframes: every (LiDAR rate / keyframe rate)-th sweep, and per camera the image nearest to
+    each keyframe sweep."""
+    if spec.keyframe_rate_hz is None:
+        return None
+    step = max(1, round(spec.lidar.rate_hz / spec.keyframe_rate_hz))
+    sweeps = np.arange(0, len(lidar_ns) - 1, step)
+    out = {spec.lidar.name: sweeps.tolist()}
+    for name, ts in camera_ns.items():
+        out[name] = np.abs(ts[None, :] - lidar_ns[sweeps][:, None]).argmin(axis=1).tolist()
+    return out
 
 
 @dataclass
