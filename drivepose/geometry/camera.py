@@ -150,3 +150,20 @@ class CameraModel:
         K[0, 2] = (self.K[0, 2] + 0.5) * factor - 0.5
         K[1, 2] = (self.K[1, 2] + 0.5) * factor - 0.5
         return CameraModel(round(self.width * factor), round(self.height * factor), K, self.model, self.distortion)
+
+    def downscaled(self, factor: int) -> CameraModel:
+        """The camera of the image cropped to a multiple of `factor` (right and bottom) and averaged over
+        `factor` x `factor` blocks: block (c, r) covers pixels c*f .. c*f+f-1, whose mean centre maps to (c, r),
+        so u' = (u + 0.5) / f - 0.5 (distortion acts on normalised coordinates and is unchanged)."""
+        factor = int(factor)
+        if factor == 1:
+            return self
+        width, height = self.width // factor, self.height // factor
+        if factor < 1 or width < 1 or height < 1:
+            raise DriveposeError(f"downscale {factor} leaves no pixel of a {self.width}x{self.height} image",
+                                 "camera", "use a smaller downscale (an integer >= 1)")
+        K = np.array(self.K, dtype=np.float64)
+        K[:2] /= factor
+        K[0, 2] = (self.K[0, 2] + 0.5) / factor - 0.5
+        K[1, 2] = (self.K[1, 2] + 0.5) / factor - 0.5
+        return CameraModel(width, height, K, self.model, self.distortion)

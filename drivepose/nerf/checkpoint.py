@@ -12,6 +12,7 @@ import torch
 
 from drivepose.atomic import atomic_path
 from drivepose.config import result_config_dict
+from drivepose.downscale import with_downscale
 from drivepose.hashing import content_hash
 from drivepose.model import PoseSet, Subsequence
 
@@ -21,11 +22,17 @@ def checkpoint_filename(method: str) -> str:
     return f"{method}_checkpoint.pt"
 
 
-def run_key(config: Any, init: PoseSet, subsequences: list[Subsequence], scene_name: str) -> str:
+def run_key(config: Any, init: PoseSet, subsequences: list[Subsequence], scene_name: str,
+            image_downscale: int | None = None) -> str:
     """The key of a run's checkpoints: the config's result-relevant values, the scene name, the initial pose set's
     content (extrinsics, rig trajectory, sensor trajectories) and the subsequences. The config's `EXECUTION_FIELDS`
-    (how a run executes, not what it computes: `drivepose.config.execution_fields`) are left out."""
-    return content_hash("run", result_config_dict(config), scene_name, init, [sub.to_dict() for sub in subsequences])
+    (how a run executes, not what it computes: `drivepose.config.execution_fields`) are left out.
+    `image_downscale`: the factor the run loads its images at, hashed in place of the config's
+    `images.downscale` (whose null stands for a per-dataset default)."""
+    values = result_config_dict(config)
+    if image_downscale is not None:
+        values = with_downscale(values, image_downscale)
+    return content_hash("run", values, scene_name, init, [sub.to_dict() for sub in subsequences])
 
 
 class Checkpointer:

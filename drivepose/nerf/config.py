@@ -22,6 +22,16 @@ from drivepose.errors import ConfigError
 
 
 @dataclass
+class ImagesConfig:
+    """The resolution the camera images are loaded at (`drivepose.downscale`: the paper's per-dataset factors).
+    Settings in pixels (blur, borders, strides) count the loaded, downscaled pixels."""
+
+    # images divided by this integer (f x f block mean; a block with a dynamic pixel is dynamic); null = the
+    # dataset's default (KITTI-360 2, nuScenes / PandaSet / Waymo 4; SOAC 4 and 6; other scenes 1)
+    downscale: int | None = None
+
+
+@dataclass
 class SamplingConfig:
     """Where samples go along camera and LiDAR rays."""
 
@@ -201,6 +211,7 @@ class FieldFitConfig:
     device: str = "auto"  # auto | cpu | cuda (cuda:N)
     seed: int = 0  # seeds torch and numpy; a run is deterministic for a seed on one device
     deterministic: bool = True  # torch.use_deterministic_algorithms (warn-only on CUDA)
+    images: ImagesConfig = _field(default_factory=ImagesConfig)
     sampling: SamplingConfig = _field(default_factory=SamplingConfig)
     field: FieldConfig = _field(default_factory=FieldConfig)
     pose: PoseConfig = _field(default_factory=PoseConfig)
@@ -308,6 +319,12 @@ class ConfigChecker:
         self(device in ("auto", "cpu") or device.startswith("cuda"), "device", f"unknown device {device!r}",
              "use auto, cpu or cuda")
 
+    def images(self, images: ImagesConfig) -> None:
+        d = images.downscale
+        self(d is None or (isinstance(d, int) and not isinstance(d, bool) and d >= 1), "images.downscale",
+             f"images.downscale = {d!r}", "use an integer >= 1 (1 = the stored images), or null for the dataset's "
+             "default")
+
     def cell_sizes(self, field: FieldConfig) -> None:
         cells = field.cell_sizes_m
         self(len(cells) >= 1 and all(c > 0 for c in cells), "field.cell_sizes_m", f"cell sizes {cells}",
@@ -318,6 +335,7 @@ def validate_field_fit(config: FieldFitConfig) -> FieldFitConfig:
     """The checks every field fit needs; raises a `ConfigError` naming the key and the fix."""
     check = ConfigChecker(config)
     check.device(config.device)
+    check.images(config.images)
     check.at_least(config.sampling, "sampling.", "camera_samples lidar_surface_samples lidar_free_samples")
     check.at_least(config.field, "field.", "plane_channels hidden")
     check.at_least(config.execution, "execution.", "log_every")

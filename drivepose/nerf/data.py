@@ -7,6 +7,12 @@ image / scan timestamp with drivepose's trajectory model (linear translation + S
 
 Dynamic content is excluded: pixels where `scene.load_mask` is True are never sampled, and LiDAR points inside
 moving boxes (with a margin covering the initial pose errors) are dropped.
+
+Images are loaded at 1/`downscale` of their stored size (`drivepose.downscale` picks the factor): each image is
+cropped to a multiple of the factor (right and bottom) and averaged over factor x factor blocks as it is read,
+a block is dynamic where any of its pixels is, and every camera model is the matching
+`CameraModel.downscaled`, so ray directions and projections use the downscaled pixels. Factor 1 reads the
+images as stored.
 """
 from __future__ import annotations
 
@@ -51,6 +57,20 @@ def _points_in_boxes(points_world: np.ndarray, boxes, margin: float) -> np.ndarr
     return inside
 
 
+def downscale_rgb(rgb: np.ndarray, factor: int) -> np.ndarray:
+    """(H // f, W // f, C) uint8: the mean of each f x f block of the image cropped to a multiple of f."""
+    a = np.asarray(rgb)
+    h, w = a.shape[0] // factor, a.shape[1] // factor
+    blocks = a[: h * factor, : w * factor].reshape(h, factor, w, factor, -1).astype(np.float64)
+    return np.round(blocks.mean(axis=(1, 3))).astype(np.uint8)
+
+
+def downscale_valid(valid: np.ndarray, factor: int) -> np.ndarray:
+    """(H // f, W // f) bool: a block is valid only where all its pixels are (a dynamic pixel taints its block)."""
+    h, w = valid.shape[0] // factor, valid.shape[1] // factor
+    return valid[: h * factor, : w * factor].reshape(h, factor, w, factor).all(axis=(1, 3))
+
+
 def blur_images(images: torch.Tensor, valid: torch.Tensor, sigma_px: float) -> torch.Tensor:
     """Gaussian blur of (n, C, H, W) float images, leaving out pixels where `valid` (n, 1, H, W) is 0
     (normalised convolution: dynamic objects do not bleed into their static neighbours). Separable, replicate
@@ -70,12 +90,16 @@ def blur_images(images: torch.Tensor, valid: torch.Tensor, sigma_px: float) -> t
 
 
 class SubsequenceData:
-    """Images, masks, LiDAR rays and base poses of one subsequence, as tensors on `device`."""
+    """Images, masks, LiDAR rays and base poses of one subsequence, as tensors on `device`; images at
+    1/`downscale` of their stored size (module docstring)."""
 
     def __init__(self, scene, init: PoseSet, subsequence: Subsequence, cameras: list[str], lidars: list[str],
-                 device: torch.device, lidar_filter: LidarFilter | None = None, seed: int = 0):
+                 device: torch.device, lidar_filter: LidarFilter | None = None, seed: int = 0, downscale: int = 1):
+        if isinstance(downscale, bool) or int(downscale) != downscale or downscale < 1:
+            raise ValueError(f"downscale must be an integer >= 1, got {downscale!r}")
         self.subsequence = subsequence
         self.device = device
+        self.downscale = int(downscale)
         self.cameras = list(cameras)
         self.lidars = list(lidars)
         self._set_frame(init, subsequence)
@@ -103,10 +127,11 @@ class SubsequenceData:
         images, masks_valid, sensor_of, ts_img, frame_of = [], [], [], [], []
         self.camera_dirs: list[torch.Tensor] = []  # per camera sensor: (H*W, 3) unit directions, camera frame
         self.camera_size: list[tuple[int, int]] = []
-        self.camera_models = [scene.sensors[cam].camera for cam in self.cameras]  # intrinsics (projection)
+        f = self.downscale
+        # intrinsics of the loaded (downscaled) pixels: projections and ray directions
+        self.camera_models = [scene.sensors[cam].camera.downscaled(f) for cam in self.cameras]
         for ci, cam in enumerate(self.cameras):
-            sensor = scene.sensors[cam]
-            model = sensor.camera
+            model = self.camera_models[ci]
             dirs = model.unproject(model.pixel_centers())
             dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
             self.camera_dirs.append(torch.as_tensor(dirs, dtype=torch.float32, device=device))
@@ -116,8 +141,11 @@ class SubsequenceData:
             for i in sel:
                 rgb = scene.load_image(cam, int(i))
                 mask = scene.load_mask(cam, int(i))
+                valid = np.ones(rgb.shape[:2], bool) if mask is None else ~mask
+                if f > 1:  # as each image is read: only the downscaled copy is kept
+                    rgb, valid = downscale_rgb(rgb, f), downscale_valid(valid, f)
                 images.append(torch.from_numpy(np.array(rgb)))
-                masks_valid.append(np.ones(rgb.shape[:2], bool) if mask is None else ~mask)
+                masks_valid.append(valid)
                 sensor_of.append(ci)
                 ts_img.append(int(frames.timestamps_ns[i]))
                 frame_of.append(int(i))

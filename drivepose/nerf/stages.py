@@ -18,7 +18,8 @@ schedule. The per-subsequence stages can run in worker processes (`drivepose.ner
 reads the `ground_truth` pose set.
 
 A method plugs in by subclassing `TwoStageRun`: `method` (the name in records, errors, the pose set and the
-checkpoint file) and `make_model` (one shared `SubsequenceModel` by default; SOAC: one field per camera), and
+checkpoint file), `downscale_family` (whose per-dataset image downscale `images.downscale` = null picks:
+`drivepose.downscale`) and `make_model` (one shared `SubsequenceModel` by default; SOAC: one field per camera), and
 optionally `extra_record`, `worker_state` and `absorb_worker_state`. Checkpoints: `drivepose.nerf.run_state`;
 the result: `drivepose.nerf.result`.
 """
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from drivepose.downscale import resolve_downscale, scene_source
 from drivepose.errors import DriveposeError, OptimizerDivergedError
 from drivepose.model import PoseSet, Subsequence
 from drivepose.plugin_api import OptimizerResult
@@ -59,10 +61,12 @@ class TwoStageRun:
     """One optimizer run; subclasses set `method` and may override `make_model` and the record hooks."""
 
     method = "nerf"  # overridden by each optimizer
+    downscale_family = "moisst"  # the column of drivepose.downscale's table the image downscale default comes from
 
     def __init__(self, config, scene, init: PoseSet, subsequences: list[Subsequence], workdir, progress):
         self.cfg, self.scene, self.init, self.progress = config, scene, init, progress
         self.device = resolve_device(config.device)
+        self.downscale = resolve_downscale(config.images.downscale, scene_source(scene), self.downscale_family)
         self.subsequences = subsequences or [whole_scene_subsequence(init)]
         self.lidars = [s for s in scene.lidars() if s in init.extrinsics]
         if not self.lidars:
@@ -71,8 +75,8 @@ class TwoStageRun:
         self.cameras = [s for s in scene.cameras() if s in init.extrinsics]
         self.corrected = [s for s in [*self.cameras, *self.lidars] if s != init.reference_sensor]
         self.config_dict = dataclasses.asdict(config)
-        self.checkpointer = Checkpointer(workdir, run_key(config, init, self.subsequences, scene.name),
-                                         checkpoint_filename(self.method))
+        self.checkpointer = Checkpointer(workdir, run_key(config, init, self.subsequences, scene.name,
+                                                          self.downscale.factor), checkpoint_filename(self.method))
         self.models: dict[str, SubsequenceModel] = {}
         per_subsequence = config.calibration.per_subsequence
         self.extrinsic = ExtrinsicCorrection(self.corrected, len(self.subsequences) if per_subsequence else 1,
@@ -105,7 +109,7 @@ class TwoStageRun:
         return SubsequenceData(self.scene, self.init, sub, self.cameras, self.lidars, self.device,
                                LidarFilter(dynamic_margin_m=c.sampling.dynamic_margin_m,
                                            max_points_per_scan=c.sampling.lidar_max_points_per_scan or None),
-                               seed=c.seed + index)
+                               seed=c.seed + index, downscale=self.downscale.factor)
 
     def model(self, sub: Subsequence) -> SubsequenceModel:
         """The subsequence's model: built (seeded by its index) and loaded from a saved state on first use."""
@@ -351,6 +355,7 @@ def run_two_stages(run_class: type[TwoStageRun], config, scene, init: PoseSet, s
     """The stages `config.stage` asks for, with `run_class`, resuming from its checkpoint."""
     start = time.perf_counter()
     run = run_class(config, scene, init, subsequences, workdir, progress)
+    progress.log(f"{run.method}: {run.downscale.describe()}")
     with run_session(run, config):
         if config.stage in ("calibration", "both"):
             run.photometric_stage()
@@ -359,7 +364,9 @@ def run_two_stages(run_class: type[TwoStageRun], config, scene, init: PoseSet, s
         if config.stage in ("trajectory", "both"):
             run.refinement_stage()
         run.acceptance_stage()
-        return run_result(run, time.perf_counter() - start)
+        result = run_result(run, time.perf_counter() - start)
+    result.record["images"] = run.downscale.record()
+    return result
 
 
 __all__ = ["TwoStageRun", "run_two_stages", "pick_evenly"]

@@ -3,9 +3,10 @@
 No `from __future__ import annotations` here: the CLI's `--set key=value` coercion reads the real field types.
 `NvsConfig` subclasses the shared field-fit configuration (`drivepose.nerf.config.FieldFitConfig`), so every field
 setting can be changed with `--set psnr.<section>.<key>=...` (`psnr.field.cell_sizes_m`,
-`psnr.sampling.camera_samples`, ...). The pose learning rates are forced to 0: the protocol freezes the evaluated
-poses. The three metrics share ONE field fit and rendering when their fit settings (`fit_settings`: every field of
-`NvsConfig` but the execution ones) are equal.
+`psnr.sampling.camera_samples`, `psnr.images.downscale`: the image size of the fit and of the scores, null = the
+paper's MOISST factor of the scene's dataset). The pose learning rates are forced to 0: the protocol freezes the
+evaluated poses. The three metrics share ONE field fit and rendering when their fit settings (`fit_settings`:
+every field of `NvsConfig` but the execution ones) are equal.
 """
 import dataclasses
 from dataclasses import dataclass, field

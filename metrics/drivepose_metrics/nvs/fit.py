@@ -3,10 +3,14 @@ training frames, render the held-out frames completely, and cache the renders.
 
 Cache: `SCENE/cache/metrics/_nvs/renders-<key>.npz` + `.json` when the metric's `workdir` is the evaluation
 runner's `SCENE/cache/metrics/<metric>/` (else `<workdir>/_nvs/`). The key hashes the scene, the pose set's
-content, the subsequence's bounds, the fit fields of the config and the image files' sizes and times; the `.json`
-is written last, so an interrupted fit leaves no entry and a rerun fits again. The renders are stored as uint8
-(like the images they are compared with) with the real images and the static-pixel masks, so the three metrics
-only score them.
+content, the subsequence's bounds, the fit fields of the config (`images.downscale` as the factor it resolves to)
+and the image files' sizes and times; the `.json` is written last, so an interrupted fit leaves no entry and a
+rerun fits again. The renders are stored as uint8 (like the images they are compared with) with the real images
+and the static-pixel masks, so the three metrics only score them.
+
+The images are loaded, fitted, rendered and scored at 1/`images.downscale` (null: the paper's MOISST factor of
+the scene's dataset, `drivepose.downscale`); the real images compared with the renders are the same downscaled
+ones the field was fitted on.
 """
 from __future__ import annotations
 
@@ -99,15 +103,25 @@ def _image_files_key(scene: Any, cameras: list[str]) -> list:
     return out
 
 
+def image_downscale(scene: Any, cfg: NvsConfig):
+    """The `drivepose.downscale.Downscale` the fit loads its images at: `images.downscale`, else the paper's
+    MOISST factor of the scene's dataset (the optimizers' field and this one see images of the same size)."""
+    from drivepose.downscale import resolve_downscale, scene_source
+
+    return resolve_downscale(cfg.images.downscale, scene_source(scene), "moisst")
+
+
 def fit_key(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig) -> str:
+    from drivepose.downscale import with_downscale
     from drivepose.evaluation.runner import pose_set_hash
 
     from .._cache import digest
 
     unit = _unit(poses, subsequence)
     cameras, _ = _sensors(scene, poses, cfg, where(scene, poses, subsequence))
+    settings = with_downscale(fit_settings(cfg), image_downscale(scene, cfg).factor)  # the factor used, not null
     return digest(CACHE_VERSION, scene.name, pose_set_hash(poses), [unit.id, int(unit.start_ns), int(unit.end_ns)],
-                  fit_settings(cfg), _image_files_key(scene, cameras))
+                  settings, _image_files_key(scene, cameras))
 
 
 def load_or_fit(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, workdir: Path, progress: Any) -> Renders:
@@ -154,12 +168,14 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
     device = resolve_device(cfg.device)
     unit = _unit(poses, subsequence)
     cameras, lidars = _sensors(scene, poses, cfg, place)
+    downscale = image_downscale(scene, cfg)
+    progress.log(f"NVS field ({poses.name}, {unit.id}): {downscale.describe()}")
     t0 = time.perf_counter()
     try:
         data = SubsequenceData(scene, poses, unit, cameras, lidars, device,
                                LidarFilter(dynamic_margin_m=cfg.sampling.dynamic_margin_m,
                                            max_points_per_scan=cfg.sampling.lidar_max_points_per_scan or None),
-                               seed=cfg.seed)
+                               seed=cfg.seed, downscale=downscale.factor)
     except MetricUnavailableError:
         raise
     except DriveposeError as e:  # e.g. no LiDAR scan inside the subsequence
@@ -230,6 +246,7 @@ def fit_and_render(scene: Any, poses: Any, subsequence: Any, cfg: NvsConfig, pro
             "images_held_out": int(n), "held_out_per_camera": held.per_camera(held.held_out),
             "train_per_camera": held.per_camera(held.train), "holdout_every": cfg.holdout_every,
             "holdout_offset": cfg.holdout_offset, "iterations": cfg.iterations,
+            "image_downscale": downscale.factor, "image_downscale_reason": downscale.reason,
             "train_psnr_db": _finite(last.get("psnr")),
             "load_s": round(load_s, 3), "fit_s": round(fit_s, 3), "render_s": round(render_s, 3),
             "device": str(device), "fit_cached": False}

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from dataclasses import field as _field
 from typing import ClassVar
 
-from drivepose.nerf.config import ConfigChecker, FieldConfig, SafetyConfig
+from drivepose.nerf.config import ConfigChecker, FieldConfig, ImagesConfig, SafetyConfig
 
 
 @dataclass
@@ -73,6 +73,7 @@ class Config:
     deterministic: bool = True  # torch.use_deterministic_algorithms (warn-only on CUDA)
     iterations: int = 1500  # per subsequence (each has its own field and its own per-image corrections)
     camera_rays: int = 2048  # rays per iteration
+    images: ImagesConfig = _field(default_factory=ImagesConfig)  # null downscale: MOISST's per-dataset default
     pose: CameraPoseConfig = _field(default_factory=CameraPoseConfig)
     sampling: ProposalSamplingConfig = _field(default_factory=ProposalSamplingConfig)
     box: BoxConfig = _field(default_factory=BoxConfig)
@@ -102,6 +103,7 @@ def validate(config: Config) -> Config:
     check = ConfigChecker(config, "nerfacto")
     s, p, f = config.sampling, config.pose, config.field
     check.device(config.device)
+    check.images(config.images)
     check.at_least(config, "", "iterations camera_rays")
     check.at_least(s, "sampling.", "camera_samples")
     check.at_least(f, "field.", "plane_channels hidden")

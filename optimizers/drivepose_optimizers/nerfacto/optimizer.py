@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from drivepose.downscale import resolve_downscale, scene_source
 from drivepose.errors import DriveposeError, OptimizerDivergedError
 from drivepose.geometry import se3
 from drivepose.model import PoseSet, Subsequence
@@ -84,8 +85,10 @@ class _Run:
             raise DriveposeError("nerfacto needs the scene's reference LiDAR to define its working frame",
                                  f"scene {scene.name}", "use a scene with a LiDAR sensor")
         self.config_dict = dataclasses.asdict(config)
-        self.checkpointer = Checkpointer(workdir, run_key(config, init, self.subsequences, scene.name),
-                                         checkpoint_filename(METHOD))
+        # the paper's MOISST factors: nerfacto is scored against MOISST at the same image size
+        self.downscale = resolve_downscale(config.images.downscale, scene_source(scene), "moisst")
+        self.checkpointer = Checkpointer(workdir, run_key(config, init, self.subsequences, scene.name,
+                                                          self.downscale.factor), checkpoint_filename(METHOD))
         self.completed: dict[str, dict[str, Any]] = {}  # subsequence id -> its corrected images
         self.records: dict[str, Any] = {}
         self.current: dict[str, Any] | None = None
@@ -108,7 +111,7 @@ class _Run:
         if sub.id in self.completed:
             return
         data = SubsequenceData(self.scene, self.init, sub, self.cameras, self.lidars, self.device,
-                               seed=self.cfg.seed + index)
+                               seed=self.cfg.seed + index, downscale=self.downscale.factor)
         if data.n_images == 0:
             self.completed[sub.id] = {"images": []}
             self.records[sub.id] = {"images": 0, "skipped": "no camera image inside the subsequence"}
@@ -311,7 +314,7 @@ class _Run:
         record = {
             "method": METHOD, "config": self.config_dict, "device": str(self.device), "torch": torch.__version__,
             "wall_time_s": round(wall_s, 2), "peak_memory_mb": round(peak_memory_mb(self.device), 1),
-            "subsequences": self.records,
+            "images": self.downscale.record(), "subsequences": self.records,
             "corrected_frames": {cam: len(candidates[cam]) for cam in self.cameras},
             "rig_spread": spread,
             "derived_extrinsic_change": derived,
@@ -324,6 +327,7 @@ def run_nerfacto(config, scene, init: PoseSet, subsequences: list[Subsequence], 
                  progress) -> OptimizerResult:
     start = time.perf_counter()
     run = _Run(config, scene, init, subsequences, workdir, progress)
+    progress.log(f"{METHOD}: {run.downscale.describe()}")
     with run_session(run, config):
         for index, sub in enumerate(run.subsequences):
             run.fit(index, sub)

@@ -2,8 +2,10 @@
 the same schedule and defaults as `moisst`) plus SOAC's `overlap` section.
 
 What differs from MOISST is the model of a subsequence: one field per camera, the other cameras registered to it
-where they overlap (model.py). The paper's field-only schedule: `--set photometric.enabled=false
---set refine.enabled=false --set schedule.pose_warmup=0.2 --set acceptance.enabled=false`.
+where they overlap (model.py). With `images.downscale` null the images are downscaled by SOAC's column of the
+paper's table (`drivepose.downscale`: 4 on KITTI-360, 6 on nuScenes, PandaSet and Waymo). The paper's field-only
+schedule: `--set photometric.enabled=false --set refine.enabled=false --set schedule.pose_warmup=0.2
+--set acceptance.enabled=false`.
 
 No `from __future__ import annotations`: the CLI's `--set` coercion reads the real types.
 """

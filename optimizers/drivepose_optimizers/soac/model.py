@@ -90,9 +90,9 @@ class PoseOnly(nn.Module):
 
 class SoacModel(SubsequenceModel):
     """Per-camera fields of one subsequence; `camera_models` are the cameras' `CameraModel`s in `data.cameras`
-    order (for the visibility grids)."""
+    order (for the visibility grids; default `data.camera_models`, those of the images as loaded)."""
 
-    def __init__(self, data: SubsequenceData, config, seed: int, camera_models: Sequence):
+    def __init__(self, data: SubsequenceData, config, seed: int, camera_models: Sequence | None = None):
         super().__init__(data, config, seed)
         if not data.cameras:
             raise ValueError("SoacModel needs at least one camera")
@@ -110,7 +110,8 @@ class SoacModel(SubsequenceModel):
                  @ data.T_rig_from_camera[data.image_sensor]).detach().cpu().double().numpy()
         sensor_of = data.image_sensor.cpu().numpy()
         s = self.sampling
-        self.views = [CameraViews(name, camera_models[c], T_img[sensor_of == c]) for c, name in enumerate(data.cameras)]
+        models = data.camera_models if camera_models is None else camera_models
+        self.views = [CameraViews(name, models[c], T_img[sensor_of == c]) for c, name in enumerate(data.cameras)]
         self.visibility: list[VisibilityGrid] = [
             visibility_grid(self.occupancy, v, config.overlap.stride_px, s.near_m, s.far_m, config.overlap.tolerance_m,
                             data.device) for v in self.views]

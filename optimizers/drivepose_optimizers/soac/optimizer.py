@@ -18,6 +18,7 @@ from drivepose.plugin_api import OptimizerResult
 
 class SoacRun(TwoStageRun):
     method = "soac"
+    downscale_family = "soac"  # the paper downscales SOAC's images more than MOISST's (drivepose.downscale)
 
     def __init__(self, config, scene, init: PoseSet, subsequences: list[Subsequence], workdir, progress):
         super().__init__(config, scene, init, subsequences, workdir, progress)
@@ -30,7 +31,7 @@ class SoacRun(TwoStageRun):
     def make_model(self, data, seed: int):
         from .model import SoacModel
 
-        model = SoacModel(data, self.cfg, seed, [self.scene.sensors[c].camera for c in data.cameras])
+        model = SoacModel(data, self.cfg, seed)  # visibility from data.camera_models: the loaded images
         sub = data.subsequence.id
         if sub not in self.overlaps:
             self.overlaps[sub] = model.overlap()
