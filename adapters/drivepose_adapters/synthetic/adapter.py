@@ -24,10 +24,12 @@ EPOCH_NS = 1_600_000_000_123_456_000  # first sweep (2020-09-13), an ordinary in
 ROAD_MARGIN_M = 40.0  # street built beyond both ends of the drive
 MESH_PATH = "synthetic/mesh.ply"
 PERTURBATION_PATH = "synthetic/perturbation.npz"
+BOXES_EXACT_PATH = "synthetic/boxes_exact.npz"
 
 # Independent random streams: changing one part of the config leaves the others' draws unchanged.
 STREAMS = dict(road=1, street=2, drive=3, rig=4, timing=5, extrinsic_error=6, trajectory_error=7, traffic=8,
-               shading=9, lidar_noise=10)
+               shading=9, lidar_noise=10, lidar_dropouts=11, exposure=12, sensor_noise=13, box_errors=14,
+               pedestrians=15)
 
 
 def _rng(seed: int, stream: str, *more: int) -> np.random.Generator:
@@ -90,9 +92,10 @@ class SceneModel:
     original: PoseSet
     extrinsic_deltas: dict
     trajectory_perturbation: rig.TrajectoryPerturbation
-    moving: list
-    boxes: object
+    moving: list  # traffic.MovingObject: the moving cars, then the pedestrians
+    boxes: object  # as annotated: what the scene records and what masks and point removal use
     shader: shading.Shader
+    boxes_exact: object  # the true boxes (the same object when realism.box_errors is off)
 
 
 def build(config: Config) -> SceneModel:
@@ -135,11 +138,16 @@ def build(config: Config) -> SceneModel:
 
     moving = traffic.moving_cars(_rng(c.seed, "traffic"), road, table, c.moving_objects, lidar_ns, ego_s,
                                  first_id=len(layout.parked))
-    boxes = traffic.boxes(layout.parked, moving, lidar_ns)
+    if c.pedestrians:
+        moving += traffic.pedestrians(_rng(c.seed, "pedestrians"), road, table, c.pedestrians, lidar_ns, ego_s,
+                                      layout.crosswalks, first_id=len(layout.parked) + len(moving))
+    boxes_exact = traffic.boxes(layout.parked, moving, lidar_ns)
+    boxes = traffic.annotated(boxes_exact, _rng(c.seed, "box_errors")) if c.realism.box_errors else boxes_exact
     kinds, colours, params = table.arrays()
-    shader = shading.Shader(_rng(c.seed, "shading"), kinds, colours, params, layout.crosswalks, road.theta0)
+    shader = shading.Shader(_rng(c.seed, "shading"), kinds, colours, params, layout.crosswalks, road.theta0,
+                            specular=c.realism.specular)
     return SceneModel(c, spec, road, table, geometry, layout, sensors, lidar_ns, camera_ns, ground_truth, original,
-                      deltas, perturbation, moving, boxes, shader)
+                      deltas, perturbation, moving, boxes, shader, boxes_exact)
 
 
 def _export_mesh(path: Path, geometry: world.Geometry) -> int:
@@ -185,9 +193,29 @@ def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
         "camera_time_jitter_ns": rig.CAMERA_JITTER_NS,
         "keyframes": rig.keyframes(model.lidar_ns, model.camera_ns, model.rig),
         "sun_direction_world": model.shader.sun.tolist(),
-        "moving_objects": len(model.moving),
+        "moving_objects": sum(obj.category == "car" for obj in model.moving),
+        "pedestrians": sum(obj.category == "pedestrian" for obj in model.moving),
         "parked_cars": len(model.layout.parked),
         "crosswalks_s_m": model.layout.crosswalks.tolist(),
+        "realism": dataclasses.asdict(c.realism),
+        "box_errors": _box_error_metadata(model),
+    }
+
+
+def _box_error_metadata(model: SceneModel) -> dict | None:
+    """The annotation-error model and its realised size, or None when the boxes are exact."""
+    if not model.config.realism.box_errors:
+        return None
+    exact, annotated = model.boxes_exact, model.boxes
+    centre_error = np.linalg.norm(annotated.T_world_from_box[:, :3, 3] - exact.T_world_from_box[:, :3, 3], axis=1)
+    return {
+        "exact_boxes": BOXES_EXACT_PATH,
+        "centre_offset_m": list(traffic.BOX_CENTRE_OFFSET_M),
+        "size_error_fraction": list(traffic.BOX_SIZE_ERROR),
+        "heading_error_deg": list(traffic.BOX_HEADING_ERROR_DEG),
+        "jitter_sigma_m": list(traffic.BOX_JITTER_M),
+        "heading_jitter_sigma_deg": traffic.BOX_HEADING_JITTER_DEG,
+        "centre_error_rms_m": float(np.sqrt((centre_error ** 2).mean())) if len(centre_error) else 0.0,
     }
 
 
@@ -271,7 +299,8 @@ def _write_lidar_sweeps(w: SceneWriter, model: SceneModel, renderer: render.Rend
         t_ns = int(model.lidar_ns[i])
         dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
         pts = renderer.render_lidar(directions, T_lidar[i], lidar.max_range_m, dyn, lidar.range_noise_m,
-                                    _rng(c.seed, "lidar_noise", i))
+                                    _rng(c.seed, "lidar_noise", i),
+                                    _rng(c.seed, "lidar_dropouts", i) if c.realism.lidar_dropouts else None)
         if c.remove_dynamic_points and model.moving:
             pts = dynamic.filter_scan(pts, T_lidar[i], dynamic.boxes_at(model.boxes, t_ns),
                                       c.dynamic_mask_margin_m)
@@ -285,19 +314,37 @@ def _write_lidar_sweeps(w: SceneWriter, model: SceneModel, renderer: render.Rend
 
 def _write_camera_images(w: SceneWriter, model: SceneModel, renderer: render.Renderer, dynamic, threads: int,
                          progress: Progress) -> None:
-    """Render and write every camera image at the ground-truth poses, with its dynamic mask when cars move."""
+    """Render and write every camera image at the ground-truth poses, with its dynamic mask when cars move and
+    the camera effects of `realism` (`sensor_effects`)."""
+    from . import sensor_effects
+
     c, gt = model.config, model.ground_truth
     cameras = {s.name: (s.camera, render.CameraRays.of(s.camera, c.supersample),
                         gt.T_world_from_sensor(s.name, model.camera_ns[s.name]))
                for s in model.sensors if s.kind == "camera"}
     jobs = [(name, i) for name in cameras for i in range(len(model.camera_ns[name]))]
+    start_ns, end_ns = int(model.lidar_ns[0]), int(model.lidar_ns[-1])
+    index = {name: k for k, name in enumerate(cameras)}  # the camera's place in the rig: its random streams
+    effects = {name: sensor_effects.camera_effects(c.realism, cam, rays.centre, _rng(c.seed, "exposure", index[name]),
+                                                   start_ns, end_ns)
+               for name, (cam, rays, _) in cameras.items()}
+    shutter = {name: gt.T_world_from_sensor(name, sensor_effects.shutter_times_ns(
+        model.camera_ns[name], c.realism.exposure_time_ms, start_ns, end_ns).ravel()).reshape(-1, 2, 4, 4)
+        for name in cameras if effects[name].motion_blur}
 
     def image(job: tuple[str, int]) -> tuple[np.ndarray, np.ndarray | None]:
         name, i = job
         cam, rays, T_cam = cameras[name]
         t_ns = int(model.camera_ns[name][i])
         dyn = traffic.scene_at(model.moving, model.lidar_ns, t_ns)
-        rgb = renderer.render_camera(rays, T_cam[i], dyn, c.adaptive_supersampling)
+        fx = effects[name]
+        if fx.any:
+            linear, depth = renderer.render_camera(rays, T_cam[i], dyn, c.adaptive_supersampling, linear=True)
+            noise_rng = _rng(c.seed, "sensor_noise", index[name], i) if fx.noise else None
+            rgb = sensor_effects.quantise(fx.apply(linear, depth, t_ns, T_cam[i],
+                                                   tuple(shutter[name][i]) if fx.motion_blur else None, noise_rng))
+        else:
+            rgb = renderer.render_camera(rays, T_cam[i], dyn, c.adaptive_supersampling)
         mask = None
         if model.moving:
             mask = dynamic.camera_mask(cam, T_cam[i], dynamic.boxes_at(model.boxes, t_ns),
@@ -313,10 +360,16 @@ def _write_camera_images(w: SceneWriter, model: SceneModel, renderer: render.Ren
 
 
 def _write_ground_truth_extras(w: SceneWriter, model: SceneModel) -> None:
-    """Boxes, subsequences, the street mesh, the trajectory perturbation and the `synthetic` metadata."""
+    """Boxes (as annotated, and the exact ones when they differ), subsequences, the street mesh, the trajectory
+    perturbation and the `synthetic` metadata."""
     c = model.config
     if len(model.boxes):
         w.set_boxes(model.boxes)
+    if c.realism.box_errors:
+        b = model.boxes_exact
+        (w.dir / BOXES_EXACT_PATH).parent.mkdir(parents=True, exist_ok=True)
+        np.savez(w.dir / BOXES_EXACT_PATH, timestamps_ns=b.timestamps_ns, instance_ids=b.instance_ids,
+                 T_world_from_box=b.T_world_from_box, size_lwh=b.size_lwh, moving=b.moving, category=b.category)
     subs = _subsequences(model.original, model.lidar_ns, c.subsequence_length_m)
     if subs is not None:
         w.set_subsequences(subs)

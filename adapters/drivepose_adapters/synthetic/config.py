@@ -83,8 +83,8 @@ class Realism:
     sensor_noise: bool | None = None  # shot and read noise on every pixel
     motion_blur: bool | None = None  # blur along the image motion during the exposure time
     exposure_time_ms: float = 4.0  # shutter time for the motion blur (daylight)
-    specular: bool | None = None  # car bodies and windows reflect the sky and the sun: view-dependent colour
-    box_errors: bool | None = None  # annotated boxes off by a few cm / degrees: imperfect dynamic masks
+    specular: bool | None = None  # paint and glass (cars, facades, shops) mirror the sky and sun: view-dependent
+    box_errors: bool | None = None  # boxes off by 5-10 cm, 3-5 %, 1-2 deg, 2 cm jitter: imperfect masks
 
 
 @dataclass

@@ -117,23 +117,26 @@ class Renderer:
         return Hits(t, hit, obj, local, points, normals)
 
     def radiance(self, hits: Hits, directions: np.ndarray) -> np.ndarray:
-        """(N, 3) colour of every ray: shaded surfaces, sky where nothing is hit."""
+        """(N, 3) colour of every ray: shaded surfaces (view dependent where the shader is specular), sky where
+        nothing is hit."""
         rgb = np.empty((len(directions), 3), np.float32)
         miss = ~hits.hit
         rgb[miss] = self.shader.sky(directions[miss])
         if hits.hit.any():
-            albedo, _ = self.shader.albedo(hits.obj, hits.local, hits.points)
+            albedo, _, material = self.shader.materials(hits.obj, hits.local, hits.points)
             lit = np.ones(len(hits.obj))
             if self.shadows:
                 facing = mm(hits.normals, self.shader._sun32) > 0
                 origins = hits.points[facing] + SHADOW_OFFSET_M * hits.normals[facing]
                 lit[facing] = ~self.static.occluded(origins, np.broadcast_to(self.shader.sun, origins.shape))
-            rgb[hits.hit] = self.shader.shade(albedo, hits.normals, lit)
+            rgb[hits.hit] = self.shader.shade(albedo, hits.normals, lit, directions[hits.hit], material)
         return rgb
 
     def render_camera(self, rays: CameraRays, T_world_from_camera: np.ndarray, dynamic: MeshScene | None = None,
-                      adaptive: bool = True) -> np.ndarray:
-        """(H, W, 3) uint8 image, each pixel the mean of its S x S sub-pixel samples (box filter).
+                      adaptive: bool = True, linear: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """(H, W, 3) uint8 image, each pixel the mean of its S x S sub-pixel samples (box filter); with `linear`,
+        the float32 image before clipping and rounding and the (H, W) float32 z-depth of each pixel centre's hit
+        (inf: sky), for the sensor effects.
 
         `adaptive` first traces the pixel centres and supersamples only pixels whose 8 neighbours differ from them
         (another object, or a colour step above `ADAPTIVE_THRESHOLD`): edges, texture details and anything nearby;
@@ -142,13 +145,18 @@ class Renderer:
         H, Wd, S = rays.height, rays.width, rays.samples
         R, origin = T_world_from_camera[:3, :3], T_world_from_camera[:3, 3]
         R32 = R.T.astype(np.float32)
+        depth = None
         if not adaptive or S == 1:
             dirs = mm(rays.sub.reshape(-1, 3), R32)
-            rgb = self.radiance(self.intersect(origin, dirs, dynamic), dirs)
+            hits = self.intersect(origin, dirs, dynamic)
+            rgb = self.radiance(hits, dirs)
             img = rgb.reshape(H * Wd, S * S, 3).mean(axis=1)
+            if linear:  # unit-z rays: the ray parameter is the z-depth
+                depth = hits.t if S == 1 else self.intersect(origin, mm(rays.centre, R32), dynamic).t
         else:
             dirs = mm(rays.centre, R32)
             hits = self.intersect(origin, dirs, dynamic)
+            depth = hits.t
             img = self.radiance(hits, dirs)
             obj = np.full(H * Wd, -1, np.int64)
             obj[hits.hit] = hits.obj
@@ -157,12 +165,18 @@ class Renderer:
                 dirs = mm(rays.sub[idx].reshape(-1, 3), R32)
                 rgb = self.radiance(self.intersect(origin, dirs, dynamic), dirs)
                 img[idx] = rgb.reshape(len(idx), S * S, 3).mean(axis=1)
+        if linear:
+            return img.reshape(H, Wd, 3).astype(np.float32), np.asarray(depth, np.float32).reshape(H, Wd)
         return np.round(np.clip(img.reshape(H, Wd, 3), 0.0, 1.0) * 255.0).astype(np.uint8)
 
     def render_lidar(self, directions_lidar: np.ndarray, T_world_from_lidar: np.ndarray, max_range_m: float,
                      dynamic: MeshScene | None = None, noise_m: float = 0.0,
-                     rng: np.random.Generator | None = None) -> np.ndarray:
-        """(N, 4) float32 points (x, y, z, intensity) in the LiDAR frame; unit `directions_lidar` (M, 3)."""
+                     rng: np.random.Generator | None = None,
+                     dropout_rng: np.random.Generator | None = None) -> np.ndarray:
+        """(N, 4) float32 points (x, y, z, intensity) in the LiDAR frame; unit `directions_lidar` (M, 3).
+
+        `rng` draws the range noise (sigma `noise_m`); `dropout_rng`, when given, drops returns too weak to be
+        detected and a few at random (`sensor_effects.lidar_detected`)."""
         R, origin = T_world_from_lidar[:3, :3], T_world_from_lidar[:3, 3]
         dirs = mm(directions_lidar, R.T)
         hits = self.intersect(origin, dirs, dynamic)
@@ -170,9 +184,16 @@ class Renderer:
         _, refl = self.shader.albedo(hits.obj, hits.local, hits.points)
         cos = np.abs(np.einsum("ij,ij->i", hits.normals, dirs[hits.hit]))
         intensity = refl * (0.2 + 0.8 * cos)
+        detected = None
+        if dropout_rng is not None:  # drawn before the noise, from the exact ranges
+            from .sensor_effects import lidar_detected
+
+            detected = lidar_detected(dropout_rng, refl, cos, r, max_range_m)
         if noise_m > 0:
             r = r + rng.normal(0.0, noise_m, len(r))
         keep = (r >= LIDAR_MIN_RANGE_M) & (r <= max_range_m)
+        if detected is not None:
+            keep &= detected
         xyz = directions_lidar[hits.hit][keep] * r[keep, None]
         return np.concatenate([xyz, intensity[keep, None]], axis=1).astype(np.float32)
 

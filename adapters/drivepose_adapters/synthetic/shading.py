@@ -1,9 +1,23 @@
-"""Procedural, view-independent colour (albedo x Lambertian sun + ambient) and LiDAR reflectivity.
+"""Procedural colour (albedo x Lambertian sun + ambient, optionally plus specular reflection) and LiDAR
+reflectivity.
 
 Textures combine what a neural field learns easily (per-object base colours, smooth low-frequency variation,
 shading by a fixed sun, cast shadows) with high-contrast corners SIFT can match (windows, doors, shop signs,
-checker posters, traffic signs, dashed lane markings, zebra crossings, paving joints). Nothing depends on the
-viewing direction except the sky, which depends on the direction only.
+checker posters, traffic signs, dashed lane markings, zebra crossings, paving joints). Without specular shading
+nothing depends on the viewing direction except the sky, which depends on the direction only.
+
+Specular shading (`realism.specular`) makes car paint and glass (car windows, facade and shop windows) view
+dependent. A hit seen along unit direction d with normal n (turned towards the viewer, cos = -d.n) gets
+
+    rgb = diffuse (1 - w F) + w F sky(d + 2 cos n) + s (n.h)^p sun_colour,   F = F0 + (1 - F0) (1 - cos)^5
+
+(Schlick's Fresnel term; h the half vector between the sun and the viewer, Blinn-Phong; the highlight needs a lit
+surface facing the sun). The environment reflected is the sky model alone (no inter-reflections, no occlusion).
+Per material (F0, mirror weight w, highlight strength s, exponent p): clear-coat paint (0.04, 0.6, 0.8, 120), a
+refractive index of about 1.5, with the mirror image softened by orange peel and metallic flakes; glass (0.06,
+1.0, 2.5, 600), n = 1.5 for a single face (0.04) plus the weaker second faces of laminated or double glazing. So
+glass reflects 6 % of the sky head on and most of it at grazing angles; sun glints saturate, as they do in real
+cameras. The diffuse part is unchanged: with the switch off, every colour is exactly the view-independent one.
 """
 from __future__ import annotations
 
@@ -17,6 +31,11 @@ SKY_ZENITH = np.array([0.30, 0.50, 0.84])
 SKY_BELOW = np.array([0.62, 0.64, 0.66])
 AMBIENT = 0.5
 SUN = 0.55
+
+# specular materials (module docstring): Schlick F0, mirror weight, highlight strength, Blinn-Phong exponent
+MATTE, PAINT, GLASS = 0, 1, 2
+SPECULAR_MATERIALS = np.array([[0.0, 0.0, 0.0, 1.0], [0.04, 0.6, 0.8, 120.0], [0.06, 1.0, 2.5, 600.0]], np.float32)
+SUN_COLOUR = np.array([1.0, 0.97, 0.90], np.float32)
 
 
 def sun_direction(theta0: float) -> np.ndarray:
@@ -97,9 +116,9 @@ BAND_PALETTE = np.array([[0.75, 0.10, 0.10], [0.10, 0.25, 0.60], [0.12, 0.45, 0.
                          [0.85, 0.55, 0.10], [0.55, 0.15, 0.45]], np.float32)
 
 
-def _facade_windows(rgb: np.ndarray, refl: np.ndarray, p: np.ndarray, u: np.ndarray, v: np.ndarray,
-                    cap: np.ndarray) -> None:
-    """Upper floors of a facade, in place: a window grid, each window with its own look."""
+def _facade_windows(rgb: np.ndarray, refl: np.ndarray, material: np.ndarray, p: np.ndarray, u: np.ndarray,
+                    v: np.ndarray, cap: np.ndarray) -> None:
+    """Upper floors of a facade, in place: a window grid, each window (glass) with its own look."""
     seed, height, ground = p[:, W.F_SEED], p[:, W.F_HEIGHT], p[:, W.F_GROUND_H]
     up = np.flatnonzero((v > ground) & (v < height - 0.7) & ~cap & (u > 0.4))
     if not len(up):
@@ -134,12 +153,15 @@ def _facade_windows(rgb: np.ndarray, refl: np.ndarray, p: np.ndarray, u: np.ndar
         r = refl[up]
         r[w] = 0.08
         refl[up] = r
+        glass = material[up]
+        glass[w[~mullion]] = GLASS
+        material[up] = glass
     rgb[up] = sub
 
 
-def _facade_ground_floor(rgb: np.ndarray, refl: np.ndarray, p: np.ndarray, u: np.ndarray, v: np.ndarray,
-                         cap: np.ndarray) -> None:
-    """Ground floor of a facade, in place: modules with shop windows and sign bands, doors or posters."""
+def _facade_ground_floor(rgb: np.ndarray, refl: np.ndarray, material: np.ndarray, p: np.ndarray, u: np.ndarray,
+                         v: np.ndarray, cap: np.ndarray) -> None:
+    """Ground floor of a facade, in place: modules with shop windows (glass) and sign bands, doors or posters."""
     seed, ground = p[:, W.F_SEED], p[:, W.F_GROUND_H]
     gfl = np.flatnonzero((v < ground) & ~cap)
     if not len(gfl):
@@ -171,6 +193,9 @@ def _facade_ground_floor(rgb: np.ndarray, refl: np.ndarray, p: np.ndarray, u: np
         sub[i] = C(0.12, 0.14, 0.17) + (0.25 * hash01(np.floor(fm[i] / 0.9), m[i], sd[i] + 3))[:, None] \
             * C(0.9, 0.8, 0.6)
         r[i] = 0.08
+        glass = material[gfl]
+        glass[i] = GLASS
+        material[gfl] = glass
     i = np.flatnonzero(door)
     if len(i):
         sub[i] = C(0.28, 0.18, 0.10) * (0.7 + 0.6 * hash01(m[i], sd[i], 12))[:, None]
@@ -187,7 +212,7 @@ class Shader:
     """Colour and reflectivity of hit points, given the object table and the street layout (float32 throughout)."""
 
     def __init__(self, rng: np.random.Generator, kinds: np.ndarray, colours: np.ndarray, params: np.ndarray,
-                 crosswalks: np.ndarray, theta0: float):
+                 crosswalks: np.ndarray, theta0: float, specular: bool = False):
         self.kinds = np.asarray(kinds, np.int64)
         self.colours = np.asarray(colours, np.float32)
         self.params = np.asarray(params, np.float32)
@@ -198,6 +223,7 @@ class Shader:
         self._sun32 = self.sun.astype(np.float32)
         self.dash_offset = float(rng.uniform(0, 9.0))
         self.road_seed = int(rng.integers(1, 2**20))
+        self.specular = bool(specular)
 
     def extend(self, kinds: np.ndarray, colours: np.ndarray, params: np.ndarray) -> Shader:
         """The same shader over a longer object table (static + moving objects)."""
@@ -222,25 +248,62 @@ class Shader:
     # --- surfaces
     def albedo(self, obj: np.ndarray, local: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) albedo and (N,) LiDAR reflectivity of hits on objects `obj` at local/world coordinates."""
+        rgb, refl, _ = self.materials(obj, local, world)
+        return rgb, refl
+
+    def materials(self, obj: np.ndarray, local: np.ndarray,
+                  world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`albedo` and the (N,) uint8 specular material of every hit (`MATTE`, `PAINT` or `GLASS`)."""
         n = len(obj)
         rgb = np.empty((n, 3), np.float32)
         refl = np.empty(n, np.float32)
+        material = np.zeros(n, np.uint8)
         kind = self.kinds[obj]
         order = np.argsort(kind, kind="stable")
         bounds = np.searchsorted(kind[order], np.arange(len(KINDS) + 1))
         for k, fn in enumerate(self._functions()):
             rows = order[bounds[k]:bounds[k + 1]]
             if len(rows):
-                rgb[rows], refl[rows] = fn(obj[rows], local[rows], world[rows])
-        return rgb, refl
+                out = fn(obj[rows], local[rows], world[rows])  # (rgb, refl) or (rgb, refl, material)
+                rgb[rows], refl[rows] = out[0], out[1]
+                if len(out) > 2:
+                    material[rows] = out[2]
+        return rgb, refl, material
 
     def _functions(self):
         return [getattr(self, "_" + name) for name in KINDS]
 
-    def shade(self, albedo: np.ndarray, normals: np.ndarray, lit: np.ndarray) -> np.ndarray:
-        """Lambertian: albedo * (ambient + sun * max(0, n . sun) * lit); normals face the viewer's side."""
+    def shade(self, albedo: np.ndarray, normals: np.ndarray, lit: np.ndarray, directions: np.ndarray | None = None,
+              material: np.ndarray | None = None) -> np.ndarray:
+        """Lambertian: albedo * (ambient + sun * max(0, n . sun) * lit); normals face the viewer's side. With
+        `specular` on, the view `directions` (N, 3) and `material` add reflections (module docstring)."""
         cos = np.clip(mm(normals, self._sun32), 0.0, None)
-        return albedo * (np.float32(AMBIENT) + np.float32(SUN) * cos * lit)[:, None]
+        diffuse = albedo * (np.float32(AMBIENT) + np.float32(SUN) * cos * lit)[:, None]
+        if not self.specular or directions is None or material is None:
+            return diffuse
+        return self._with_specular(diffuse, normals, lit, directions, material)
+
+    def _with_specular(self, diffuse: np.ndarray, normals: np.ndarray, lit: np.ndarray, directions: np.ndarray,
+                       material: np.ndarray) -> np.ndarray:
+        """`diffuse` with the sky's Fresnel-weighted mirror image and the sun's highlight on glossy rows."""
+        rows = np.flatnonzero(material)
+        if not len(rows):
+            return diffuse
+        f0, weight, strength, exponent = SPECULAR_MATERIALS[material[rows]].T
+        n = np.asarray(normals[rows], np.float32)
+        d = np.asarray(directions[rows], np.float32)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        cos_view = np.clip(-np.einsum("ij,ij->i", n, d), 0.0, 1.0)
+        mirror = weight * (f0 + (1 - f0) * (1 - cos_view) ** 5)
+        reflected = d + (2 * cos_view)[:, None] * n
+        half = self._sun32 - d
+        half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), np.float32(1e-6))
+        sunward = (mm(n, self._sun32) > 0) * np.asarray(lit[rows], np.float32)
+        highlight = strength * np.clip(np.einsum("ij,ij->i", n, half), 0.0, 1.0) ** exponent * sunward
+        out = np.array(diffuse, np.float32)
+        out[rows] = out[rows] * (1 - mirror)[:, None] + mirror[:, None] * self.sky(reflected) \
+            + highlight[:, None] * SUN_COLOUR
+        return out
 
     def _curb(self, obj, L, P):
         c = self.colours[obj] * (1 + 0.06 * self.noise(P, 4.0))[:, None]
@@ -295,11 +358,12 @@ class Shader:
         rgb = base * (1 + 0.10 * self.noise(P, 8.0) + 0.04 * self.noise2(P, 2.5))[:, None]
         rgb *= (0.82 + 0.18 * np.clip(v / 2.5, 0, 1))[:, None]  # grime near the ground
         refl = np.full(len(obj), 0.3, np.float32)
+        material = np.zeros(len(obj), np.uint8)
         cornice = (v > p[:, W.F_HEIGHT] - 0.5) & ~cap
         rgb[cornice] = base[cornice] * 0.62
-        _facade_windows(rgb, refl, p, u, v, cap)
-        _facade_ground_floor(rgb, refl, p, u, v, cap)
-        return rgb, refl
+        _facade_windows(rgb, refl, material, p, u, v, cap)
+        _facade_ground_floor(rgb, refl, material, p, u, v, cap)
+        return rgb, refl, material
 
     def _pole(self, obj, L, P):
         c = self.colours[obj] * (0.9 + 0.1 * np.clip(L[:, 2] / 3.0, 0, 1))[:, None]
@@ -359,7 +423,8 @@ class Shader:
         rgb[plate] = C(0.92, 0.92, 0.9)
         refl[glass] = 0.1
         refl[plate] = 0.95
-        return rgb, refl
+        material = np.where(glass, GLASS, np.where(trim | plate, MATTE, PAINT)).astype(np.uint8)
+        return rgb, refl, material
 
     def _tyre(self, obj, L, P):
         r = np.hypot(L[:, 0], L[:, 1])
@@ -373,6 +438,20 @@ class Shader:
         ang = np.arctan2(L[:, 1], L[:, 0])
         c = self.colours[obj] * (1 + 0.12 * np.sin(7 * ang + 2 * L[:, 2]))[:, None]
         return c, np.full(len(obj), 0.2, np.float32)
+
+    def _person(self, obj, L, P):
+        """Clothes with soft folds (in the person's own frame, so they move along); a head with hair on top and
+        at the back (its local frame is centred on the head, x forward)."""
+        p = self.params[obj]
+        rgb = self.colours[obj] * (1 + 0.06 * self.noise2(L, 0.4))[:, None]
+        refl = np.full(len(obj), 0.3, np.float32)
+        head = p[:, W.P_PART] == W.PART_HEAD
+        r = p[:, W.P_RADIUS]
+        hair = head & ((L[:, 2] > 0.25 * r) | ((L[:, 0] < -0.2 * r) & (L[:, 2] > -0.45 * r)))
+        rgb[hair] = p[hair][:, W.P_HAIR]
+        refl[head] = 0.35
+        refl[hair] = 0.1
+        return rgb, refl
 
     def _crown(self, obj, L, P):
         c = self.colours[obj] * (0.85 + 0.22 * self.noise(L, 1.6) + 0.12 * self.noise2(L, 0.6))[:, None]

@@ -1,4 +1,5 @@
-"""Procedural street geometry: road, kerbs, sidewalks, facades, poles with signs, trees and parked cars.
+"""Procedural street geometry: road, kerbs, sidewalks, facades, poles with signs, trees, parked cars, and the meshes
+of cars and pedestrians.
 
 Everything is one triangle soup (`Geometry`) with, per vertex, a *local* coordinate (road: arc length and lateral
 offset; facades: distance along the building and height; cars, signs, wheels, crowns: the object's own frame) and,
@@ -17,8 +18,8 @@ from drivepose.geometry import se3
 from .road import CURB_HEIGHT, FACADE_OFFSET, LANE_WIDTH, PARKING_WIDTH, ROAD_HALF_WIDTH, Road
 
 # object kinds
-ROAD, SIDEWALK, CURB, FACADE, POLE, SIGN, CAR, TYRE, TRUNK, CROWN = range(10)
-KIND_NAMES = ("road", "sidewalk", "curb", "facade", "pole", "sign", "car", "tyre", "trunk", "crown")
+ROAD, SIDEWALK, CURB, FACADE, POLE, SIGN, CAR, TYRE, TRUNK, CROWN, PERSON = range(11)
+KIND_NAMES = ("road", "sidewalk", "curb", "facade", "pole", "sign", "car", "tyre", "trunk", "crown", "person")
 N_PARAMS = 16
 
 # facade parameter slots
@@ -29,12 +30,24 @@ F_BAND = slice(13, 16)
 C_LENGTH, C_WIDTH, C_HEIGHT, C_BODY_TOP, C_CABIN_X0, C_CABIN_X1 = range(6)
 # sign parameter slots
 S_TYPE, S_HALF = range(2)
+# person parameter slots: which part (clothing or head), the head's radius and its hair colour
+P_PART, P_RADIUS = range(2)
+P_HAIR = slice(2, 5)
+PART_CLOTHING, PART_HEAD = 0, 1
 
 CAR_PALETTE = np.array([[0.85, 0.85, 0.83], [0.08, 0.08, 0.09], [0.55, 0.57, 0.60], [0.65, 0.08, 0.07],
                         [0.10, 0.22, 0.55], [0.12, 0.30, 0.18], [0.80, 0.62, 0.12], [0.35, 0.20, 0.12]])
 FACADE_PALETTE = np.array([[0.78, 0.70, 0.58], [0.70, 0.45, 0.35], [0.85, 0.82, 0.74], [0.55, 0.60, 0.66],
                            [0.80, 0.66, 0.45], [0.62, 0.66, 0.55], [0.72, 0.55, 0.55], [0.90, 0.86, 0.70],
                            [0.50, 0.42, 0.38], [0.66, 0.72, 0.78]])
+# street clothing is mostly dark or muted, with a few bright tops
+SHIRT_PALETTE = np.array([[0.06, 0.06, 0.07], [0.10, 0.13, 0.25], [0.40, 0.41, 0.43], [0.85, 0.85, 0.82],
+                          [0.62, 0.10, 0.10], [0.66, 0.58, 0.44], [0.18, 0.32, 0.20], [0.20, 0.40, 0.65],
+                          [0.85, 0.60, 0.15]])
+TROUSER_PALETTE = np.array([[0.12, 0.17, 0.30], [0.07, 0.07, 0.08], [0.30, 0.30, 0.32], [0.55, 0.48, 0.36],
+                            [0.22, 0.30, 0.45]])
+SKIN_PALETTE = np.array([[0.92, 0.74, 0.62], [0.80, 0.60, 0.46], [0.62, 0.44, 0.32], [0.42, 0.28, 0.20]])
+HAIR_PALETTE = np.array([[0.05, 0.04, 0.04], [0.22, 0.14, 0.08], [0.62, 0.50, 0.30], [0.60, 0.60, 0.60]])
 
 
 @dataclass
@@ -175,6 +188,73 @@ def car_parts(table: ObjectTable, shape: CarShape) -> list[tuple[int, np.ndarray
             T = se3.make(R, np.array([x, side * (W / 2 - w / 2 + 0.01), bottom + r]))
             parts.append((tyre, transform(T, V), F, Lw))
     return parts
+
+
+# --- pedestrians ------------------------------------------------------------------------------------------------
+@dataclass
+class PersonShape:
+    """A standing figure mid-stride: legs, torso and arms as boxes, a sphere for the head (metres)."""
+
+    height: float
+    torso_width: float
+    torso_depth: float
+    stride: float  # front foot to back foot, centre to centre
+    head_radius: float
+    shirt: np.ndarray
+    trousers: np.ndarray
+    skin: np.ndarray
+    hair: np.ndarray
+
+    LEG_DEPTH = 0.16
+    LEG_WIDTH = 0.14
+    ARM_DEPTH = 0.10
+    ARM_WIDTH = 0.08
+
+    @property
+    def size_lwh(self) -> np.ndarray:
+        """The figure's exact bounding box (x forward, centred)."""
+        length = max(self.stride + self.LEG_DEPTH, self.stride + self.ARM_DEPTH, self.torso_depth,
+                     2 * self.head_radius)
+        return np.array([length, self.torso_width + 2 * self.ARM_WIDTH, self.height])
+
+
+def random_person(rng: np.random.Generator) -> PersonShape:
+    """Adult proportions: 1.55-1.90 m tall, about 0.55 m across the arms, head radius about height / 15."""
+    height = float(rng.uniform(1.55, 1.90))
+    return PersonShape(height, float(rng.uniform(0.34, 0.42)), float(rng.uniform(0.22, 0.28)),
+                       float(rng.uniform(0.12, 0.32)), height / 15.0,
+                       SHIRT_PALETTE[rng.integers(len(SHIRT_PALETTE))] * rng.uniform(0.85, 1.1),
+                       TROUSER_PALETTE[rng.integers(len(TROUSER_PALETTE))] * rng.uniform(0.85, 1.1),
+                       SKIN_PALETTE[rng.integers(len(SKIN_PALETTE))] * rng.uniform(0.95, 1.05),
+                       HAIR_PALETTE[rng.integers(len(HAIR_PALETTE))])
+
+
+def person_parts(table: ObjectTable, shape: PersonShape) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    """Person mesh in its box frame (centred, x forward, z up): (object id, V, F, local) per part; the head's local
+    coordinates are centred on the head, the others are box-frame coordinates."""
+    h, r = shape.height, shape.head_radius
+    bottom = -h / 2
+    hip = bottom + 0.47 * h
+    shoulder = h / 2 - 2 * r - 0.02
+    half_w, half_s = shape.torso_width / 2, shape.stride / 2
+    legs = table.new(PERSON, shape.trousers, {P_PART: PART_CLOTHING})
+    top = table.new(PERSON, shape.shirt, {P_PART: PART_CLOTHING})
+    head = table.new(PERSON, shape.skin, {P_PART: PART_HEAD, P_RADIUS: r})
+    table.params[head][P_HAIR] = shape.hair
+    lw, ld, aw, ad = shape.LEG_WIDTH, shape.LEG_DEPTH, shape.ARM_WIDTH, shape.ARM_DEPTH
+    parts = []
+    for side, x in ((-1, half_s), (1, -half_s)):  # one foot forward, the other back
+        y = side * (half_w - lw / 2)
+        parts.append((legs, *box((x - ld / 2, y - lw / 2, bottom), (x + ld / 2, y + lw / 2, hip + 0.04))))
+    td = shape.torso_depth / 2
+    parts.append((top, *box((-td, -half_w, hip), (td, half_w, shoulder + 0.04))))
+    for side, x in ((-1, -half_s), (1, half_s)):  # arms swing against the legs
+        y = side * (half_w + aw / 2)
+        parts.append((top, *box((x - ad / 2, y - aw / 2, hip + 0.02), (x + ad / 2, y + aw / 2, shoulder))))
+    V, F = icosphere(2)
+    V = V * r
+    parts.append((head, V + np.array([0.0, 0.0, h / 2 - r]), F, V.copy()))
+    return [(oid, np.asarray(v, float), np.asarray(f, np.int64), np.asarray(lc, float)) for oid, v, f, lc in parts]
 
 
 # --- the static street ----------------------------------------------------------------------------------------
