@@ -1,0 +1,265 @@
+"""Sensor effects of real cameras and LiDARs, applied to the rendered data (`Config.realism`).
+
+The renderer's poses stay exact: these effects change only what the sensors record. Every random draw comes from
+a per-sensor, per-frame generator the adapter derives from the seed, so the output does not depend on threads.
+
+LiDAR (`lidar_dropouts`)
+    The received power of a return is modelled as P = reflectivity * cos(incidence) / range^2 (a Lambertian target
+    filling the beam). A return is detected with probability 1 / (1 + (P50 / P)^2): 20 % at a quarter of the
+    threshold power P50, 80 % at four times it (a 6 dB soft threshold). P50 puts the 50 % point of a 10 %
+    target at normal incidence at twice the LiDAR's maximum range (the maximum range itself is a hard cut-off);
+    road of 10 % reflectivity seen from 1.73 m height then fades out around 46 m for a 120 m sensor, close to the
+    HDL-64E S2 datasheet's "50 m for pavement, 120 m for cars and foliage". Dark asphalt far away and surfaces
+    seen at grazing incidence lose their returns first; 1 % of the remaining returns miss at random (typical
+    for spinning LiDARs in daylight). Range noise stays the Gaussian datasheet sigma of `lidar_range_noise_m`.
+
+Cameras, in the order they act (on the float image, before the clip and the rounding to 8 bits)
+    `motion_blur`: the image integrates the scene over the shutter time `exposure_time_ms` (4 ms: daylight,
+    typical). Each pixel's centre depth is back-projected at the image time and projected at the ground-truth
+    poses of t - e/2 and t + e/2 (static-scene flow: moving objects blur with the static flow); the pixel becomes
+    the mean of K bilinear samples along that displacement, K = ceil(length in pixels), at most 9. Sub-pixel
+    motion (K = 1) leaves the pixel unchanged.
+    `exposure_changes`: auto-exposure and auto white balance. Each camera has its own smooth gain curve over the
+    drive, exp of a sum of three low-frequency sinusoids reaching 0.75 or 1.3 (about -0.4 to +0.4 stops), and
+    red and blue gains of 1 +- 2 % (a fixed per-camera cast) +- 2 % (a smooth drift), green fixed (typical AWB
+    residuals).
+    `vignetting`: brightness falls off as cos(theta)^1, theta the ray's angle to the optical axis. Natural
+    vignetting is cos^4 theta; lens design and the image processor's lens-shading correction leave an effective
+    exponent of about 1 in processed images: about 12 % at the corners of narrow lenses (58 deg diagonal),
+    23 % at 80 deg, 36 % at 100 deg (typical).
+    `sensor_noise`: Poisson-Gaussian noise approximated as Gaussian with variance a * I + b on the value I in
+    [0, 1]: a = 1 / 2400 (shot noise of a 2400 electron full scale, typical of small automotive pixels at
+    moderate gain) and b = 0.004^2 (read noise, about one 8-bit step): sigma = 1.5 % of full scale in mid-grey.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivepose.geometry.camera import CameraModel
+
+from .shading import mm
+
+# --- LiDAR ------------------------------------------------------------------------------------------------------
+LIDAR_REFERENCE_REFLECTIVITY = 0.10
+LIDAR_REFERENCE_RANGE_FACTOR = 2.0  # 50 % detection of the reference target at normal incidence, x max range
+LIDAR_THRESHOLD_EXPONENT = 2.0  # steepness of the soft threshold, in powers of the received power ratio
+LIDAR_RANDOM_MISS = 0.01
+
+
+def lidar_detection_probability(reflectivity: np.ndarray, cos_incidence: np.ndarray, range_m: np.ndarray,
+                                max_range_m: float) -> np.ndarray:
+    """(N,) probability that each return is detected: soft threshold on reflectivity * cos / range^2, times the
+    random-miss rate."""
+    p50 = LIDAR_REFERENCE_REFLECTIVITY / (LIDAR_REFERENCE_RANGE_FACTOR * max_range_m) ** 2
+    power = np.asarray(reflectivity, np.float64) * np.abs(cos_incidence) / np.maximum(range_m, 1e-3) ** 2
+    ratio = p50 / np.maximum(power, 1e-30)
+    return (1.0 - LIDAR_RANDOM_MISS) / (1.0 + ratio ** LIDAR_THRESHOLD_EXPONENT)
+
+
+def lidar_detected(rng: np.random.Generator, reflectivity: np.ndarray, cos_incidence: np.ndarray,
+                   range_m: np.ndarray, max_range_m: float) -> np.ndarray:
+    """(N,) bool: which returns the sensor records (one uniform draw per return)."""
+    p = lidar_detection_probability(reflectivity, cos_incidence, range_m, max_range_m)
+    return rng.random(len(p)) < p
+
+
+# --- cameras: exposure and white balance --------------------------------------------------------------------------
+EXPOSURE_GAIN_RANGE = (0.75, 1.3)
+WHITE_BALANCE_CAST = 0.02  # fixed per-camera red / blue gain offset, at most
+WHITE_BALANCE_DRIFT = 0.02  # smooth red / blue gain drift over the drive, at most
+_CURVE_GRID = np.linspace(0.0, 1.0, 257)
+
+
+def _smooth_unit_curve(rng: np.random.Generator) -> Callable[[np.ndarray], np.ndarray]:
+    """A random smooth curve over tau in [0, 1] whose largest magnitude on [0, 1] is 1: three sinusoids of
+    0.5 to 4.5 half-periods over the drive."""
+    amp = rng.normal(size=3) / np.arange(1, 4)
+    freq = rng.uniform(0.5, 1.5, 3) * np.arange(1, 4)
+    phase = rng.uniform(0.0, 2 * np.pi, 3)
+
+    def raw(tau):
+        return (amp * np.sin(np.pi * freq * np.asarray(tau, np.float64)[..., None] + phase)).sum(-1)
+
+    peak = np.abs(raw(_CURVE_GRID)).max()
+    return lambda tau: raw(tau) / peak
+
+
+class Exposure:
+    """Auto-exposure gain and white-balance gains of one camera over the drive [start_ns, end_ns]."""
+
+    def __init__(self, rng: np.random.Generator, start_ns: int, end_ns: int):
+        self.start_ns, self.span_ns = int(start_ns), max(int(end_ns) - int(start_ns), 1)
+        lo, hi = np.log(EXPOSURE_GAIN_RANGE)
+        self._log_mid, self._log_half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        self._gain_curve = _smooth_unit_curve(rng)
+        self._cast = rng.uniform(-WHITE_BALANCE_CAST, WHITE_BALANCE_CAST, 2)
+        self._wb_curves = (_smooth_unit_curve(rng), _smooth_unit_curve(rng))
+
+    def gains(self, t_ns: int) -> np.ndarray:
+        """(3,) float32 RGB gains at time `t_ns`: exposure gain times white balance."""
+        tau = np.clip((int(t_ns) - self.start_ns) / self.span_ns, 0.0, 1.0)
+        gain = np.exp(self._log_mid + self._log_half * float(self._gain_curve(tau)))
+        red, blue = 1.0 + self._cast + WHITE_BALANCE_DRIFT * np.array([float(c(tau)) for c in self._wb_curves])
+        return (gain * np.array([red, 1.0, blue])).astype(np.float32)
+
+
+# --- cameras: vignetting and noise --------------------------------------------------------------------------------
+VIGNETTING_EXPONENT = 1.0
+NOISE_SHOT = 1.0 / 2400.0  # variance per unit of value (1 / full-scale electrons)
+NOISE_READ = 0.004 ** 2  # variance floor
+
+
+def vignetting(directions_camera: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(H, W, 1) float32 relative illumination cos(theta)^n of the pixels whose (unit-z) camera-frame ray
+    directions are `directions_camera` (H * W, 3), row-major."""
+    cos = 1.0 / np.linalg.norm(np.asarray(directions_camera, np.float64), axis=1)
+    return (cos ** VIGNETTING_EXPONENT).astype(np.float32).reshape(height, width, 1)
+
+
+def add_sensor_noise(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The image plus Gaussian noise of variance NOISE_SHOT * I + NOISE_READ (float32)."""
+    sigma = np.sqrt(np.float32(NOISE_SHOT) * np.maximum(image, 0.0) + np.float32(NOISE_READ))
+    return image + sigma * rng.standard_normal(image.shape, dtype=np.float32)
+
+
+# --- cameras: motion blur -----------------------------------------------------------------------------------------
+MOTION_BLUR_MAX_SAMPLES = 9
+
+
+def image_displacement(camera: CameraModel, directions_camera: np.ndarray, depth: np.ndarray,
+                       T_world_from_camera: np.ndarray, T_start: np.ndarray, T_end: np.ndarray) -> np.ndarray:
+    """(H * W, 2) float32 image motion of every pixel's scene point between the poses `T_start` and `T_end`
+    (static scene): the point at z-depth `depth` (inf: sky, a direction) along the unit-z ray of the pixel at pose
+    `T_world_from_camera`. Zero where the point is behind one of the two cameras."""
+    d = np.asarray(directions_camera, np.float32)
+    inverse_depth = (1.0 / np.maximum(np.asarray(depth, np.float32), np.float32(1e-6))).ravel()  # sky: 0
+    uv, ok = [], np.ones(len(d), bool)
+    for T in (T_start, T_end):
+        # camera-frame point over its depth: R_rel d + t_rel / depth, finite for the sky too
+        R_rel = T[:3, :3].T @ T_world_from_camera[:3, :3]
+        t_rel = T[:3, :3].T @ (T_world_from_camera[:3, 3] - T[:3, 3])
+        p = mm(d, R_rel.T.astype(np.float32))
+        p += inverse_depth[:, None] * t_rel.astype(np.float32)
+        pixels, in_front = _project(camera, p)
+        uv.append(pixels)
+        ok &= in_front
+    displacement = (uv[1] - uv[0]).astype(np.float32)
+    displacement[~ok] = 0.0
+    return displacement
+
+
+def _project(camera: CameraModel, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`camera.project` of float32 points, in float32 for undistorted cameras (the flow needs no more)."""
+    if camera.is_distorted:
+        return camera.project(points)
+    K = camera.K.astype(np.float32)
+    in_front = points[:, 2] > 1e-6
+    inverse_z = 1.0 / np.where(in_front, points[:, 2], np.float32(1.0))
+    x, y = points[:, 0] * inverse_z, points[:, 1] * inverse_z
+    return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1), in_front
+
+
+def _blur_matrix(width: int, height: int, pixels: np.ndarray, flow: np.ndarray, samples: int):
+    """Sparse (len(pixels), H * W) float32 matrix whose row r averages `samples` bilinear samples of the image
+    (clamped to its border) on the segment `flow[r]` centred on pixel `pixels[r]`: 4 weights per sample."""
+    from scipy.sparse import csr_matrix
+
+    s = (np.arange(samples, dtype=np.float32) + np.float32(0.5)) / np.float32(samples) - np.float32(0.5)
+    u = np.clip((pixels % width).astype(np.float32)[:, None] + s * flow[:, :1], 0.0, width - 1.0)
+    v = np.clip((pixels // width).astype(np.float32)[:, None] + s * flow[:, 1:], 0.0, height - 1.0)
+    u0 = np.minimum(np.floor(u), np.float32(width - 2))
+    v0 = np.minimum(np.floor(v), np.float32(height - 2))
+    a, b = u - u0, v - v0  # in [0, 1]; 1 at the right and bottom borders
+    i00 = v0.astype(np.int32)
+    i00 *= np.int32(width)
+    i00 += u0.astype(np.int32)
+    # each row's 4 * K entries: the K top-left corners, then the K top-right, bottom-left and bottom-right ones
+    # (CSR rows need no sorted columns); written in place, much faster than np.stack along a last axis of 4
+    columns = np.empty((len(pixels), 4, samples), np.int32)
+    weights = np.empty((len(pixels), 4, samples), np.float32)
+    for corner, offset in enumerate((0, 1, width, width + 1)):
+        np.add(i00, np.int32(offset), out=columns[:, corner])
+    right = a * np.float32(1.0 / samples)  # the 1 / K of the mean folded into the weights
+    left = np.float32(1.0 / samples) - right
+    np.multiply(left, 1 - b, out=weights[:, 0])
+    np.multiply(right, 1 - b, out=weights[:, 1])
+    np.multiply(left, b, out=weights[:, 2])
+    np.multiply(right, b, out=weights[:, 3])
+    columns, weights = columns.reshape(-1), weights.reshape(-1)
+    rows = np.arange(0, len(columns) + 1, 4 * samples, dtype=np.int32)
+    return csr_matrix((weights, columns, rows), shape=(len(pixels), width * height), copy=False)
+
+
+def motion_blur(image: np.ndarray, displacement: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32: each pixel the mean of K bilinear samples on the segment of `displacement` (H * W, 2)
+    centred on it, K = ceil(|displacement|) capped at MOTION_BLUR_MAX_SAMPLES; K = 1 keeps the pixel. Pixels of
+    one K form a sparse averaging matrix (C loops over the samples and channels)."""
+    H, Wd = image.shape[:2]
+    flat = np.asarray(image, np.float32).reshape(-1, image.shape[2])
+    length = np.hypot(displacement[:, 0], displacement[:, 1])
+    samples = np.clip(np.ceil(length), 1, MOTION_BLUR_MAX_SAMPLES).astype(np.int64)
+    out = flat.copy()
+    for k in range(2, MOTION_BLUR_MAX_SAMPLES + 1):
+        pixels = np.flatnonzero(samples == k)
+        if len(pixels):
+            out[pixels] = _blur_matrix(Wd, H, pixels, displacement[pixels], k) @ flat
+    return out.reshape(image.shape)
+
+
+# --- cameras: all together -----------------------------------------------------------------------------------------
+@dataclass
+class CameraEffects:
+    """The effects switched on for one camera, applied by `apply` in the order of a real camera's pipeline."""
+
+    camera: CameraModel
+    directions_camera: np.ndarray  # (H * W, 3) unit-z pixel-centre rays
+    exposure: Exposure | None = None
+    vignette: np.ndarray | None = None  # (H, W, 1)
+    noise: bool = False
+    motion_blur: bool = False
+
+    @property
+    def any(self) -> bool:
+        return self.exposure is not None or self.vignette is not None or self.noise or self.motion_blur
+
+    def apply(self, image: np.ndarray, depth: np.ndarray, t_ns: int, T_world_from_camera: np.ndarray,
+              T_shutter: tuple[np.ndarray, np.ndarray] | None, rng: np.random.Generator | None) -> np.ndarray:
+        """The (H, W, 3) float32 linear image with the effects applied (not clipped): motion blur (poses at
+        shutter open and close in `T_shutter`), exposure and white balance, vignetting, noise (`rng`)."""
+        if self.motion_blur:
+            flow = image_displacement(self.camera, self.directions_camera, depth, T_world_from_camera, *T_shutter)
+            image = motion_blur(image, flow)
+        if self.exposure is not None:
+            image = image * self.exposure.gains(t_ns)
+        if self.vignette is not None:
+            image = image * self.vignette
+        if self.noise:
+            image = add_sensor_noise(image, rng)
+        return image
+
+
+def quantise(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 of a float image in [0, 1] (clipped, rounded)."""
+    return np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def shutter_times_ns(times_ns: np.ndarray, exposure_time_ms: float, start_ns: int, end_ns: int) -> np.ndarray:
+    """(N, 2) shutter open and close times centred on `times_ns`, shifted to lie within [start_ns, end_ns]."""
+    half = int(round(exposure_time_ms * 0.5e6))
+    centre = np.clip(np.asarray(times_ns, np.int64), start_ns + half, max(end_ns - half, start_ns + half))
+    return np.stack([centre - half, centre + half], axis=1)
+
+
+def camera_effects(realism, camera: CameraModel, directions_camera: np.ndarray, exposure_rng: np.random.Generator,
+                   start_ns: int, end_ns: int) -> CameraEffects:
+    """The effects `realism` (a resolved `config.Realism`) switches on for one camera over the drive
+    [start_ns, end_ns]; `exposure_rng` draws its exposure and white-balance curves."""
+    return CameraEffects(
+        camera, directions_camera,
+        exposure=Exposure(exposure_rng, start_ns, end_ns) if realism.exposure_changes else None,
+        vignette=vignetting(directions_camera, camera.height, camera.width) if realism.vignetting else None,
+        noise=bool(realism.sensor_noise),
+        motion_blur=bool(realism.motion_blur) and realism.exposure_time_ms > 0)
