@@ -118,8 +118,9 @@ def optimize(scene_path: Path, config: dict[str, Any], rerun: bool) -> dict[str,
     if rerun or not exists or not record_path.is_file():
         sets = [a for o in [*optimizer_seed(config), *config["overrides"]] for a in ("--set", o)]
         device = ["--device", config["device"]] if "device" in config else []
+        subsequences = ["--subsequences", config["subsequences"]] if "subsequences" in config else []
         run = drivepose(["optimize", str(scene_path), "--method", config["method"], "--init", config["init"],
-                         "--out-poses", name, *sets, *device, *(["--overwrite"] if exists else [])])
+                         "--out-poses", name, *sets, *device, *subsequences, *(["--overwrite"] if exists else [])])
         cost = {"cpu_s": run.cpu_s, "peak_rss_mb": run.peak_rss_mb}
     return {"name": name, "record": json.loads(record_path.read_text()), **cost}
 
