@@ -188,14 +188,16 @@ def test_pedestrians_walk_on_the_pavements_and_cross_at_the_zebra(model):
         assert 0.25 < length < 0.8 and 0.4 < width < 0.7 and 1.5 < height < 1.95
         centre = obj.T_world_from_box[:, :3, 3]
         speed = np.linalg.norm(np.diff(centre, axis=0), axis=1) / np.diff(seconds)
-        assert np.all(speed > 0.95) and np.all(speed < 1.7), speed
+        assert np.all(speed > 0.98) and np.all(speed < 1.63), speed  # 1.0-1.6 m/s along the pavement
         assert np.allclose(obj.T_world_from_box[:, :3, 2], [0, 0, 1])  # upright
         y = lateral_offsets(model.road, centre)
         if j % 2 == 0:  # on the pavement, clear of tree trunks and facades
             assert np.all(np.abs(y) - ROAD_HALF_WIDTH > 1.7) and np.all(np.abs(y) - ROAD_HALF_WIDTH < 2.9)
-        else:  # the tiny drive ends short of its zebra: the crossing is half done mid-drive
+        else:  # the tiny drive stops short of its zebra: the crossing is about half done mid-drive
             crossing += 1
-            assert np.abs(y).min() < LANE_WIDTH and y.min() < 0 < y.max()
+            assert np.all(np.abs(y) < ROAD_HALF_WIDTH) and np.abs(y).min() < LANE_WIDTH
+            lateral_speed = np.abs(np.diff(y)) / np.diff(seconds)
+            np.testing.assert_allclose(lateral_speed, speed, rtol=0.05)
     assert crossing == 2
 
 

@@ -87,11 +87,14 @@ def pedestrians(rng: np.random.Generator, road: Road, table: ObjectTable, count:
         side = 1.0 if rng.uniform() < 0.5 else -1.0
         y = side * (ROAD_HALF_WIDTH + rng.uniform(*WALKING_LINE_M))
         s_mid = rng.uniform(ego_s[0] + 5.0, ego_s[-1] + 20.0)
+        zebra_offset = rng.uniform(-0.8, 0.8) * ZEBRA_HALF_WIDTH_M  # where on the zebra, along the road
+        delay = rng.uniform(0.0, 3.0)  # seconds: people sharing a zebra do not walk in step
         if j % 2 == 1 and len(crosswalks):
-            u = _crossing_progress(crosswalks[(j // 2) % len(crosswalks)], 2 * abs(y), speed, seconds, ego_s)
-            s, yy, yaw = _crossing_path(road, crosswalks[(j // 2) % len(crosswalks)], y, direction, u)
+            crossing_s = crosswalks[(j // 2) % len(crosswalks)]
+            u = _crossing_progress(crossing_s, 2 * abs(y), speed, seconds, ego_s, delay)
+            s, yy, yaw = _crossing_path(road, crossing_s + zebra_offset, y, direction, u)
         else:
-            s = s_mid + direction * speed * (seconds - seconds[-1] / 2)
+            s = _along_pavement(road, y, s_mid, direction * speed * (seconds - seconds[-1] / 2))
             yy = np.full_like(s, y)
             yaw = road.heading(s) + (0.0 if direction > 0 else np.pi)
         s = np.clip(s, road.s_min + 2.0, road.s_max - 2.0)
@@ -102,18 +105,18 @@ def pedestrians(rng: np.random.Generator, road: Road, table: ObjectTable, count:
     return people
 
 
-def _crossing_progress(crossing_s: float, width_m: float, speed: float, seconds: np.ndarray,
-                       ego_s: np.ndarray) -> np.ndarray:
+def _crossing_progress(crossing_s: float, width_m: float, speed: float, seconds: np.ndarray, ego_s: np.ndarray,
+                       delay: float) -> np.ndarray:
     """Metres walked since stepping off the pavement line (negative before), at every sweep: the crossing ends
-    before the ego car comes within `CROSSING_CLEARANCE_M` of the zebra, starts once it has passed, or, where the
-    drive ends before the zebra, is half done mid-drive."""
-    if ego_s[-1] + EGO_FRONT_M + ZEBRA_HALF_WIDTH_M < crossing_s:  # the drive stops short of the zebra
-        t_half = seconds[-1] / 2
+    `delay` seconds before the ego car comes within `CROSSING_CLEARANCE_M` of the zebra, starts `delay` seconds
+    after it has passed, or, where the drive stops short of the zebra, is half done within 1.5 s of mid-drive."""
+    if ego_s[-1] + EGO_FRONT_M + ZEBRA_HALF_WIDTH_M < crossing_s:
+        t_half = seconds[-1] / 2 + (delay - 1.5)
         return width_m / 2 + speed * (seconds - t_half)
     if crossing_s - CROSSING_CLEARANCE_M >= ego_s[0]:
-        t_end = np.interp(crossing_s - CROSSING_CLEARANCE_M, ego_s, seconds)
+        t_end = np.interp(crossing_s - CROSSING_CLEARANCE_M, ego_s, seconds) - delay
         return width_m + 0.5 + speed * (seconds - t_end)
-    t_start = np.interp(crossing_s + 3.0, ego_s, seconds) + 0.5
+    t_start = np.interp(crossing_s + 3.0, ego_s, seconds) + 0.5 + delay
     return speed * (seconds - t_start)
 
 
@@ -123,12 +126,22 @@ def _crossing_path(road: Road, crossing_s: float, y_start: float, direction: flo
     then on along the other pavement, all in `direction` along s."""
     width = 2 * abs(y_start)
     before, after = u < 0, u > width
-    s = np.where(before, crossing_s + direction * u, np.where(after, crossing_s + direction * (u - width), crossing_s))
+    s = np.where(before, _along_pavement(road, y_start, crossing_s, direction * u),
+                 np.where(after, _along_pavement(road, -y_start, crossing_s, direction * (u - width)), crossing_s))
     y = np.where(before, y_start, np.where(after, -y_start, y_start - np.sign(y_start) * u))
     along = road.heading(s) + (0.0 if direction > 0 else np.pi)
     across = road.heading(s) - np.sign(y_start) * np.pi / 2  # road frame y is to the left
     yaw = np.where(before | after, along, across)
     return s, y, yaw
+
+
+def _along_pavement(road: Road, y: float, s_from: float, metres: np.ndarray) -> np.ndarray:
+    """Arc length s reached by walking `metres` (signed, towards increasing s) along the line at lateral offset
+    `y`: that line is longer than the centreline on the outside of a curve, by the factor 1 - y theta'(s)."""
+    grid = np.arange(road.s_min, road.s_max + 0.05, 0.05)
+    stretch = 1.0 - y * road.heading_rate(grid)
+    walked = np.concatenate([[0.0], np.cumsum(0.5 * (stretch[1:] + stretch[:-1]) * np.diff(grid))])
+    return np.interp(np.interp(s_from, grid, walked) + metres, walked, grid)
 
 
 def boxes(static_cars: list, moving: list[MovingObject], timestamps_ns: np.ndarray) -> Boxes:
