@@ -5,8 +5,8 @@ from scipy.spatial.transform import Rotation
 
 from drivepose.format.v1 import open_scene
 from drivepose.geometry import se3
-from drivepose.subsequences import frames_trajectory, split_by_distance
 from drivepose.progress import NullProgress
+from drivepose.subsequences import frames_trajectory, split_by_distance
 from drivepose_adapters.synthetic import SyntheticAdapter, rig
 from drivepose_adapters.synthetic.adapter import build
 from drivepose_adapters.synthetic.config import Config, resolve

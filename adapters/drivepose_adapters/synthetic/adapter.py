@@ -241,7 +241,7 @@ class SyntheticAdapter:
         out = Path(out)
         if out.exists():
             raise DriveposeError("output already exists", str(out), "choose another output (the CLI has --overwrite)")
-        dynamic = _dynamic_module() if c.moving_objects else None
+        dynamic = _dynamic_module() if c.moving_objects or c.pedestrians else None
         threads = c.threads or min(4, os.cpu_count() or 1)
         timings: dict[str, float] = {}
         t0 = time.perf_counter()

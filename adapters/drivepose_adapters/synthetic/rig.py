@@ -91,7 +91,7 @@ def camera_timestamps(lidar_ns: np.ndarray, spec: RigSpec, rng: np.random.Genera
             if spec.camera_rate_hz is not None and spec.camera_rate_hz < spec.lidar.rate_hz:
                 base = base[_nearest_to_clock(base, spec.camera_rate_hz)]
         jitter = rng.integers(-CAMERA_JITTER_NS, CAMERA_JITTER_NS + 1, len(base))
-        out[cam.name] = base + jitter
+        out[cam.name] = np.maximum(base + jitter, lidar_ns[0])  # a camera fired with the first sweep is not earlier
     return out
 
 
