@@ -8,9 +8,9 @@ Annotation errors (`realism.box_errors`): the boxes written to the scene, and th
 and the LiDAR point removal, are the exact boxes with the errors of human or auto labels. Each object gets one
 constant error for its whole track: its centre moved 5-10 cm in its box frame (mostly horizontally, a third of it
 vertically at most), each of its sizes scaled by 1 +- 3-5 %, its heading turned by +- 1-2 deg; each annotated frame
-adds a jitter of sigma 2 cm per horizontal axis, 1 cm vertically and 0.3 deg in heading. These are typical
-magnitudes of careful labelling (systematic errors of fast objects annotated at the wrong time can reach metres,
-Justo Miro et al. 2026, arXiv:2601.14038; they are not modelled). Rendering always uses the exact geometry.
+adds a jitter of sigma 2 cm per horizontal axis, 1 cm vertically and 0.3 deg in heading: typical magnitudes of
+careful labelling. Systematic errors of fast objects annotated at the wrong time, which can reach metres, are not
+modelled. Rendering always uses the exact geometry.
 """
 from __future__ import annotations
 
