@@ -10,7 +10,8 @@
 For each preset, calibration level (`factory`: 0.5 deg / 5 cm; `broken`: 2 deg / 20 cm; the synthetic adapter's
 `calibration_error`, on top of the preset's trajectory drift and jitter) and seed:
 1. `drivepose convert synthetic --preset P --seed S --set calibration_error=L`, once under `--work` (wall time and
-   peak RSS recorded);
+   peak RSS recorded): the whole drive for `kitti360` (its three subsequences), the first subsequence and 15 % more
+   for the others (`--drive`);
 2. `drivepose optimize` with each method on `--subsequences` (default the first, `000`), the seed passed to the
    optimizer as in accuracy.py; true errors from `drivepose.compare` against `ground_truth` (never read by the
    optimizers): per-camera extrinsic rotation / translation, ATE (one rigid alignment per subsequence) and RPE on
@@ -20,6 +21,9 @@ For each preset, calibration level (`factory`: 0.5 deg / 5 cm; `broken`: 2 deg /
 3. `drivepose bench` with every metric on those subsequences, over `original` and the optimizers' pose sets
    (ground truth shown, never ranked): the paper's table (reprojection, track length, PSNR / SSIM / LPIPS, Prec.,
    P→M, best in bold), the vote's pick and whether it is the truly best pose set.
+On `nuscenes`, whose `original` trajectory is planar, kiss-icp runs first and the other methods start from its 6-DoF
+trajectory (what `drivepose convert nuscenes --recover-z kiss-icp` does on the real dataset); their true errors are
+measured from that start as well as from `original`.
 `default` matrix (no `--presets`): every preset at both levels with moisst and kiss-icp on seed 0, and on
 `kitti360` at the factory level moisst on seeds 1 and 2, soac and nerfacto on seed 0. Resumable: a configuration the
 results file holds is not rerun (`--rerun` reruns; failures are retried); an interrupted optimizer resumes from its
@@ -41,6 +45,11 @@ METHODS = ("moisst", "kiss-icp")
 PAPER_METRICS = ("reprojection", "track-length", "psnr", "ssim", "lpips", "prec", "p2m")
 
 
+# Presets whose `original` trajectory is planar (nuScenes ego poses: no z, roll, pitch): kiss-icp runs first and
+# the other methods start from its 6-DoF trajectory, as `drivepose convert nuscenes --recover-z kiss-icp` does.
+PLANAR = ("nuscenes", "nuscenes-tiny")
+
+
 def default_matrix() -> list[tuple[str, str, int, tuple[str, ...]]]:
     """(preset, level, seed, methods) of the issue's plan."""
     plan = [(p, lv, 0, METHODS) for p in DATASETS for lv in LEVELS]
@@ -56,6 +65,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
     ap.add_argument("--subsequences", default="000", help="'all' or comma-separated ids, optimized and benched")
+    ap.add_argument("--drive", choices=["auto", "full", "first"], default="auto",
+                    help="convert the whole drive, or its first subsequence only (auto: whole for kitti360)")
     ap.add_argument("--metrics", default="all", help="bench metrics ('all' or comma-separated)")
     ap.add_argument("--no-bench", action="store_true", help="optimize and measure true errors only")
     ap.add_argument("--budget", default="default", help="a row of OPTIMIZER_BUDGETS in _common.py")
@@ -76,13 +87,29 @@ def plan_of(args: argparse.Namespace) -> list[tuple[str, str, int, tuple[str, ..
 
 
 # --- 1. the scene -------------------------------------------------------------------------------------------------
+def drive_options(preset: str, drive: str) -> list[str]:
+    """`--set` options of the drive: the preset's whole drive, or (`first`) only its first subsequence and 15 %
+    more, at the preset's speed and rate (rendering costs what the pixels cost: a third of the drive, a third of
+    the time)."""
+    if drive == "full":
+        return []
+    from drivepose_adapters.synthetic.config import PRESETS
+
+    p = PRESETS[preset]
+    length = min(p["length_m"], 1.15 * p["subsequence_length_m"])
+    frames = round(1 + (p["frames"] - 1) * length / p["length_m"])
+    return ["--set", f"length_m={length:g}", "--set", f"frames={frames}"]
+
+
 def convert(args: argparse.Namespace, results: Results, preset: str, level: str, seed: int) -> Path:
     """The scene of (preset, level, seed), converted once; its conversion cost is a results entry."""
-    path = (args.work / "scenes" / f"{preset}-seed{seed}-{level}").resolve()
-    config = {"step": "convert", "preset": preset, "level": level, "seed": seed}
+    drive = "full" if args.drive == "full" or (args.drive == "auto" and preset == "kitti360") else "first"
+    name = f"{preset}-seed{seed}-{level}" + ("" if drive == "full" else "-first")
+    path = (args.work / "scenes" / name).resolve()
+    config = {"step": "convert", "preset": preset, "level": level, "seed": seed, "drive": drive}
     if not (path / "scene.json").is_file():
         run = drivepose(["convert", "synthetic", "--out", str(path), "--overwrite", "--preset", preset,
-                         "--seed", str(seed), "--set", f"calibration_error={level}"])
+                         "--seed", str(seed), "--set", f"calibration_error={level}", *drive_options(preset, drive)])
         results.put(config, {"wall_s": run.wall_s, "cpu_s": run.cpu_s, "peak_rss_mb": run.peak_rss_mb,
                              **scene_size(path)})
     return path
@@ -172,6 +199,11 @@ def measure_method(args: argparse.Namespace, scene_path: Path, config: dict[str,
     for k in ("ate_cm", "image_rotation_deg", "image_translation_cm", "rig_spread_deg", "rig_spread_cm"):
         numbers.pop(k, None)
     numbers["pose_set"] = run["name"]
+    if config["init"] != "original":  # a chained start (kiss-icp first): the original's errors too
+        original = true_errors(scene, scene.pose_set("original"), truth, ids)
+        numbers["original"] = {"extrinsic_rotation_deg": original["summary"]["rotation_deg"]["median"],
+                               "extrinsic_translation_cm": 100 * original["summary"]["translation_m"]["median"],
+                               "ate_subsequences_cm": 100 * original["ate_subsequences_m"]}
     numbers["per_subsequence"] = {"before": before["per_subsequence"], "after": after["per_subsequence"]}
     if "whole_drive" in after:
         numbers["whole_drive"] = {"before": _cm(before["whole_drive"]), "after": _cm(after["whole_drive"])}
@@ -266,9 +298,14 @@ def main(argv: list[str] | None = None) -> int:
             print(scene_path, flush=True)
             continue
         names = {}
+        if preset in PLANAR and "kiss-icp" in methods:
+            methods = ("kiss-icp", *[m for m in methods if m != "kiss-icp"])
         for method in methods:
+            init = args.init
+            if preset in PLANAR and method != "kiss-icp" and "kiss-icp" in names:
+                init = names["kiss-icp"]
             config = {"step": "optimize", "method": method, "preset": preset, "level": level, "seed": seed,
-                      "subsequences": args.subsequences, "init": args.init, "budget": args.budget,
+                      "subsequences": args.subsequences, "init": init, "budget": args.budget,
                       "overrides": method_overrides(args, method), **({"device": args.device} if args.device else {})}
             entry = results.find(config)
             if entry is None or args.rerun or entry["numbers"].get("status") == "failed":
