@@ -174,6 +174,30 @@ def test_checkpoint_keys_hash_the_factor_used(masked_scene):
     assert run_key(default, init, subs, "s", 1) != run_key(default, init, subs, "s", 2)
 
 
+def test_each_method_resolves_its_column_of_the_table(masked_scene):
+    from drivepose_metrics.nvs import PsnrConfig
+    from drivepose_metrics.nvs.fit import image_downscale
+    from drivepose_optimizers.moisst import MoisstOptimizer
+    from drivepose_optimizers.moisst.optimizer import MoisstRun
+    from drivepose_optimizers.nerfacto import NerfactoOptimizer
+    from drivepose_optimizers.nerfacto.optimizer import _Run as NerfactoRun
+    from drivepose_optimizers.soac import SoacOptimizer
+    from drivepose_optimizers.soac.optimizer import SoacRun
+
+    scene = open_scene(masked_scene.path)
+    scene.meta["source"] = {"adapter": "kitti360"}  # in memory only: a KITTI-360 scene at its native size
+    init, subs = scene.pose_set("original"), scene.subsequences()
+    moisst = MoisstRun(configured(MoisstOptimizer.Config, device="cpu"), scene, init, subs, None, Recorder())
+    soac = SoacRun(configured(SoacOptimizer.Config, device="cpu"), scene, init, subs, None, Recorder())
+    nerfacto = NerfactoRun(configured(NerfactoOptimizer.Config, device="cpu"), scene, init, subs, None, Recorder())
+    assert (moisst.downscale.factor, soac.downscale.factor, nerfacto.downscale.factor) == (2, 4, 2)
+    assert moisst.checkpointer.key != soac.checkpointer.key
+    assert image_downscale(scene, PsnrConfig()).factor == 2
+    forced = SoacRun(configured(SoacOptimizer.Config, device="cpu", images__downscale=1), scene, init, subs, None,
+                     Recorder())
+    assert forced.downscale.factor == 1 and forced.data(forced.subsequences[0]).W == 33
+
+
 @pytest.mark.parametrize("plugin", ["moisst", "soac", "nerfacto", "psnr"])
 def test_a_downscale_below_1_is_a_config_error(plugin):
     from drivepose.plugins import load_plugin
