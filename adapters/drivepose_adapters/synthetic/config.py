@@ -77,12 +77,12 @@ class Realism:
     """Sensor effects of real data, each a switch; `None` takes the preset's value (all on in the dataset-shaped
     presets, all off in tiny/default/wide)."""
 
-    lidar_dropouts: bool | None = None  # no return from dark or grazing surfaces, and a few random misses
-    exposure_changes: bool | None = None  # per-camera exposure and white balance drifting over time
-    vignetting: bool | None = None  # image brightness falling off towards the corners
-    sensor_noise: bool | None = None  # shot and read noise on every pixel
-    motion_blur: bool | None = None  # blur along the image motion during the exposure time
-    exposure_time_ms: float = 4.0  # shutter time for the motion blur (daylight)
+    lidar_dropouts: bool | None = None  # weak returns (reflectivity * cos / range^2) lost, and 1 % random misses
+    exposure_changes: bool | None = None  # per-camera auto-exposure gain 0.75-1.3 and white balance +-4 %, smooth
+    vignetting: bool | None = None  # brightness falling off as cos(off-axis angle): 20-40 % at wide-lens corners
+    sensor_noise: bool | None = None  # shot and read noise on every pixel: sigma 1.5 % of full scale in mid-grey
+    motion_blur: bool | None = None  # blur along the image motion of the static scene during exposure_time_ms
+    exposure_time_ms: float = 4.0  # shutter time for the motion blur (daylight; 0: no blur)
     specular: bool | None = None  # paint and glass (cars, facades, shops) mirror the sky and sun: view-dependent
     box_errors: bool | None = None  # boxes off by 5-10 cm, 3-5 %, 1-2 deg, 2 cm jitter: imperfect masks
 

@@ -5,9 +5,9 @@ a per-sensor, per-frame generator the adapter derives from the seed, so the outp
 
 LiDAR (`lidar_dropouts`)
     The received power of a return is modelled as P = reflectivity * cos(incidence) / range^2 (a Lambertian target
-    filling the beam). A return is detected with probability 1 / (1 + (P50 / P)^2): 20 % at a quarter of the
-    threshold power P50, 80 % at four times it (a 6 dB soft threshold). P50 puts the 50 % point of a 10 %
-    target at normal incidence at twice the LiDAR's maximum range (the maximum range itself is a hard cut-off);
+    filling the beam). A return is detected with probability 1 / (1 + (P50 / P)^2): 20 % at half the threshold
+    power P50, 80 % at twice it (a soft threshold 6 dB wide). P50 puts the 50 % point of a 10 % target at
+    normal incidence at twice the LiDAR's maximum range (the maximum range itself is a hard cut-off);
     road of 10 % reflectivity seen from 1.73 m height then fades out around 46 m for a 120 m sensor, close to the
     HDL-64E S2 datasheet's "50 m for pavement, 120 m for cars and foliage". Dark asphalt far away and surfaces
     seen at grazing incidence lose their returns first; 1 % of the remaining returns miss at random (typical
@@ -17,8 +17,10 @@ Cameras, in the order they act (on the float image, before the clip and the roun
     `motion_blur`: the image integrates the scene over the shutter time `exposure_time_ms` (4 ms: daylight,
     typical). Each pixel's centre depth is back-projected at the image time and projected at the ground-truth
     poses of t - e/2 and t + e/2 (static-scene flow: moving objects blur with the static flow); the pixel becomes
-    the mean of K bilinear samples along that displacement, K = ceil(length in pixels), at most 9. Sub-pixel
-    motion (K = 1) leaves the pixel unchanged.
+    the box filter of that displacement segment centred on it, integrated along the segment's major axis over
+    K = 2 round(d / 2) + 1 pixels (d: the major component; at most 17, with a stride beyond 17 px) with linear
+    interpolation across. Motion below one pixel leaves the pixel unchanged. At the speeds of the dataset
+    presets this is 1-10 px at native size (most on the side cameras).
     `exposure_changes`: auto-exposure and auto white balance. Each camera has its own smooth gain curve over the
     drive, exp of a sum of three low-frequency sinusoids reaching 0.75 or 1.3 (about -0.4 to +0.4 stops), and
     red and blue gains of 1 +- 2 % (a fixed per-camera cast) +- 2 % (a smooth drift), green fixed (typical AWB
@@ -126,7 +128,9 @@ def add_sensor_noise(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 # --- cameras: motion blur -----------------------------------------------------------------------------------------
-MOTION_BLUR_MAX_SAMPLES = 9
+MOTION_BLUR_MAX_HALF = 8  # at most 17 samples per pixel
+MOTION_BLUR_MAX_LENGTH_PX = 64.0
+MOTION_BLUR_CHUNK_SAMPLES = 1 << 16
 
 
 def image_displacement(camera: CameraModel, directions_camera: np.ndarray, depth: np.ndarray,
@@ -136,18 +140,23 @@ def image_displacement(camera: CameraModel, directions_camera: np.ndarray, depth
     `T_world_from_camera`. Zero where the point is behind one of the two cameras."""
     d = np.asarray(directions_camera, np.float32)
     inverse_depth = (1.0 / np.maximum(np.asarray(depth, np.float32), np.float32(1e-6))).ravel()  # sky: 0
-    uv, ok = [], np.ones(len(d), bool)
+    motions = []
     for T in (T_start, T_end):
         # camera-frame point over its depth: R_rel d + t_rel / depth, finite for the sky too
         R_rel = T[:3, :3].T @ T_world_from_camera[:3, :3]
         t_rel = T[:3, :3].T @ (T_world_from_camera[:3, 3] - T[:3, 3])
-        p = mm(d, R_rel.T.astype(np.float32))
-        p += inverse_depth[:, None] * t_rel.astype(np.float32)
-        pixels, in_front = _project(camera, p)
-        uv.append(pixels)
-        ok &= in_front
-    displacement = (uv[1] - uv[0]).astype(np.float32)
-    displacement[~ok] = 0.0
+        motions.append((np.ascontiguousarray(R_rel.T, np.float32), t_rel.astype(np.float32)))
+    displacement = np.empty((len(d), 2), np.float32)
+    for start in range(0, len(d), MOTION_BLUR_CHUNK_SAMPLES):  # chunks: buffers reused, in cache
+        rows = slice(start, start + MOTION_BLUR_CHUNK_SAMPLES)
+        uv, ok = [], True
+        for R_rel_t, t_rel in motions:
+            p = mm(d[rows], R_rel_t)
+            p += inverse_depth[rows, None] * t_rel
+            pixels, in_front = _project(camera, p)
+            uv.append(pixels)
+            ok = ok & in_front
+        displacement[rows] = np.where(ok[:, None], uv[1] - uv[0], np.float32(0.0))
     return displacement
 
 
@@ -162,50 +171,78 @@ def _project(camera: CameraModel, points: np.ndarray) -> tuple[np.ndarray, np.nd
     return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=1), in_front
 
 
-def _blur_matrix(width: int, height: int, pixels: np.ndarray, flow: np.ndarray, samples: int):
-    """Sparse (len(pixels), H * W) float32 matrix whose row r averages `samples` bilinear samples of the image
-    (clamped to its border) on the segment `flow[r]` centred on pixel `pixels[r]`: 4 weights per sample."""
+def _blurred_rows(padded: np.ndarray, padded_width: int, centre: np.ndarray, flow: np.ndarray,
+                  stride: np.ndarray, half: int, horizontal: bool) -> np.ndarray:
+    """(N, 3) box filters of the segments `flow` centred on the pixels at flat indices `centre` of the padded
+    (rows, 3) image, all with mostly horizontal (or all mostly vertical) motion.
+
+    The segment is integrated along its major axis: 2 * half + 1 pixel columns (rows) `stride` apart, each
+    weighted by its overlap with the segment and sampled with linear interpolation along the minor axis. The two
+    interpolation neighbours make two sparse matrices with the same columns, the second applied to the image
+    shifted by one minor step."""
     from scipy.sparse import csr_matrix
 
-    s = (np.arange(samples, dtype=np.float32) + np.float32(0.5)) / np.float32(samples) - np.float32(0.5)
-    u = np.clip((pixels % width).astype(np.float32)[:, None] + s * flow[:, :1], 0.0, width - 1.0)
-    v = np.clip((pixels // width).astype(np.float32)[:, None] + s * flow[:, 1:], 0.0, height - 1.0)
-    u0 = np.minimum(np.floor(u), np.float32(width - 2))
-    v0 = np.minimum(np.floor(v), np.float32(height - 2))
-    a, b = u - u0, v - v0  # in [0, 1]; 1 at the right and bottom borders
-    i00 = v0.astype(np.int32)
-    i00 *= np.int32(width)
-    i00 += u0.astype(np.int32)
-    # each row's 4 * K entries: the K top-left corners, then the K top-right, bottom-left and bottom-right ones
-    # (CSR rows need no sorted columns); written in place, much faster than np.stack along a last axis of 4
-    columns = np.empty((len(pixels), 4, samples), np.int32)
-    weights = np.empty((len(pixels), 4, samples), np.float32)
-    for corner, offset in enumerate((0, 1, width, width + 1)):
-        np.add(i00, np.int32(offset), out=columns[:, corner])
-    right = a * np.float32(1.0 / samples)  # the 1 / K of the mean folded into the weights
-    left = np.float32(1.0 / samples) - right
-    np.multiply(left, 1 - b, out=weights[:, 0])
-    np.multiply(right, 1 - b, out=weights[:, 1])
-    np.multiply(left, b, out=weights[:, 2])
-    np.multiply(right, b, out=weights[:, 3])
-    columns, weights = columns.reshape(-1), weights.reshape(-1)
-    rows = np.arange(0, len(columns) + 1, 4 * samples, dtype=np.int32)
-    return csr_matrix((weights, columns, rows), shape=(len(pixels), width * height), copy=False)
+    major_step, minor_step = (1, padded_width) if horizontal else (padded_width, 1)
+    major, minor = (flow[:, 0], flow[:, 1]) if horizontal else (flow[:, 1], flow[:, 0])
+    n, width = len(centre), 2 * half + 1
+    offsets = stride.astype(np.float32)[:, None] * np.arange(-half, half + 1, dtype=np.float32)  # major axis
+    position = offsets * (minor / major)[:, None]  # along the minor axis, |slope| <= 1
+    below = np.floor(position)
+    position -= below  # the interpolation weight of the next pixel
+    columns = below.astype(np.int32)
+    columns *= np.int32(minor_step)
+    columns += (offsets.astype(np.int32) * np.int32(major_step) if (stride > 1).any() else
+                np.arange(-half, half + 1, dtype=np.int32) * np.int32(major_step))
+    columns += centre.astype(np.int32)[:, None]
+    # each sample's share: the overlap of its stride-wide cell with the segment [-h, h], over 2 h
+    h = 0.5 * np.abs(major)
+    share = np.empty((n, width), np.float32)
+    share[:] = (stride / (2 * h)).astype(np.float32)[:, None]
+    share[:, 0] = share[:, -1] = (h - (half - 0.5) * stride) / (2 * h)
+    position *= share
+    share -= position
+    rows = np.arange(0, n * width + 1, width, dtype=np.int32)
+    columns = columns.reshape(-1)
+    near = csr_matrix((share.reshape(-1), columns, rows), shape=(n, len(padded)), copy=False)
+    far = csr_matrix((position.reshape(-1), columns, rows), shape=(n, len(padded) - minor_step), copy=False)
+    return near @ padded + far @ padded[minor_step:]
 
 
 def motion_blur(image: np.ndarray, displacement: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float32: each pixel the mean of K bilinear samples on the segment of `displacement` (H * W, 2)
-    centred on it, K = ceil(|displacement|) capped at MOTION_BLUR_MAX_SAMPLES; K = 1 keeps the pixel. Pixels of
-    one K form a sparse averaging matrix (C loops over the samples and channels)."""
+    """(H, W, 3) float32: each pixel the box filter of the segment `displacement` (H * W, 2) centred on it.
+
+    Along the segment's major axis the filter takes K = 2 J + 1 pixel columns (rows), J = round(|d| / 2) for
+    the major component d; a stride of s > 1 columns keeps J <= MOTION_BLUR_MAX_HALF for long segments. Motion
+    below one pixel along the major axis keeps the pixel; segments longer than MOTION_BLUR_MAX_LENGTH_PX are
+    shortened to it. Pixels of one J form sparse averaging matrices (C loops over samples and channels)."""
     H, Wd = image.shape[:2]
-    flat = np.asarray(image, np.float32).reshape(-1, image.shape[2])
+    image = np.asarray(image, np.float32)
+    displacement = np.where(np.isfinite(displacement), displacement, 0.0).astype(np.float32)
     length = np.hypot(displacement[:, 0], displacement[:, 1])
-    samples = np.clip(np.ceil(length), 1, MOTION_BLUR_MAX_SAMPLES).astype(np.int64)
-    out = flat.copy()
-    for k in range(2, MOTION_BLUR_MAX_SAMPLES + 1):
-        pixels = np.flatnonzero(samples == k)
-        if len(pixels):
-            out[pixels] = _blur_matrix(Wd, H, pixels, displacement[pixels], k) @ flat
+    too_long = length > MOTION_BLUR_MAX_LENGTH_PX  # a point grazing the camera: bound the padding
+    if too_long.any():
+        displacement[too_long] *= (MOTION_BLUR_MAX_LENGTH_PX / length[too_long])[:, None]
+    h = 0.5 * np.abs(displacement).max(axis=1)  # half the major component
+    unit_half = np.floor(h + 0.5).astype(np.int64)
+    stride = np.where(unit_half <= MOTION_BLUR_MAX_HALF, 1, np.ceil(h / MOTION_BLUR_MAX_HALF)).astype(np.int64)
+    half = np.floor(h / stride + 0.5).astype(np.int64)
+    out = image.reshape(-1, image.shape[2]).copy()
+    if half.max() == 0:
+        return out.reshape(image.shape)
+    pad = int((half * stride).max()) + 2
+    padded_width = Wd + 2 * pad
+    padded = np.pad(image, ((pad, pad), (pad, pad), (0, 0)), mode="edge").reshape(-1, image.shape[2])
+    horizontal = np.abs(displacement[:, 0]) >= np.abs(displacement[:, 1])
+    for j in range(1, int(half.max()) + 1):
+        for orientation in (True, False):
+            group = np.flatnonzero((half == j) & (horizontal == orientation))
+            # in chunks of a few MB: buffers that are reused and stay in cache (fresh large arrays page-fault)
+            chunk = max(1, MOTION_BLUR_CHUNK_SAMPLES // (2 * j + 1))
+            for start in range(0, len(group), chunk):
+                pixels = group[start:start + chunk]
+                centre = (pixels // Wd + pad) * padded_width + pixels % Wd + pad
+                out[pixels] = _blurred_rows(padded, padded_width, centre, displacement[pixels], stride[pixels], j,
+                                            orientation)
     return out.reshape(image.shape)
 
 
