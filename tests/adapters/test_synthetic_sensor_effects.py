@@ -281,3 +281,14 @@ def test_shutter_time_sets_the_blur(scenes):
 
     long = images(scenes["long_shutter"])
     assert all(sharpness(b) < 0.97 * sharpness(a) for a, b in zip(off, long))
+
+
+def test_description_lists_the_effects_that_are_on():
+    import json
+
+    on = fx.describe(resolve(Config(preset="waymo-tiny")).realism)
+    assert all(on[name] is not None for name in ("lidar_dropouts", "motion_blur", "exposure_changes", "vignetting",
+                                                 "sensor_noise"))
+    assert on["motion_blur"]["exposure_time_ms"] == 4.0
+    json.dumps(on)
+    assert all(v is None for v in fx.describe(resolve(Config(preset="tiny")).realism).values())

@@ -300,3 +300,34 @@ def camera_effects(realism, camera: CameraModel, directions_camera: np.ndarray, 
         vignette=vignetting(directions_camera, camera.height, camera.width) if realism.vignetting else None,
         noise=bool(realism.sensor_noise),
         motion_blur=bool(realism.motion_blur) and realism.exposure_time_ms > 0)
+
+
+def describe(realism) -> dict:
+    """The sensor models `realism` (a resolved `config.Realism`) switches on and their parameters, for the scene
+    metadata (None for an effect that is off)."""
+    return {
+        "lidar_dropouts": {
+            "received_power": "reflectivity * cos(incidence) / range^2",
+            "detection_probability": "(1 - random_miss) / (1 + (P50 / P)^threshold_exponent)",
+            "P50": "reference_reflectivity / (reference_range_factor * max_range_m)^2",
+            "reference_reflectivity": LIDAR_REFERENCE_REFLECTIVITY,
+            "reference_range_factor": LIDAR_REFERENCE_RANGE_FACTOR,
+            "threshold_exponent": LIDAR_THRESHOLD_EXPONENT,
+            "random_miss": LIDAR_RANDOM_MISS,
+        } if realism.lidar_dropouts else None,
+        "motion_blur": {
+            "exposure_time_ms": float(realism.exposure_time_ms),
+            "flow": "static scene, ground-truth poses at t -+ exposure_time / 2",
+            "max_samples": 2 * MOTION_BLUR_MAX_HALF + 1,
+            "max_length_px": MOTION_BLUR_MAX_LENGTH_PX,
+        } if realism.motion_blur and realism.exposure_time_ms > 0 else None,
+        "exposure_changes": {
+            "gain_range": list(EXPOSURE_GAIN_RANGE),
+            "white_balance_cast": WHITE_BALANCE_CAST,
+            "white_balance_drift": WHITE_BALANCE_DRIFT,
+        } if realism.exposure_changes else None,
+        "vignetting": {"falloff": "cos(off-axis angle)^exponent", "exponent": VIGNETTING_EXPONENT}
+        if realism.vignetting else None,
+        "sensor_noise": {"variance": "shot * value + read", "shot": NOISE_SHOT, "read": NOISE_READ}
+        if realism.sensor_noise else None,
+    }
