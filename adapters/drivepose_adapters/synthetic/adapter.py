@@ -161,6 +161,8 @@ def _export_mesh(path: Path, geometry: world.Geometry) -> int:
 
 
 def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
+    from . import sensor_effects
+
     c = model.config
     extrinsics = {}
     for name, delta in model.extrinsic_deltas.items():
@@ -198,6 +200,7 @@ def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
         "parked_cars": len(model.layout.parked),
         "crosswalks_s_m": model.layout.crosswalks.tolist(),
         "realism": dataclasses.asdict(c.realism),
+        "sensor_effects": sensor_effects.describe(c.realism),
         "box_errors": _box_error_metadata(model),
     }
 
