@@ -102,17 +102,67 @@ def drive_options(preset: str, drive: str) -> list[str]:
 
 
 def convert(args: argparse.Namespace, results: Results, preset: str, level: str, seed: int) -> Path:
-    """The scene of (preset, level, seed), converted once; its conversion cost is a results entry."""
+    """The scene of (preset, level, seed), converted once; its conversion cost is a results entry. The levels of
+    one preset and seed render the same frames (the extrinsic error is drawn from its own random stream and only
+    changes `original`): the second level's scene hard-links the first one's frames and gets its own `original`."""
     drive = "full" if args.drive == "full" or (args.drive == "auto" and preset == "kitti360") else "first"
-    name = f"{preset}-seed{seed}-{level}" + ("" if drive == "full" else "-first")
-    path = (args.work / "scenes" / name).resolve()
+    base = f"{preset}-seed{seed}" + ("" if drive == "full" else "-first")
+    path = (args.work / "scenes" / f"{base}-{level}").resolve()
     config = {"step": "convert", "preset": preset, "level": level, "seed": seed, "drive": drive}
-    if not (path / "scene.json").is_file():
-        run = drivepose(["convert", "synthetic", "--out", str(path), "--overwrite", "--preset", preset,
-                         "--seed", str(seed), "--set", f"calibration_error={level}", *drive_options(preset, drive)])
-        results.put(config, {"wall_s": run.wall_s, "cpu_s": run.cpu_s, "peak_rss_mb": run.peak_rss_mb,
-                             **scene_size(path)})
+    if (path / "scene.json").is_file():
+        return path
+    sibling = next((path.with_name(f"{base}-{lv}") for lv in LEVELS
+                    if lv != level and (path.with_name(f"{base}-{lv}") / "scene.json").is_file()), None)
+    if sibling is not None:
+        derive_level(sibling, path, preset, seed, level, drive)
+        results.put(config, {"derived_from": sibling.name, **scene_size(path)})
+        return path
+    run = drivepose(["convert", "synthetic", "--out", str(path), "--overwrite", "--preset", preset,
+                     "--seed", str(seed), "--set", f"calibration_error={level}", *drive_options(preset, drive)])
+    results.put(config, {"wall_s": run.wall_s, "cpu_s": run.cpu_s, "peak_rss_mb": run.peak_rss_mb,
+                         **scene_size(path)})
     return path
+
+
+def derive_level(sibling: Path, path: Path, preset: str, seed: int, level: str, drive: str) -> None:
+    """`path` = `sibling` with the frames hard-linked and `original` drawn at calibration level `level` (the
+    generator without rendering); checks that the ground truth is the sibling's."""
+    import json
+    import os
+    import shutil
+
+    import numpy as np
+
+    from drivepose import open_scene
+    from drivepose.atomic import write_json
+    from drivepose.format.v1 import write_pose_set
+    from drivepose.geometry import se3
+    from drivepose_adapters.synthetic.adapter import build
+    from drivepose_adapters.synthetic.config import Config, resolve
+
+    sets = dict(o.split("=", 1) for o in drive_options(preset, drive)[1::2])
+    model = build(resolve(Config(preset=preset, seed=seed, calibration_error=level,
+                                 **{k: (float(v) if k == "length_m" else int(v)) for k, v in sets.items()})))
+    truth = open_scene(sibling).pose_set("ground_truth")
+    if not np.array_equal(truth.trajectory.T_world_from_x, model.ground_truth.trajectory.T_world_from_x):
+        raise SystemExit(f"{sibling}: its ground truth is not the generator's any more; convert again")
+    partial = path.with_name(path.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    def link_frames(source: str, target: str) -> None:  # frames are read-only: link them; copy caches and the rest
+        (os.link if "sensors" in Path(source).relative_to(sibling).parts else shutil.copy2)(source, target)
+
+    shutil.copytree(sibling, partial, copy_function=link_frames, ignore=shutil.ignore_patterns("runs", "bench"))
+    write_pose_set(partial / "pose_sets" / "original", model.original, overwrite=True)
+    meta = json.loads((partial / "scene.json").read_text())
+    synthetic = meta["metadata"]["synthetic"]
+    synthetic["config"].update(calibration_error=level, extrinsic_rotation_deg=model.config.extrinsic_rotation_deg,
+                               extrinsic_translation_m=model.config.extrinsic_translation_m)
+    for name, delta in model.extrinsic_deltas.items():
+        rot, trans = se3.relative_error(delta, np.eye(4))
+        synthetic["perturbation"]["extrinsics"][name] = {"T_delta": delta.tolist(), "rotation_deg": float(rot),
+                                                         "translation_m": float(trans)}
+    write_json(partial / "scene.json", meta)  # a new file: the sibling's scene.json is not touched
+    os.replace(partial, path)
 
 
 def scene_size(path: Path) -> dict[str, Any]:
