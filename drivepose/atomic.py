@@ -1,6 +1,8 @@
 """Atomic writes: write into a temporary sibling, fsync, then rename over the target.
 
-An interrupted process therefore leaves either the previous file or the new one, never half of one.
+An interrupted process therefore leaves either the previous file or the new one, never half of one. The temporary
+file or folder gets the mode a plain `open()` / `mkdir()` would give it under the user's umask (`mkstemp` and
+`mkdtemp` alone would make every output readable by its owner only).
 """
 from __future__ import annotations
 
@@ -10,10 +12,46 @@ import json
 import os
 import shutil
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process umask, read without changing it where /proc tells it, else by setting and restoring it under a
+    lock (no other thread of this module sees the transient 0)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        old = os.umask(0o022)
+        os.umask(old)
+    return old
+
+
+def file_mode() -> int:
+    """The mode `open(path, "w")` gives a new file."""
+    return 0o666 & ~current_umask()
+
+
+def directory_mode() -> int:
+    """The mode `Path.mkdir()` gives a new folder."""
+    return 0o777 & ~current_umask()
+
+
+def make_temporary_directory(parent: str | os.PathLike, prefix: str) -> Path:
+    """`tempfile.mkdtemp` in `parent`, with the mode a plain `mkdir` gives (for folders renamed into place)."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    os.chmod(tmp, directory_mode())
+    return tmp
 
 
 @contextlib.contextmanager
@@ -22,7 +60,10 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
+    try:
+        os.fchmod(fd, file_mode())
+    finally:
+        os.close(fd)
     tmp_path = Path(tmp)
     try:
         yield tmp_path
@@ -67,7 +108,7 @@ def atomic_directory(target: str | os.PathLike, overwrite: bool = False) -> Iter
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+    tmp = make_temporary_directory(target.parent, prefix=f".{target.name}.partial-")
     try:
         yield tmp
         if target.exists():
