@@ -9,11 +9,14 @@ Error conventions (as `se3.relative_error`): the error of an estimate `T_est` ag
 
 - `extrinsics`: per sensor, the error of `T_rig_from_sensor`.
 - `trajectory`: the rig trajectory `T_world_from_rig` at the estimate's rig timestamps.
-  ATE (absolute trajectory error) is the position error |p_est - p_ref| without alignment and after the rigid
-  (rotation + translation, no scale) alignment of the estimated poses onto the reference ones (Kabsch on the
-  positions and the unit-axis tips of every pose, so a straight drive has a well-defined alignment).
-  RPE (relative pose error) compares the motion between consecutive frames (`rpe_*`) and, with
-  `rpe_delta_m`, between frames that distance apart along the reference path (`rpe_distance`).
+  ATE (absolute trajectory error) is the position error |p_est - p_ref| without alignment and after aligning the
+  estimate onto the reference (`ALIGNMENTS`): `poses` (default) is rigid, on the positions and the unit-axis tips
+  of every pose, so a straight drive has a well-defined alignment; `positions` is Umeyama's rigid alignment of the
+  positions alone and `positions-scale` Umeyama's similarity, which are what evo's `--align` and
+  `--align --correct_scale` compute.
+  RPE (relative pose error) compares the motion between consecutive frames (`rpe_*`; `rpe_aligned_translation_*`
+  after the alignment, which only a scale changes) and, with `rpe_delta_m`, between frames that distance apart
+  along the reference path (`rpe_distance`).
 - `sensors`: per sensor, the error of `T_world_from_sensor` at that sensor's frame timestamps; this includes
   per-frame sensor overrides (`PoseSet.sensor_trajectories`) that the rig and extrinsic errors do not see.
 
@@ -47,23 +50,47 @@ def _stats(rotation_deg: np.ndarray, translation_m: np.ndarray) -> dict[str, flo
     }
 
 
-def align_rigid(points_estimate: np.ndarray, points_reference: np.ndarray) -> np.ndarray:
-    """`T_reference_from_estimate` (4, 4): the rotation + translation (no scale) minimising
-    sum |T @ p_est - p_ref|^2 over corresponding points (N, 3) (Kabsch / Umeyama without scale).
+ALIGNMENTS = {
+    "poses": "rigid, on each pose's position and unit-axis tips (well defined on straight drives)",
+    "positions": "rigid Umeyama on the positions (evo_ape --align)",
+    "positions-scale": "Umeyama with scale on the positions (evo_ape --align --correct_scale)",
+    "none": "no alignment",
+}
+DEFAULT_ALIGNMENT = "poses"
+
+
+def umeyama(points_estimate: np.ndarray, points_reference: np.ndarray,
+            with_scale: bool = False) -> tuple[np.ndarray, float]:
+    """(`T_reference_from_estimate` (4, 4) rigid, scale s) minimising sum |s R p_est + t - p_ref|^2 over
+    corresponding points (N, 3) (Umeyama 1991; s = 1 without `with_scale`). The aligned points are
+    `s * R @ p + t`, with R and t the rotation and translation of the returned transform.
 
     Degenerate inputs (one point, or points on a line) give a valid minimiser (rotation about the line is free).
     """
     p = np.asarray(points_estimate, dtype=np.float64)
     q = np.asarray(points_reference, dtype=np.float64)
     if p.shape != q.shape or p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
-        raise DriveposeError(f"align_rigid needs two (N, 3) arrays of equal shape, got {p.shape} and {q.shape}",
-                             "align_rigid")
+        raise DriveposeError(f"the alignment needs two (N, 3) arrays of equal shape, got {p.shape} and {q.shape}",
+                             "umeyama")
     mp, mq = p.mean(axis=0), q.mean(axis=0)
     H = (p - mp).T @ (q - mq)  # sum of p_i q_i^T
-    U, _, Vt = np.linalg.svd(H)
+    U, singular, Vt = np.linalg.svd(H)
     d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
     R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return se3.make(R, mq - R @ mp)
+    scale = 1.0
+    if with_scale:
+        variance = float(np.sum(np.square(p - mp)))
+        if not variance > 0:
+            raise DriveposeError("a scale cannot be aligned: all estimate positions coincide", "umeyama",
+                                 "use a rigid alignment")
+        scale = float(singular @ np.array([1.0, 1.0, d])) / variance
+    return se3.make(R, mq - scale * R @ mp), scale
+
+
+def align_rigid(points_estimate: np.ndarray, points_reference: np.ndarray) -> np.ndarray:
+    """`T_reference_from_estimate` (4, 4): the rotation + translation (no scale) minimising
+    sum |T @ p_est - p_ref|^2 over corresponding points (N, 3) (Kabsch / Umeyama without scale)."""
+    return umeyama(points_estimate, points_reference)[0]
 
 
 def _pose_points(T: np.ndarray) -> np.ndarray:
@@ -81,6 +108,27 @@ def align_poses(T_estimate: np.ndarray, T_reference: np.ndarray) -> np.ndarray:
                        _pose_points(np.asarray(T_reference, dtype=np.float64)))
 
 
+def alignment_of(T_estimate: np.ndarray, T_reference: np.ndarray,
+                 alignment: str = DEFAULT_ALIGNMENT) -> tuple[np.ndarray, float]:
+    """(`T_reference_from_estimate`, scale) of the named alignment (`ALIGNMENTS`) of poses (N, 4, 4)."""
+    if alignment not in ALIGNMENTS:
+        raise DriveposeError(f"unknown alignment {alignment!r}", "compare",
+                             f"choose one of {', '.join(ALIGNMENTS)}")
+    if alignment == "none":
+        return np.eye(4), 1.0
+    if alignment == "poses":
+        return align_poses(T_estimate, T_reference), 1.0
+    return umeyama(np.asarray(T_estimate)[:, :3, 3], np.asarray(T_reference)[:, :3, 3],
+                   with_scale=alignment == "positions-scale")
+
+
+def apply_alignment(T_align: np.ndarray, scale: float, T: np.ndarray) -> np.ndarray:
+    """Poses (N, 4, 4) with positions scaled by `scale` about the world origin, then moved by `T_align`."""
+    scaled = np.array(T, dtype=np.float64)
+    scaled[:, :3, 3] *= scale
+    return T_align @ scaled
+
+
 def _overlap(t: np.ndarray, trajectory: Trajectory, tolerance_ns: int) -> np.ndarray:
     return (t >= trajectory.start_ns - tolerance_ns) & (t <= trajectory.end_ns + tolerance_ns)
 
@@ -96,8 +144,9 @@ def _rpe(T_est: np.ndarray, T_ref: np.ndarray, i: np.ndarray, j: np.ndarray) -> 
 
 
 def trajectory_errors(estimate: Trajectory, reference: Trajectory, rpe_delta_m: float | None = None,
-                      tolerance_ns: int = DEFAULT_TOLERANCE_NS) -> dict[str, Any]:
-    """ATE / RPE of `estimate` against `reference` at the estimate's timestamps (see the module docstring)."""
+                      tolerance_ns: int = DEFAULT_TOLERANCE_NS, alignment: str = DEFAULT_ALIGNMENT) -> dict[str, Any]:
+    """ATE / RPE of `estimate` against `reference` at the estimate's timestamps, aligned by `alignment`
+    (`ALIGNMENTS`; see the module docstring)."""
     t = estimate.timestamps_ns
     keep = _overlap(t, reference, tolerance_ns)
     if not keep.any():
@@ -111,11 +160,10 @@ def trajectory_errors(estimate: Trajectory, reference: Trajectory, rpe_delta_m: 
     err = T_est[:, :3, 3] - T_ref[:, :3, 3]
     ate = np.linalg.norm(err, axis=1)
     rot_deg, _ = se3.relative_error(T_est, T_ref)
-    # Align poses, not only positions: on a nearly straight drive the rotation about the path is otherwise free
-    # and a position-only Kabsch picks it from noise. Each pose contributes its position and the tips of its three
-    # axes at 1 m (the same trick evo's SE(3) alignment amounts to for small errors).
-    T_align = align_poses(T_est, T_ref)
-    T_est_aligned = T_align @ T_est
+    # The default aligns poses, not only positions: on a nearly straight drive the rotation about the path is
+    # otherwise free and a position-only Umeyama (evo's --align) picks it from noise.
+    T_align, scale = alignment_of(T_est, T_ref, alignment)
+    T_est_aligned = apply_alignment(T_align, scale, T_est)
     ate_aligned = np.linalg.norm(T_est_aligned[:, :3, 3] - T_ref[:, :3, 3], axis=1)
     rot_aligned_deg, _ = se3.relative_error(T_est_aligned, T_ref)
     out: dict[str, Any] = {
@@ -125,18 +173,21 @@ def trajectory_errors(estimate: Trajectory, reference: Trajectory, rpe_delta_m: 
         "ate_aligned_rmse_m": _rmse(ate_aligned), "ate_aligned_max_m": float(ate_aligned.max()),
         "rotation_rmse_deg": _rmse(rot_deg), "rotation_max_deg": float(rot_deg.max()),
         "rotation_aligned_rmse_deg": _rmse(rot_aligned_deg),
-        "alignment": {"rotation_deg": float(se3.rotation_angle_deg(T_align)),
-                      "translation_m": float(np.linalg.norm(T_align[:3, 3]))},
+        "alignment": {"method": alignment, "rotation_deg": float(se3.rotation_angle_deg(T_align)),
+                      "translation_m": float(np.linalg.norm(T_align[:3, 3])), "scale": scale},
     }
     if len(t) >= 2:
         idx = np.arange(len(t) - 1)
         rpe_rot, rpe_trans = _rpe(T_est, T_ref, idx, idx + 1)
+        _, rpe_aligned_trans = _rpe(T_est_aligned, T_ref, idx, idx + 1)
         out.update(rpe_translation_rmse_m=_rmse(rpe_trans), rpe_translation_max_m=float(rpe_trans.max()),
                    rpe_rotation_rmse_deg=_rmse(rpe_rot), rpe_rotation_max_deg=float(rpe_rot.max()),
-                   rpe_pairs=int(len(idx)))
+                   rpe_aligned_translation_rmse_m=_rmse(rpe_aligned_trans),
+                   rpe_aligned_translation_max_m=float(rpe_aligned_trans.max()), rpe_pairs=int(len(idx)))
     else:
         out.update(rpe_translation_rmse_m=None, rpe_translation_max_m=None, rpe_rotation_rmse_deg=None,
-                   rpe_rotation_max_deg=None, rpe_pairs=0)
+                   rpe_rotation_max_deg=None, rpe_aligned_translation_rmse_m=None,
+                   rpe_aligned_translation_max_m=None, rpe_pairs=0)
     if rpe_delta_m is not None:
         if not rpe_delta_m > 0:
             raise DriveposeError(f"rpe_delta_m must be positive, got {rpe_delta_m}", "compare")
@@ -156,7 +207,8 @@ def trajectory_errors(estimate: Trajectory, reference: Trajectory, rpe_delta_m: 
 
 
 def compare_pose_sets(estimate: PoseSet, reference: PoseSet, frames_by_sensor: dict[str, np.ndarray] | None = None,
-                      rpe_delta_m: float | None = None, tolerance_ns: int = DEFAULT_TOLERANCE_NS) -> dict[str, Any]:
+                      rpe_delta_m: float | None = None, tolerance_ns: int = DEFAULT_TOLERANCE_NS,
+                      alignment: str = DEFAULT_ALIGNMENT) -> dict[str, Any]:
     """Errors of `estimate` against `reference` as a JSON-ready dict:
 
     ```
@@ -171,6 +223,7 @@ def compare_pose_sets(estimate: PoseSet, reference: PoseSet, frames_by_sensor: d
     `frames_by_sensor` gives each sensor's frame timestamps (e.g. `{s: scene.frames(s).timestamps_ns}`); without
     it, a sensor is evaluated at the timestamps of its per-frame override (estimate's, else reference's) or else
     at the estimate's rig timestamps. Sensors present in only one pose set are listed, not compared.
+    `alignment` (`ALIGNMENTS`) applies to the trajectory's aligned numbers only.
     """
     common = [s for s in estimate.sensors if s in reference.extrinsics]
     extrinsics = {}
@@ -181,7 +234,8 @@ def compare_pose_sets(estimate: PoseSet, reference: PoseSet, frames_by_sensor: d
         "estimate": estimate.name,
         "reference": reference.name,
         "extrinsics": extrinsics,
-        "trajectory": trajectory_errors(estimate.trajectory, reference.trajectory, rpe_delta_m, tolerance_ns),
+        "trajectory": trajectory_errors(estimate.trajectory, reference.trajectory, rpe_delta_m, tolerance_ns,
+                                        alignment),
         "sensors": {},
         "only_in_estimate": [s for s in estimate.sensors if s not in reference.extrinsics],
         "only_in_reference": [s for s in reference.sensors if s not in estimate.extrinsics],

@@ -1,4 +1,4 @@
-"""`drivepose compare SCENE --poses A --reference B [--json]`."""
+"""`drivepose compare SCENE --poses A --reference B [--align poses|positions|positions-scale|none] [--json]`."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,6 +7,11 @@ import click
 
 from .common import emit_json
 
+ALIGN_HELP = ("Alignment of --poses onto --reference for the aligned numbers: poses (rigid, on each pose's position "
+              "and axis tips; well defined on straight drives, for calibration work), positions (rigid Umeyama on "
+              "the positions: what evo_ape --align computes), positions-scale (Umeyama with scale: evo_ape --align "
+              "--correct_scale), none.")
+
 
 @click.command()
 @click.argument("scene_path", metavar="SCENE", type=click.Path(path_type=Path))
@@ -14,16 +19,20 @@ from .common import emit_json
 @click.option("--reference", default="ground_truth", show_default=True, help="Pose set taken as the truth.")
 @click.option("--rpe-delta", "rpe_delta_m", type=float, default=None,
               help="Also report RPE between frames this many metres apart.")
+@click.option("--align", "alignment", default="poses", show_default=True,
+              type=click.Choice(["poses", "positions", "positions-scale", "none"]), help=ALIGN_HELP)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout.")
-def compare(scene_path: Path, estimate: str, reference: str, rpe_delta_m: float | None, as_json: bool) -> None:
+def compare(scene_path: Path, estimate: str, reference: str, rpe_delta_m: float | None, alignment: str,
+            as_json: bool) -> None:
     """Per-sensor extrinsic error (deg, m) and trajectory ATE/RPE of --poses against --reference,
-    with and without rigid alignment."""
+    with and without alignment (--align positions gives evo's aligned numbers)."""
     from drivepose import open_scene
     from drivepose.compare import compare_pose_sets
 
     scene = open_scene(scene_path)
     frames = {s: scene.frames(s).timestamps_ns for s in scene.sensors}
-    result = compare_pose_sets(scene.pose_set(estimate), scene.pose_set(reference), frames, rpe_delta_m)
+    result = compare_pose_sets(scene.pose_set(estimate), scene.pose_set(reference), frames, rpe_delta_m,
+                               alignment=alignment)
     result["scene"] = str(scene.path)
     if as_json:
         emit_json(result)
@@ -51,15 +60,17 @@ def _print(result: dict, reference_sensor: str) -> None:
     t = Table(title="rig trajectory")
     t.add_column("error")
     t.add_column("raw", justify="right")
-    t.add_column("rigidly aligned", justify="right")
+    t.add_column(f"aligned ({tr['alignment']['method']})", justify="right")
     t.add_row("ATE RMSE cm", f"{100 * tr['ate_rmse_m']:.2f}", f"{100 * tr['ate_aligned_rmse_m']:.2f}")
     t.add_row("ATE max cm", f"{100 * tr['ate_max_m']:.2f}", f"{100 * tr['ate_aligned_max_m']:.2f}")
     t.add_row("rotation RMSE °", f"{tr['rotation_rmse_deg']:.3f}", f"{tr['rotation_aligned_rmse_deg']:.3f}")
     if tr.get("rpe_translation_rmse_m") is not None:
-        t.add_row("RPE trans RMSE cm (per frame)", f"{100 * tr['rpe_translation_rmse_m']:.2f}", "")
+        t.add_row("RPE trans RMSE cm (per frame)", f"{100 * tr['rpe_translation_rmse_m']:.2f}",
+                  f"{100 * tr['rpe_aligned_translation_rmse_m']:.2f}")
         t.add_row("RPE rot RMSE ° (per frame)", f"{tr['rpe_rotation_rmse_deg']:.3f}", "")
     if "rpe_distance" in tr and tr["rpe_distance"].get("translation_rmse_m") is not None:
         d = tr["rpe_distance"]
         t.add_row(f"RPE trans RMSE cm ({d['delta_m']:g} m)", f"{100 * d['translation_rmse_m']:.2f}", "")
     console.print(t)
-    console.print(f"{tr['frames']} rig poses compared")
+    scale = tr["alignment"]["scale"]
+    console.print(f"{tr['frames']} rig poses compared" + (f"; alignment scale {scale:.6f}" if scale != 1.0 else ""))
