@@ -11,8 +11,9 @@ doc["stats"]["computed"], doc["datasets"][0]["vote"]
 Stages, each with a progress bar and an ETA: `convert` (adapter datasets whose scene folder holds no scene yet),
 `optimize` (an optimizer entry whose pose set is not in the scene yet; `drivepose.optimization.run_optimizer`, which
 resumes from the run folder's checkpoints), `metrics` (one job per (scene, subsequence, pose set, metric),
-`drivepose.evaluation.runner`, results stored under SCENE/results/ keyed by the pose set's content, the metric config
-and the subsequence bounds), then the cheap in-process steps (true errors, tables, vote, selection, plots).
+`drivepose.evaluation.runner`, results stored under SCENE/results/, or in the cache folder (`cache_dir`,
+`DRIVEPOSE_CACHE_DIR`; `drivepose.evaluation.store`), keyed by the pose set's content, the metric config and the
+subsequence bounds), then the cheap in-process steps (true errors, tables, vote, selection, plots).
 So an interrupted bench resumes and a rerun computes only what changed.
 
 Jobs are independent items handed to an `Executor` (`drivepose.parallel.executors`; `SequentialExecutor` by default
@@ -75,16 +76,21 @@ class MetricJob:
 
 
 class JobContext:
-    """What jobs need: metric selection and configs, force flag, progress. Picklable: the metrics prepared in this
-    process travel with it (without their instances), opened scenes are rebuilt on first use where a job runs, and
-    the progress becomes the relay of the job running there (`drivepose.parallel.relay.WorkerProgress`)."""
+    """What jobs need: metric selection and configs, force flag, progress, the cache folder. Picklable: the metrics
+    prepared in this process travel with it (without their instances), opened scenes are rebuilt on first use where
+    a job runs, and the progress becomes the relay of the job running there
+    (`drivepose.parallel.relay.WorkerProgress`). The cache folder is resolved here (`$DRIVEPOSE_CACHE_DIR` when
+    `cache_dir` is None), so workers with another environment store where this process does."""
 
     def __init__(self, metrics: Any, metric_config: Path | None, metric_overrides: Sequence[str], force: bool,
-                 progress: Progress | None = None):
+                 progress: Progress | None = None, cache_dir: Path | str | None = None):
+        from ..evaluation.store import resolve_cache_dir
+
         self.metric_spec = metrics
         self.metric_config = metric_config
         self.metric_overrides = list(metric_overrides)
         self.force = force
+        self.cache_dir = resolve_cache_dir(cache_dir)
         self.progress = progress or NullProgress()
         self._scenes: dict[str, Any] = {}
         self._metrics: dict[str, Any] | None = None
@@ -154,6 +160,13 @@ def _expected_hashes(job: MetricJob) -> dict[str, str] | None:
     return {job.pose_set: job.pose_set_hash} if job.pose_set_hash else None
 
 
+def _job_cache_dir(context: JobContext) -> Path | str:
+    """The context's cache folder, or `IN_SCENE` when it has none (whatever a worker's environment says)."""
+    from ..evaluation.store import IN_SCENE
+
+    return context.cache_dir or IN_SCENE
+
+
 def run_metric_job(job: MetricJob, context: JobContext) -> Any:
     """One metric on one (scene, subsequence, pose set): an `EvaluationResult` (stored or reused)."""
     scene = context.scene(job.scene_path)
@@ -161,7 +174,8 @@ def run_metric_job(job: MetricJob, context: JobContext) -> Any:
     subs = [job.subsequence] if job.subsequence != evaluation_runner.WHOLE_SCENE else "all"
     evaluation = evaluation_runner.run_evaluation(scene, [job.pose_set], [pm], subs,
                                                   _JobProgress(context.progress, job), force=context.force,
-                                                  pose_set_hashes=_expected_hashes(job))
+                                                  pose_set_hashes=_expected_hashes(job),
+                                                  cache_dir=_job_cache_dir(context))
     return evaluation.results[0]
 
 
@@ -230,7 +244,8 @@ def probe_metric_job(job: MetricJob, context: JobContext) -> Any:
     subs = [job.subsequence] if job.subsequence != evaluation_runner.WHOLE_SCENE else "all"
     try:
         evaluation = evaluation_runner.run_evaluation(context.scene(job.scene_path), [job.pose_set], [pm], subs,
-                                                      NullProgress(), pose_set_hashes=_expected_hashes(job))
+                                                      NullProgress(), pose_set_hashes=_expected_hashes(job),
+                                                      cache_dir=_job_cache_dir(context))
     except _MustCompute:
         return None
     return evaluation.results[0]
@@ -390,13 +405,15 @@ def _check_existing(entry: OptimizerEntry, scene: Any, log: Callable[[str], None
 
 
 # --- the bench -----------------------------------------------------------------------------------------------
-def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Executor | None = None) -> dict[str, Any]:
+def run_bench(spec: BenchSpec, progress: Progress | None = None, executor: Executor | None = None,
+              cache_dir: Path | str | None = None) -> dict[str, Any]:
     """Run the benchmark `spec`; write leaderboard/vote/selection files and plots into `spec.out`; return the
-    leaderboard document (the JSON written to `out/leaderboard.json`)."""
+    leaderboard document (the JSON written to `out/leaderboard.json`). Metric caches and results go to the
+    scenes' stores (`drivepose.evaluation.store`: in `cache_dir`, else `$DRIVEPOSE_CACHE_DIR`, else the scene)."""
     progress = progress or NullProgress()
     executor = executor or SequentialExecutor()
     started = time.perf_counter()
-    context = JobContext(spec.metrics, spec.metric_config, spec.metric_overrides, spec.force, progress)
+    context = JobContext(spec.metrics, spec.metric_config, spec.metric_overrides, spec.force, progress, cache_dir)
     prepared = _prepare_metrics(context)
     plan = _plan(spec, context, progress)
     optimizer_runs = _run_optimizers(plan, context, executor, progress)
@@ -671,7 +688,11 @@ def _vote_and_select(doc: dict[str, Any], table: ScoreTable, plans: Sequence[_Sc
         ext = extrinsics_winner(list(winners.values()), tallies, candidates, BASELINE)
         entry: dict[str, Any] = {"pose_set": SELECTED, "extrinsics_from": ext, "subsequences": winners,
                                  "written": False, "path": None}
-        if spec.select:
+        if spec.select and not _pose_sets_writable(plan.scene):
+            entry["not_written"] = "the scene is read-only (the choice is in selection.json)"
+            progress.log(f"warning: pose set {SELECTED!r} not written: {plan.scene.path} is read-only; "
+                         "the choice is in selection.json (pass --no-select to skip it)")
+        elif spec.select:
             scene = plan.scene
             ps = build_selected(scene, winners, ext, SELECTED, BASELINE, {"bench": spec.name})
             if SELECTED in scene.pose_sets():
@@ -693,6 +714,14 @@ def _vote_and_select(doc: dict[str, Any], table: ScoreTable, plans: Sequence[_Sc
         selection[plan.label] = entry
     doc["vote"] = votes
     doc["selection"] = selection
+
+
+def _pose_sets_writable(scene: Any) -> bool:
+    """Whether pose sets can be added to `scene` (a read-only dataset is scored with a cache folder)."""
+    import os
+
+    folder = Path(scene.path) / "pose_sets"
+    return os.access(folder if folder.is_dir() else scene.path, os.W_OK)
 
 
 def _ground_truth(doc: dict[str, Any], table: ScoreTable, proxy: dict[str, MetricInfo],

@@ -1,14 +1,16 @@
 """`drivepose bench SCENE... [--poses original,kiss-icp,...] [--metrics all|a,b] [--subsequences all|ID,...]
 [--config FILE] [--set metric.key=v] [--optimizer-set NAME.key=v] [--reference ground_truth] [--include-reference]
-[--true-error absolute|aligned] [--out DIR] [--no-plots] [--no-select] [--force]
+[--true-error absolute|aligned] [--out DIR] [--cache-dir DIR] [--no-plots] [--no-select] [--force]
 [--executor process|sequential|ray] [--workers N] [--address RAY_ADDRESS] [--json]`
 or `drivepose bench BENCH.yaml [same options, which override the file]`.
 
 Runs the optimizers named in `--poses` whose pose set the scene lacks (`NAME=METHOD` writes pose set NAME with
 optimizer METHOD), scores every pose set on every subsequence with the metrics (cached: a rerun computes only what
 changed), prints the leaderboard, selects the best pose set per subsequence by majority vote and writes pose set
-`selected`, the tables (Markdown, CSV, JSON) and plots into `--out` (default SCENE/bench/). Jobs run in a local
-process pool by default (`drivepose.parallel.executors`). See docs/bench.md.
+`selected`, the tables (Markdown, CSV, JSON) and plots into `--out` (default SCENE/bench/). With `--cache-dir DIR`
+(or `DRIVEPOSE_CACHE_DIR`) the metric caches and results, and the default `--out`, go to `DIR/<scene name>-<id>/`
+(`drivepose.evaluation.store`) instead of the scene. Jobs run in a local process pool by default
+(`drivepose.parallel.executors`). See docs/bench.md.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from pathlib import Path
 import click
 
 from .common import emit_json, progress
+from .evaluate import cache_dir_option
 
 
 def _optimizer_entries(poses: str | None, optimizer_sets: tuple[str, ...]):
@@ -64,7 +67,9 @@ def _optimizer_entries(poses: str | None, optimizer_sets: tuple[str, ...]):
 @click.option("--true-error", type=click.Choice(["absolute", "aligned"]), default=None,
               help="True error on the poses as stored or after rigid alignment per subsequence [default: absolute].")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output folder [default: SCENE/bench/, or the benchmark file's `out`].")
+              help="Output folder [default: SCENE/bench/ (with --cache-dir: the scene's folder there), or the "
+                   "benchmark file's `out`].")
+@cache_dir_option
 @click.option("--plots/--no-plots", default=None, help="Write PNG plots [default: on].")
 @click.option("--select/--no-select", default=None, help="Write pose set `selected` from the vote [default: on].")
 @click.option("--force", is_flag=True, help="Recompute stored metric results.")
@@ -75,7 +80,7 @@ def _optimizer_entries(poses: str | None, optimizer_sets: tuple[str, ...]):
 @click.option("--address", default=None, help="Ray cluster address (with --executor ray) [default: a local instance].")
 @click.option("--json", "as_json", is_flag=True, help="Print the leaderboard document as JSON on stdout.")
 def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overrides, optimizer_sets, reference,
-          include_reference, true_error, out, plots, select, force, executor, workers, address, as_json):
+          include_reference, true_error, out, cache_dir, plots, select, force, executor, workers, address, as_json):
     """Optimize, score and rank pose sets of SCENE(s) or of a benchmark file; select the best by majority vote."""
     from drivepose.bench.runner import run_bench
     from drivepose.bench.spec import from_cli, load_bench_file, split_names
@@ -102,6 +107,10 @@ def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overri
         spec.metric_overrides += list(metric_overrides)
     else:
         names, entries = _optimizer_entries(poses or "all", optimizer_sets)
+        if out is None and len(inputs) == 1 and cache_dir is not None:
+            from drivepose.evaluation.store import scene_store
+
+            out = scene_store(inputs[0], cache_dir) / "bench"
         spec = from_cli(list(inputs), ",".join(names), metric_spec or "all", subsequences or "all", out,
                         optimizers=entries, metric_config=metric_config.resolve() if metric_config else None,
                         metric_overrides=list(metric_overrides))
@@ -114,7 +123,7 @@ def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overri
 
     reporter = progress(as_json)
     with make_executor(executor, workers, address, progress=reporter) as jobs_executor:
-        doc = run_bench(spec, reporter, executor=jobs_executor)
+        doc = run_bench(spec, reporter, executor=jobs_executor, cache_dir=cache_dir)
     if as_json:
         emit_json(doc)
         return
@@ -134,6 +143,8 @@ def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overri
             if sel["path"]:
                 click.echo(f"pose set 'selected' of {label}: {sel['path']}"
                            f"{' (updated)' if sel['written'] else ' (unchanged)'}")
+            elif sel.get("not_written"):
+                click.echo(f"pose set 'selected' of {label} not written: {sel['not_written']}")
     click.echo(f"leaderboard: {doc['files']['leaderboard_md']} (also .csv, .json); vote: {doc['files']['vote_md']}")
     if doc["plots"]["written"]:
         click.echo(f"plots: {Path(doc['plots']['written'][0]).parent.parent}")

@@ -1,4 +1,5 @@
-"""`drivepose demo [--quick] [--out DIR] [--executor process|sequential|ray] [--workers N] [--address A] [--json]`
+"""`drivepose demo [--quick] [--out DIR] [--cache-dir DIR] [--executor process|sequential|ray] [--workers N]
+[--address A] [--json]`
 
 The README's quickstart in one command: generate the synthetic scene (`default`, or `tiny` with `--quick`), run
 every optimizer plugin that is installed (discovered through `drivepose.plugins`, so optimizers added later join
@@ -6,6 +7,8 @@ by themselves; one whose optional dependency is missing, or that fails, is skipp
 config, then `drivepose bench` with every available metric: leaderboard, majority vote, `selected`, plots, and the
 true errors against the synthetic ground truth, all under `--out` (default `demo/`, `demo-quick/` with `--quick`).
 Rerunning resumes: the scene, finished pose sets (optimizer checkpoints otherwise) and metric results are reused.
+`--cache-dir DIR` (or `DRIVEPOSE_CACHE_DIR`) keeps the metric caches and results in `DIR/<scene name>-<id>/` instead
+of inside the scene (as `drivepose bench --cache-dir`).
 
 Demo configs: each plugin class says what it runs with in each budget, in a class attribute
 `demo_overrides = {"full": ["key=value", ...], "quick": [...], "test": [...]}` (`test` falls back to `quick`); a
@@ -23,6 +26,7 @@ import click
 
 from .common import emit_json
 from .common import progress as make_progress
+from .evaluate import cache_dir_option
 
 BUDGETS = ("full", "quick", "test")
 SCENE_PRESET = {"full": "default", "quick": "tiny", "test": "tiny"}
@@ -102,8 +106,9 @@ def try_optimizer_job(job: Any, context: Any) -> dict[str, Any]:
         return {"error": f"{type(e).__name__}: {e}"}
 
 
-def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, Any]:
-    """Scene -> optimizers -> bench into `out`; the leaderboard document with a `demo` section."""
+def run_demo(out: Path, budget: str, executor: Any, progress: Any, cache_dir: Path | None = None) -> dict[str, Any]:
+    """Scene -> optimizers -> bench into `out`; the leaderboard document with a `demo` section. Metric caches and
+    results go to `cache_dir` (else `$DRIVEPOSE_CACHE_DIR`, else the scene; `drivepose.evaluation.store`)."""
     from drivepose.atomic import write_json
     from drivepose.evaluation.runner import jsonable
 
@@ -113,12 +118,14 @@ def run_demo(out: Path, budget: str, executor: Any, progress: Any) -> dict[str, 
     scene_path = _demo_scene(out, budget, progress, timings)
     entries, skipped = discover_optimizers(budget)
     metric_options = metric_overrides(budget)
-    optimized, subsequences = _optimize(scene_path, entries, budget, metric_options, executor, progress, timings)
+    optimized, subsequences = _optimize(scene_path, entries, budget, metric_options, executor, progress, timings,
+                                        cache_dir)
     for name, info in optimized.items():
         if info["status"] == "failed":
             skipped.append({"optimizer": name, "reason": f"failed: {info['reason']}"})
     ran = [e for e in entries if optimized[e.name]["status"] != "failed"]
-    doc, spec = _bench(out, scene_path, budget, ran, subsequences, metric_options, executor, progress, timings)
+    doc, spec = _bench(out, scene_path, budget, ran, subsequences, metric_options, executor, progress, timings,
+                       cache_dir)
     timings["total_s"] = round(time.perf_counter() - started, 1)
     doc["demo"] = {"budget": budget, "scene": str(scene_path), "preset": SCENE_PRESET[budget], "seed": SEED,
                    "optimizers": optimized, "metric_overrides": spec.metric_overrides, "skipped": skipped,
@@ -147,7 +154,8 @@ def _demo_scene(out: Path, budget: str, progress: Any, timings: dict[str, float]
 
 
 def _optimize(scene_path: Path, entries: list[Any], budget: str, metric_options: list[str], executor: Any,
-              progress: Any, timings: dict[str, float]) -> tuple[dict[str, dict[str, Any]], Any]:
+              progress: Any, timings: dict[str, float],
+              cache_dir: Path | None = None) -> tuple[dict[str, dict[str, Any]], Any]:
     """Every optimizer that has no pose set yet, with its demo config (failures become notes), and beside them the
     metric batches of the pose sets that exist from the start. Returns (what happened per optimizer, the
     subsequences the demo runs on)."""
@@ -165,7 +173,7 @@ def _optimize(scene_path: Path, entries: list[Any], budget: str, metric_options:
                               if e.name not in existing), key=lambda j: order.get(j.entry.name, len(order)))
     optimized = {e.name: {"method": e.method, "overrides": e.overrides,
                           "status": "reused" if e.name in existing else "run"} for e in entries}
-    context = JobContext("all", None, metric_options, False, progress)
+    context = JobContext("all", None, metric_options, False, progress, cache_dir)
     prefetch = _metric_batches_beside(scene, subsequences, existing, context) if todo and not executor.in_process \
         else []
     t0 = time.perf_counter()
@@ -208,7 +216,8 @@ def _note_optimizer(info: dict[str, Any], name: str, summary: dict[str, Any], pr
 
 
 def _bench(out: Path, scene_path: Path, budget: str, ran: list[Any], subsequences: Any, metric_options: list[str],
-           executor: Any, progress: Any, timings: dict[str, float]) -> tuple[dict[str, Any], Any]:
+           executor: Any, progress: Any, timings: dict[str, float],
+           cache_dir: Path | None = None) -> tuple[dict[str, Any], Any]:
     """`drivepose bench` with every available metric on every pose set: vote, selection, plots, ground truth."""
     from drivepose.bench.runner import run_bench
     from drivepose.bench.spec import BenchSpec, DatasetEntry
@@ -216,7 +225,7 @@ def _bench(out: Path, scene_path: Path, budget: str, ran: list[Any], subsequence
     spec = BenchSpec(f"demo-{budget}", [DatasetEntry("synthetic", [scene_path])], out,
                      ["original"] + [e.name for e in ran], ran, subsequences, "all", metric_overrides=metric_options)
     t0 = time.perf_counter()
-    doc = run_bench(spec, progress, executor=executor)
+    doc = run_bench(spec, progress, executor=executor, cache_dir=cache_dir)
     timings["bench_s"] = round(time.perf_counter() - t0, 1)
     return doc, spec
 
@@ -276,8 +285,9 @@ def print_summary(doc: dict[str, Any]) -> None:
               show_default=True, help="Where the jobs run (as `drivepose bench`).")
 @click.option("--workers", type=click.IntRange(min=1), default=None, help="Parallel jobs [default: one per core].")
 @click.option("--address", default=None, help="Ray cluster address (with --executor ray).")
+@cache_dir_option
 @click.option("--json", "as_json", is_flag=True, help="Print the leaderboard document (with a `demo` section).")
-def demo(quick, out, executor, workers, address, as_json):
+def demo(quick, out, executor, workers, address, cache_dir, as_json):
     """Synthetic scene -> every optimizer -> bench: leaderboard, vote, selection, plots and true errors."""
     from drivepose.errors import ConfigError
     from drivepose.parallel.executors import make_executor
@@ -292,7 +302,7 @@ def demo(quick, out, executor, workers, address, as_json):
     out = out or Path("demo-quick" if budget != "full" else "demo")
     reporter = make_progress(as_json)
     with make_executor(executor, workers, address, progress=reporter) as jobs_executor:
-        doc = run_demo(out, budget, jobs_executor, reporter)
+        doc = run_demo(out, budget, jobs_executor, reporter, cache_dir)
     if as_json:
         emit_json(doc)
     else:

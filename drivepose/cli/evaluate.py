@@ -1,7 +1,8 @@
 """`drivepose evaluate SCENE --poses NAME[,NAME...] [--metrics all|a,b] [--subsequences all|ID,...]
-[--config FILE] [--set metric.key=v] [--force] [--json]`.
+[--config FILE] [--set metric.key=v] [--cache-dir DIR] [--force] [--json]`.
 
-A thin layer over `drivepose.evaluation.runner`: results are stored under `SCENE/results/` and reused on rerun
+A thin layer over `drivepose.evaluation.runner`: results are stored under `SCENE/results/` (with `--cache-dir DIR`
+or `DRIVEPOSE_CACHE_DIR`: under `DIR/<scene name>-<id>/`, `drivepose.evaluation.store`) and reused on rerun
 (`--force` recomputes). `--config` is YAML mapping metric names to their options; `--set` takes `metric.key=value`.
 """
 from __future__ import annotations
@@ -15,6 +16,15 @@ from drivepose.bench.leaderboard import format_value
 from .common import emit_json, progress
 
 
+def cache_dir_option(command):
+    """`--cache-dir DIR` (also `DRIVEPOSE_CACHE_DIR`) of the commands that score scenes: evaluate, bench, demo."""
+    return click.option(
+        "--cache-dir", "cache_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+        envvar="DRIVEPOSE_CACHE_DIR", show_envvar=True,
+        help="Keep metric caches and results in DIR/<scene name>-<id>/ instead of inside the scene, which is then "
+             "only read (read-only datasets); moving DIR keeps every result.")(command)
+
+
 @click.command()
 @click.argument("scene_path", metavar="SCENE", type=click.Path(path_type=Path))
 @click.option("--poses", required=True, help="Comma-separated pose set names, or 'all'.")
@@ -24,17 +34,19 @@ from .common import emit_json, progress
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="YAML file: metric name -> options.")
 @click.option("--set", "overrides", multiple=True, metavar="METRIC.KEY=VALUE", help="Override one metric option.")
+@cache_dir_option
 @click.option("--force", is_flag=True, help="Recompute results that are already stored.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout.")
 def evaluate(scene_path: Path, poses: str, metric_spec: str, subsequences: str, config_file: Path | None,
-             overrides: tuple[str, ...], force: bool, as_json: bool) -> None:
+             overrides: tuple[str, ...], cache_dir: Path | None, force: bool, as_json: bool) -> None:
     """Score pose sets of SCENE with metric plugins (no ground truth needed)."""
     from drivepose import open_scene
     from drivepose.evaluation.runner import prepare_metrics, run_evaluation
 
     metrics = prepare_metrics(metric_spec, config_file, list(overrides))
     scene = open_scene(scene_path)
-    evaluation = run_evaluation(scene, poses, metrics, subsequences, progress(as_json), force=force)
+    evaluation = run_evaluation(scene, poses, metrics, subsequences, progress(as_json), force=force,
+                                cache_dir=cache_dir)
     if as_json:
         emit_json(evaluation.to_dict())
         return
@@ -68,3 +80,5 @@ def evaluate(scene_path: Path, poses: str, metric_spec: str, subsequences: str, 
     console.print(table)
     for note, mark in notes.items():
         console.print(escape(f"({mark}) {note}"))
+    if evaluation.store != evaluation.scene_path:
+        click.echo(f"results: {evaluation.store / 'results'}")

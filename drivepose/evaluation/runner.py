@@ -8,7 +8,8 @@ evaluation = run_evaluation(scene, ["original", "moisst"], metrics, subsequences
 evaluation.value("0000", "moisst", "reprojection")
 ```
 
-Layout inside the scene directory:
+Layout inside the scene's store: the scene directory, or `<cache dir>/<scene name>-<scene id>/` with a cache
+folder (`cache_dir=`, `--cache-dir`, `DRIVEPOSE_CACHE_DIR`; `drivepose.evaluation.store`):
 ```
 cache/metrics/<metric>/                                  the metric's pose-independent caches (its `workdir`)
 results/<metric>/<subsequence>/<pose_set>-<confighash>.json  one result, written atomically
@@ -36,6 +37,7 @@ from ..hashing import content_hash
 from ..model import PoseSet, Subsequence
 from ..plugin_api import MetricValue
 from ..progress import NullProgress, Progress
+from .store import is_read_only_error, read_only_error, scene_store
 
 WHOLE_SCENE = "all"
 RESULT_FORMAT = 1
@@ -237,6 +239,7 @@ class Evaluation:
     pose_sets: list[str]
     metrics: dict[str, dict[str, Any]]  # name -> unit, higher_is_better, config_hash ...
     results: list[EvaluationResult]
+    store: Path | None = None  # the folder holding cache/ and results/ (the scene, or one in the cache folder)
 
     def value(self, subsequence: str, pose_set: str, metric: str) -> float | None:
         return self.result(subsequence, pose_set, metric).value
@@ -254,15 +257,17 @@ class Evaluation:
     def to_dict(self) -> dict[str, Any]:
         return {"scene": self.scene, "scene_path": str(self.scene_path), "subsequences": self.subsequences,
                 "pose_sets": self.pose_sets, "metrics": self.metrics,
-                "results": [r.to_dict() for r in self.results]}
+                "store": str(self.store) if self.store else None, "results": [r.to_dict() for r in self.results]}
 
 
-def result_path(scene_path: Path, metric: str, subsequence: str, pose_set: str, cfg_hash: str) -> Path:
-    return Path(scene_path) / "results" / metric / subsequence / f"{pose_set}-{cfg_hash}.json"
+def result_path(store: Path, metric: str, subsequence: str, pose_set: str, cfg_hash: str) -> Path:
+    """Where one result is stored in a scene's store (`scene_store`: the scene folder by default)."""
+    return Path(store) / "results" / metric / subsequence / f"{pose_set}-{cfg_hash}.json"
 
 
-def metric_workdir(scene_path: Path, metric: str) -> Path:
-    return Path(scene_path) / "cache" / "metrics" / metric
+def metric_workdir(store: Path, metric: str) -> Path:
+    """A metric's `workdir` in a scene's store; the built-in metrics keep their shared caches beside it."""
+    return Path(store) / "cache" / "metrics" / metric
 
 
 def jsonable(x: Any) -> Any:
@@ -321,16 +326,18 @@ def _missing_sensors(scene: Any, needs: Sequence[str]) -> str | None:
 
 def run_evaluation(scene: Any, pose_sets: str | Sequence[str] | None, metrics: Sequence[PreparedMetric],
                    subsequences: str | Sequence[str] | None = "all", progress: Progress | None = None,
-                   force: bool = False, pose_set_hashes: dict[str, str] | None = None) -> Evaluation:
+                   force: bool = False, pose_set_hashes: dict[str, str] | None = None,
+                   cache_dir: Path | str | None = None) -> Evaluation:
     """Score every (subsequence, pose set) with every metric; reuse stored results unless `force`.
 
     Results are written as soon as they are computed, so an interrupted evaluation resumes on rerun.
     `pose_set_hashes`: content hashes the caller planned with (the bench); a pose set whose content differs now
     is an error, so one run never stores results of one pose set under two keys.
+    `cache_dir`: keep caches and results in `<cache_dir>/<scene id>/` (default: `$DRIVEPOSE_CACHE_DIR`, else the
+    scene folder); the scene is then only read.
     """
-    from .. import __version__
-
     progress = progress or NullProgress()
+    store = scene_store(scene.path, cache_dir)
     names = select_pose_sets(scene, pose_sets)
     subs: list[Subsequence | None] = list(select_subsequences(scene, subsequences)) or [None]
     sub_ids = [s.id if s is not None else WHOLE_SCENE for s in subs]
@@ -353,7 +360,7 @@ def run_evaluation(scene: Any, pose_sets: str | Sequence[str] | None, metrics: S
                 if pm.unavailable:  # environment problem: record, do not store
                     results.append(EvaluationResult(**base, value=None, reason=pm.unavailable))
                     continue
-                path = result_path(scene.path, pm.name, sub_id, pose_name, pm.config_hash)
+                path = result_path(store, pm.name, sub_id, pose_name, pm.config_hash)
                 key = {"scene": scene.name, "metric": pm.name, "config_hash": pm.config_hash, "pose_set": pose_name,
                        "pose_set_hash": hashes[pose_name], "subsequence": sub_id,
                        "subsequence_bounds_ns": [sub.start_ns, sub.end_ns] if sub is not None else None}
@@ -363,36 +370,56 @@ def run_evaluation(scene: Any, pose_sets: str | Sequence[str] | None, metrics: S
                                                     details=cached.get("details") or {}, cached=True, path=path,
                                                     wall_time_s=float(cached.get("wall_time_s") or 0.0)))
                     continue
-                started = time.perf_counter()
-                if blocked:
-                    mv = MetricValue(None, pm.unit, reason=blocked)
-                else:
+                if not blocked:
                     progress.log(f"[{done}/{total}] {pm.name} on {sub_id} / {pose_name}")
-                    workdir = metric_workdir(scene.path, pm.name)
-                    workdir.mkdir(parents=True, exist_ok=True)
-                    try:
-                        mv = _validate(pm.name, pm.instance.evaluate(scene, scene.pose_set(pose_name), sub, workdir,
-                                                                     progress))
-                    except MetricUnavailableError as e:
-                        mv = MetricValue(None, pm.unit, reason=e.one_line())
-                if mv.value is None and not mv.reason:
-                    mv = MetricValue(None, mv.unit, mv.details, reason="the metric returned no value")
-                seconds = time.perf_counter() - started
-                value = float(mv.value) if mv.value is not None else None
-                record = {"format": RESULT_FORMAT, **key, "value": value,
-                          "unit": mv.unit or pm.unit, "higher_is_better": pm.higher_is_better, "reason": mv.reason,
-                          "details": jsonable(mv.details or {}), "config": jsonable(_config_dict(pm.config)),
-                          "metric_distribution": pm.distribution, "metric_version": pm.version,
-                          "drivepose_version": __version__, "wall_time_s": round(seconds, 4),
-                          "computed_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-                from ..atomic import write_json
-
-                write_json(path, record)
-                results.append(EvaluationResult(**{**base, "unit": record["unit"]}, value=value, reason=mv.reason,
-                                                details=record["details"], cached=False, path=path,
-                                                wall_time_s=seconds))
+                record = _compute(scene, pm, sub, pose_name, blocked, store, progress)
+                _store(path, {"format": RESULT_FORMAT, **key, **record}, in_scene=store == Path(scene.path))
+                results.append(EvaluationResult(**{**base, "unit": record["unit"]}, value=record["value"],
+                                                reason=record["reason"], details=record["details"], cached=False,
+                                                path=path, wall_time_s=record["wall_time_s"]))
     return Evaluation(scene.name, Path(scene.path), sub_ids, names,
-                      {pm.name: pm.describe() for pm in metrics}, results)
+                      {pm.name: pm.describe() for pm in metrics}, results, store)
+
+
+def _compute(scene: Any, pm: PreparedMetric, sub: Subsequence | None, pose_name: str, blocked: str | None,
+             store: Path, progress: Progress) -> dict[str, Any]:
+    """One metric on one (subsequence, pose set), as the fields of its stored record (without the key)."""
+    from .. import __version__
+
+    started = time.perf_counter()
+    if blocked:
+        mv = MetricValue(None, pm.unit, reason=blocked)
+    else:
+        workdir = metric_workdir(store, pm.name)
+        try:
+            workdir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            if is_read_only_error(e):
+                raise read_only_error(workdir, e, in_scene=store == Path(scene.path)) from None
+            raise
+        try:
+            mv = _validate(pm.name, pm.instance.evaluate(scene, scene.pose_set(pose_name), sub, workdir, progress))
+        except MetricUnavailableError as e:
+            mv = MetricValue(None, pm.unit, reason=e.one_line())
+    if mv.value is None and not mv.reason:
+        mv = MetricValue(None, mv.unit, mv.details, reason="the metric returned no value")
+    seconds = time.perf_counter() - started
+    return {"value": float(mv.value) if mv.value is not None else None, "unit": mv.unit or pm.unit,
+            "higher_is_better": pm.higher_is_better, "reason": mv.reason, "details": jsonable(mv.details or {}),
+            "config": jsonable(_config_dict(pm.config)), "metric_distribution": pm.distribution,
+            "metric_version": pm.version, "drivepose_version": __version__, "wall_time_s": round(seconds, 4),
+            "computed_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
+def _store(path: Path, record: dict[str, Any], in_scene: bool) -> None:
+    from ..atomic import write_json
+
+    try:
+        write_json(path, record)
+    except OSError as e:
+        if is_read_only_error(e):
+            raise read_only_error(path.parent, e, in_scene) from None
+        raise
 
 
 def _config_dict(config: Any) -> dict[str, Any]:
@@ -403,4 +430,4 @@ def _config_dict(config: Any) -> dict[str, Any]:
 
 __all__ = ["WHOLE_SCENE", "whole_scene", "select_subsequences", "select_pose_sets", "pose_set_hash",
            "jsonable", "PreparedMetric", "prepare_metrics", "EvaluationResult", "Evaluation", "run_evaluation",
-           "result_path", "metric_workdir"]
+           "result_path", "metric_workdir", "scene_store"]

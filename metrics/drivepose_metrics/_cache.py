@@ -1,9 +1,11 @@
 """Where the triangulation/mesh metrics keep their shared caches, how entries are keyed, and cache counters.
 
-The evaluation runner gives each metric its own `workdir` (`SCENE/cache/metrics/<metric>/`). `reprojection`,
-`track-length`, `p2m` and `prec` share one computation, so when `workdir` has that layout the cache lives next to
-the metrics' folders, in `SCENE/cache/metrics/_geometry/`; any other `workdir` (a test's temporary folder, the
-conformance kit) keeps its own cache inside itself.
+The evaluation runner gives each metric its own `workdir`, `STORE/cache/metrics/<metric>/`, where STORE is the
+scene folder or, with a cache folder (`--cache-dir DIR`, `DRIVEPOSE_CACHE_DIR`), `DIR/<scene name>-<id>/`
+(`drivepose.evaluation.store` decides). `reprojection`, `track-length`, `p2m` and `prec` share one computation, so
+when `workdir` has that layout the cache lives next to the metrics' folders, in `STORE/cache/metrics/_geometry/`;
+any other `workdir` (a test's temporary folder, the conformance kit) keeps its own cache inside itself. No entry
+records where it is, so a moved STORE is reused as it is.
 
 Several processes (the bench's workers) may fill one cache at once: an entry that is expensive to build is built
 under `exclusive(lock)`, an inter-process file lock (the `filelock` package), and checked again once the lock is
@@ -28,7 +30,7 @@ STATS: Counter = Counter()
 
 
 def cache_root(workdir: Path, shared_dir: str = SHARED_DIR) -> Path:
-    """`SCENE/cache/metrics/<shared_dir>` beside the runner's per-metric workdirs, else `<workdir>/<shared_dir>`."""
+    """`STORE/cache/metrics/<shared_dir>` beside the runner's per-metric workdirs, else `<workdir>/<shared_dir>`."""
     workdir = Path(workdir)
     if workdir.parent.name == "metrics" and workdir.parent.parent.name == "cache":
         root = workdir.parent / shared_dir

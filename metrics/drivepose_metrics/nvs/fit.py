@@ -1,8 +1,9 @@
 """The one computation `psnr`, `ssim` and `lpips` share: fit the field with the evaluated poses frozen on the
 training frames, render the held-out frames completely, and cache the renders.
 
-Cache: `SCENE/cache/metrics/_nvs/renders-<key>.npz` + `.json` when the metric's `workdir` is the evaluation
-runner's `SCENE/cache/metrics/<metric>/` (else `<workdir>/_nvs/`). The key hashes the scene, the pose set's
+Cache: `STORE/cache/metrics/_nvs/renders-<key>.npz` + `.json` when the metric's `workdir` is the evaluation
+runner's `STORE/cache/metrics/<metric>/` (STORE: the scene folder, or its folder in `--cache-dir`; see
+`drivepose_metrics._cache`), else `<workdir>/_nvs/`. The key hashes the scene, the pose set's
 content, the subsequence's bounds, the fit fields of the config (`images.downscale` as the factor it resolves to)
 and the image files' sizes and times; the `.json` is written last, so an interrupted fit leaves no entry and a
 rerun fits again. The renders are stored as uint8 (like the images they are compared with) with the real images
@@ -54,7 +55,7 @@ class Renders:
 
 
 def cache_root(workdir: Path) -> Path:
-    """`SCENE/cache/metrics/_nvs` beside the runner's per-metric workdirs, else `<workdir>/_nvs`."""
+    """`STORE/cache/metrics/_nvs` beside the runner's per-metric workdirs, else `<workdir>/_nvs`."""
     return _shared_cache_root(workdir, SHARED_DIR)
 
 
