@@ -23,7 +23,8 @@ _UMASK_LOCK = threading.Lock()
 
 def current_umask() -> int:
     """The process umask, read without changing it where /proc tells it, else by setting and restoring it under a
-    lock (no other thread of this module sees the transient 0)."""
+    lock; the transient value is the strictest one, so a file another thread creates meanwhile is never more open
+    than intended."""
     try:
         with open("/proc/self/status", encoding="ascii") as f:
             for line in f:
@@ -32,7 +33,7 @@ def current_umask() -> int:
     except (OSError, ValueError, IndexError):
         pass
     with _UMASK_LOCK:
-        old = os.umask(0o022)
+        old = os.umask(0o077)
         os.umask(old)
     return old
 

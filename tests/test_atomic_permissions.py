@@ -131,3 +131,18 @@ def test_a_fresh_export_folder_gets_the_plain_mkdir_mode(tmp_path):
         assert mode(tmp_path / "tum") == 0o755
     finally:
         os.umask(old)
+
+
+def test_umask_without_proc(umask, monkeypatch):
+    import builtins
+
+    real_open = builtins.open
+
+    def no_proc(path, *args, **kwargs):
+        if str(path).startswith("/proc/"):
+            raise FileNotFoundError(path)
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", no_proc)
+    assert atomic.current_umask() == umask
+    assert os.umask(umask) == umask  # restored
