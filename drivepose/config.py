@@ -297,34 +297,142 @@ def _plain(x: Any) -> Any:
 
 
 class _Context:
-    def __init__(self, file: Path | None, overridden: set[str]):
+    def __init__(self, file: Path | None, overridden: set[str], root: type | None = None, key_prefix: str = ""):
         self.file = file
         self.overridden = overridden
+        self.root = root  # the config class being built (its keys are the hints' candidates)
+        self.key_prefix = key_prefix  # what the user typed before the keys (`reprojection.` of a metric override)
+
+    def name(self, path: str) -> str:
+        """`path` as the user writes it (`--set NAME=...`)."""
+        return f"{self.key_prefix}{path}" if path else self.key_prefix.rstrip(".")
 
     def where(self, path: str) -> str:
         if path.split("[")[0] in self.overridden:
-            return f"--set {path}"
+            return f"--set {self.name(path)}"
         if self.file is not None:
-            return f"{self.file}: {path}" if path else str(self.file)
-        return path or "config"
+            return f"{self.file}: {self.name(path)}" if path or self.key_prefix else str(self.file)
+        return self.name(path) or "config"
 
 
 RENAMED_KEYS_ATTRIBUTE = "RENAMED_KEYS"
 
 
 def _unknown_key(cls: type, key: str, path: str, ctx: _Context) -> ConfigError:
-    names = [f.name for f in dataclasses.fields(cls)]
     full = f"{path}.{key}" if path else key
-    where = f"--set {full}" if full in ctx.overridden else (f"{ctx.file}" if ctx.file else "config")
+    typed = _typed_key(full, ctx)
+    where = f"--set {ctx.name(typed)}" if typed in ctx.overridden else (f"{ctx.file}" if ctx.file else "config")
     renamed = (getattr(cls, RENAMED_KEYS_ATTRIBUTE, None) or {}).get(key)
     if renamed is not None:  # a flat key of an earlier release, now in a section
         new = f"{path}.{renamed}" if path else renamed
-        return ConfigError(f"config key {full!r} is now {new!r}", where,
-                           f"write --set {new}=... (YAML: the {renamed.split('.')[0]!r} section)")
-    close = difflib.get_close_matches(key, names, n=3, cutoff=0.5)
-    hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
-    return ConfigError(f"unknown config key {full!r} for {cls.__name__}", where,
-                       f"{hint}valid keys{' of ' + path if path else ''}: {', '.join(names) or '(none)'}")
+        return ConfigError(f"config key {ctx.name(full)!r} is now {ctx.name(new)!r}", where,
+                           f"write --set {ctx.name(new)}=... (YAML: the {renamed.split('.')[0]!r} section)")
+    return ConfigError(f"unknown config key {ctx.name(full)!r} for {cls.__name__}", where,
+                       _unknown_key_fix(cls, typed[len(path) + 1 if path else 0:], ctx))
+
+
+def _typed_key(full: str, ctx: _Context) -> str:
+    """The whole key the user typed that `full` starts (`photometrc.blur_px` for an unknown `photometrc`)."""
+    typed = sorted(k for k in ctx.overridden if k.startswith(full + "."))
+    return typed[0] if typed else full
+
+
+def _unknown_key_fix(cls: type, typed: str, ctx: _Context) -> str:
+    """The closest real keys of `cls` (relative to it, as the error names its section) and how to list them all."""
+    keys = [f.name for f in describe_config(cls)]
+    close = closest_keys(typed, keys)
+    if close:
+        hint = f"did you mean {_or(close)}? "
+    elif keys:
+        hint = f"closest keys: {', '.join(repr(k) for k in closest_keys(typed, keys, cutoff=0.0, n=3))}; "
+    else:
+        return f"{cls.__name__} has no keys"
+    command = _listing_command(ctx.root or cls, ctx.key_prefix.rstrip("."))
+    if command:
+        return hint + f"`{command}` lists every key"
+    if len(keys) <= 12:
+        return hint + f"valid keys: {', '.join(keys)}"
+    return hint + f"valid keys: {', '.join(keys[:12])}, ... ({len(keys)} in all)"
+
+
+def _or(names: list[str]) -> str:
+    quoted = [repr(n) for n in names]
+    return quoted[0] if len(quoted) == 1 else ", ".join(quoted[:-1]) + " or " + quoted[-1]
+
+
+def closest_keys(typed: str, keys: Iterable[str], n: int = 5, cutoff: float = 0.7) -> list[str]:
+    """Up to `n` of `keys` closest to `typed`, best first. A flat key also matches the same name inside a section
+    (`iterations` -> `calibration.iterations`), so a key set at the wrong level finds its section; a dotted key
+    needs its last part to match too (`photometrc.blur_px` -> `photometric.blur_px`, not `photometric.lr`)."""
+    leaf = typed.rsplit(".", 1)[-1]
+
+    def ratio(a: str, b: str) -> float:
+        return difflib.SequenceMatcher(None, a, b).ratio()
+
+    def score(key: str) -> float:
+        whole, key_leaf = ratio(typed, key), key.rsplit(".", 1)[-1]
+        if "." in typed:
+            return (whole + ratio(leaf, key_leaf)) / 2
+        if "." in key:
+            return max(whole, ratio(leaf, key_leaf) - 0.05)
+        return whole
+
+    scored = sorted(((score(k), i, k) for i, k in enumerate(keys)), key=lambda s: (-s[0], s[1]))
+    return [k for s, _, k in scored if s >= cutoff][:n]
+
+
+def _listing_command(cls: type, prefer: str = "") -> str | None:
+    """`drivepose plugins show KIND NAME` of the (already imported) plugin whose Config is `cls`, if any."""
+    from .errors import DriveposeError
+
+    try:
+        from .plugins import list_plugins
+
+        infos = list_plugins()
+    except DriveposeError:
+        return None
+    owners = []
+    for info in infos:
+        module_name, _, attr = info.target.partition(":")
+        target: Any = sys.modules.get(module_name)
+        for part in attr.split(".") if target is not None and attr else ():
+            target = getattr(target, part, None)
+        if target is not None and getattr(target, "Config", None) is cls:
+            owners.append(info)
+    if not owners:
+        return None
+    owner = next((o for o in owners if o.name == prefer), owners[0])
+    return f"drivepose plugins show {owner.kind} {owner.name}"
+
+
+def override_prefix_fix(text: str, kind: str, names: Iterable[str]) -> str:
+    """The fix of an override `KEY=VALUE` that lacks its `NAME.` prefix (a metric's `--set`): the real keys of the
+    plugins `names` of `kind` closest to KEY (`did you mean --set reprojection.max_features=1?`), else an example
+    built from a real key, and the command that lists a plugin's keys."""
+    from .errors import DriveposeError
+    from .plugins import load_plugin
+
+    key, _, value = text.partition("=")
+    keys, example = [], None
+    for name in names:
+        try:
+            fields = describe_config(load_plugin(kind, name, requirements=False).Config)
+        except DriveposeError:
+            continue
+        keys.extend(f"{name}.{f.name}" for f in fields)
+        if example is None and fields:
+            example = f"{name}.{fields[0].name}={_yaml_text(fields[0].default)}"
+    listing = f"`drivepose plugins show {kind} NAME` lists a {kind}'s keys"
+    close = closest_keys(key.strip(), keys, n=3)
+    if close:
+        return f"did you mean {' or '.join(f'--set {k}={value}' for k in close)}? {listing}"
+    return f"write {kind.upper()}.KEY=VALUE" + (f", e.g. --set {example}" if example else "") + f"; {listing}"
+
+
+def _yaml_text(value: Any) -> str:
+    import yaml
+
+    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...").strip()
 
 
 def _default_of(f: dataclasses.Field) -> Any:
@@ -355,14 +463,14 @@ def _build(cls: type, data: dict, path: str, ctx: _Context) -> Any:
         try:
             kwargs[key] = _coerce(v, tp, full, ctx)
         except _Mismatch as e:
-            raise ConfigError(f"invalid value for {full!r}: {e}", ctx.where(full),
-                              f"{full} takes {type_name(tp)}") from None
+            raise ConfigError(f"invalid value for {ctx.name(full)!r}: {e}", ctx.where(full),
+                              f"{ctx.name(full)} takes {type_name(tp)}") from None
     missing = [n for n, f in fields.items() if f.init and n not in kwargs and f.default is dataclasses.MISSING
                and f.default_factory is dataclasses.MISSING]
     if missing:
         full = f"{path}.{missing[0]}" if path else missing[0]
-        raise ConfigError(f"config key {full!r} of {cls.__name__} is required", ctx.where(path),
-                          f"set it with --set {full}=VALUE or in the config file")
+        raise ConfigError(f"config key {ctx.name(full)!r} of {cls.__name__} is required", ctx.where(path),
+                          f"set it with --set {ctx.name(full)}=VALUE or in the config file")
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as e:  # __post_init__ validation of the plugin
@@ -459,13 +567,18 @@ def unflatten(settings: dict[str, Any]) -> dict[str, Any]:
 
 
 def build_config(cls: type, data: dict | None = None, overrides: Iterable[str] = (),
-                 source: Path | str | None = None) -> Any:
-    """An instance of dataclass `cls` from a mapping plus `key=value` overrides; `source` names where data came from."""
+                 source: Path | str | None = None, key_prefix: str = "") -> Any:
+    """An instance of dataclass `cls` from a mapping plus `key=value` overrides; `source` names where data came from.
+
+    `key_prefix` is what the user wrote before these keys (a metric's name: `--set reprojection.max_features=...`
+    arrives here as `max_features=...`): messages name the keys with it."""
     if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
         raise ConfigError(f"{cls!r} is not a dataclass", "plugin Config", "decorate Config with @dataclass")
     merged, overridden = apply_overrides(data or {}, overrides)
+    prefix = f"{key_prefix.rstrip('.')}." if key_prefix else ""
+    ctx = _Context(Path(source) if source is not None else None, overridden, cls, prefix)
     # Dataclass-valued defaults are merged: `--set schedule.warmup=5` keeps the other schedule fields.
-    return _build(cls, merged, "", _Context(Path(source) if source is not None else None, overridden))
+    return _build(cls, merged, "", ctx)
 
 
 def load_config(cls: type, config_file: Path | str | None = None, overrides: Iterable[str] = ()) -> Any:
@@ -659,4 +772,4 @@ def describe_config(cls: type, prefix: str = "", defaults: Any = None) -> list[F
 
 __all__ = ["load_config", "build_config", "unflatten", "read_config_file", "parse_override", "apply_overrides",
            "config_to_dict", "config_hash", "execution_fields", "result_config_dict", "save_config", "git_commit",
-           "describe_config", "FieldInfo", "field_types", "type_name"]
+           "describe_config", "FieldInfo", "field_types", "type_name", "closest_keys", "override_prefix_fix"]

@@ -35,6 +35,9 @@ def export(scene_path, poses, fmt, out, cameras, subsequence, sensor, copy_image
     nerfstudio writes transforms.json, colmap a text model with rigs, tum/kitti trajectory files for evo."""
     from drivepose.export import ExportOptions, export_scene, parse_list
 
+    from .info import require_scene_directory
+
+    scene_path = require_scene_directory(scene_path, "export")
     options = ExportOptions(cameras=parse_list(cameras), subsequence=subsequence, sensor=sensor,
                             copy_images=copy_images, recenter=recenter, adapter_overrides=tuple(overrides))
     summary = export_scene(scene_path, poses, fmt, out, progress(as_json), options, overwrite=overwrite)

@@ -8,6 +8,20 @@ import click
 from .common import emit_json
 
 
+def require_scene_directory(scene_path: Path, command: str) -> Path:
+    """`scene_path`, or an error that says which directory to pass when a file inside a scene was given."""
+    from drivepose.errors import DriveposeError
+
+    if not scene_path.is_file():
+        return scene_path
+    parent = scene_path.parent
+    if (parent / "scene.json").is_file():
+        fix = f"pass the scene directory that holds it: drivepose {command} {parent}"
+    else:
+        fix = "pass a scene directory (a folder with scene.json, written by `drivepose convert`)"
+    raise DriveposeError("SCENE is a file, not a scene directory", str(scene_path), fix)
+
+
 @click.command()
 @click.argument("scene_path", metavar="SCENE", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout.")
@@ -19,7 +33,7 @@ def info(scene_path: Path, as_json: bool) -> None:
     from drivepose import open_scene
     from drivepose.scene_summary import summarize
 
-    summary = summarize(open_scene(scene_path))
+    summary = summarize(open_scene(require_scene_directory(scene_path, "info")))
     if as_json:
         emit_json(summary)
         return

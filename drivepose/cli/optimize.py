@@ -36,6 +36,9 @@ def optimize(scene_path: Path, method: str, init: str, subsequences: str, config
     """Refine the poses of SCENE with optimizer --method and write them as a new pose set."""
     from drivepose.optimization import InvalidArgumentError, run_optimizer
 
+    from .info import require_scene_directory
+
+    scene_path = require_scene_directory(scene_path, "optimize")
     try:
         summary = run_optimizer(scene_path, method, init, subsequences, config_file, list(overrides), out_poses,
                                 overwrite, device, stage, progress(as_json), warn=lambda m: click.echo(m, err=True))
