@@ -45,7 +45,8 @@ def test_nerfstudio_transforms(scene, tmp_path):
     np.testing.assert_allclose(np.asarray(doc["applied_transform"]), np.c_[np.eye(3), -origin])
     expected = cam_poses(scene, "refined")
     for fr in doc["frames"]:
-        cam, idx = fr["file_path"].split("/")[1], int(Path(fr["file_path"]).stem)
+        cam, idx = fr["camera"], int(Path(fr["file_path"]).stem.rsplit("_", 1)[1])  # images/<camera>_<index>.png
+        assert fr["file_path"] == f"images/{cam}_{idx:06d}.png" and fr["mask_path"] == f"masks/{cam}_{idx:06d}.png"
         c2w = expected[(cam, idx)].copy()
         c2w[:3, 3] -= origin
         np.testing.assert_allclose(np.asarray(fr["transform_matrix"]), c2w @ GL, atol=1e-12)  # OpenGL axes

@@ -5,7 +5,7 @@ from drivepose.export import ExportOptions, export_scene
 export_scene(scene, "moisst", "colmap", Path("out"), progress, ExportOptions(cameras=["CAM_FRONT"]))
 ```
 Formats:
-- `nerfstudio` (`nerfstudio.py`): transforms.json + images/ (+ masks/);
+- `nerfstudio` (`nerfstudio.py`): transforms.json + images/ (+ masks/) + the LiDAR points (`lidar_points.py`);
 - `colmap` (`colmap.py`): a text model with rigs and frames in sparse/0/ + images/ (+ masks/);
 - `tum`, `kitti` (`trajectory_files.py`): trajectory files evo reads;
 - a dataset name (`kitti360`, `nuscenes`, `pandaset`, `waymo`): the adapter plugin of that name writes the
@@ -25,11 +25,11 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
 
+from ..atomic import make_temporary_directory
 from ..errors import DriveposeError
 
 CORE_FORMATS = ("nerfstudio", "colmap", "tum", "kitti")
@@ -55,7 +55,7 @@ def staged_output(out: Path, overwrite: bool = False) -> Iterator[Path]:
     if out.is_symlink() or (out.exists() and not out.is_dir()):
         raise DriveposeError("export target exists and is not a directory", str(out), "choose another --out")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.export-", dir=out.parent))
+    tmp = make_temporary_directory(out.parent, f".{out.name}.export-")  # renamed into place: the umask's mode
     try:
         yield tmp
         if not out.exists():
@@ -130,7 +130,8 @@ def export_scene(scene, poses: Any, fmt: str, out: Path, progress=None, options:
             if fmt == "nerfstudio":
                 from .nerfstudio import write_transforms
 
-                main = write_transforms(scene, pose_set, frames, tmp, origin, options.copy_images, progress)
+                main = write_transforms(scene, pose_set, frames, tmp, origin, options.copy_images, progress,
+                                        options.subsequence)
             else:
                 from .colmap import write_colmap
 

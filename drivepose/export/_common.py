@@ -91,15 +91,15 @@ def distortion(sensor: Sensor) -> dict[str, float]:
 
 
 def place_file(source: Path, target: Path, copy: bool) -> None:
-    """Symlink (default) or copy `source` to `target`; links point at the resolved file."""
+    """Symlink (default) or copy `source` to `target`. A link is relative, to the scene's own file: the export and
+    the scene can move together (the export is staged beside its final place, at the same depth)."""
     target.parent.mkdir(parents=True, exist_ok=True)
-    real = Path(source).resolve()
-    if not real.is_file():
+    if not Path(source).resolve().is_file():
         raise DriveposeError("image of the scene is missing", str(source), "reconvert the scene")
     if copy:
-        shutil.copyfile(real, target)
+        shutil.copyfile(Path(source).resolve(), target)
     else:
-        os.symlink(real, target)
+        os.symlink(os.path.relpath(os.path.abspath(source), os.path.abspath(target.parent)), target)
 
 
 def write_keep_mask(scene, frame: CameraFrame, target: Path) -> None:

@@ -6,7 +6,7 @@ out/sparse/0/images.txt    IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME, then an
 out/sparse/0/points3D.txt  empty (header only): the known-poses triangulation workflow fills it
 out/sparse/0/rigs.txt      RIG_ID NUM_SENSORS REF_SENSOR_TYPE REF_SENSOR_ID (SENSOR_TYPE SENSOR_ID HAS_POSE [QW..TZ])...
 out/sparse/0/frames.txt    FRAME_ID RIG_ID QW QX QY QZ TX TY TZ NUM_DATA_IDS (SENSOR_TYPE SENSOR_ID DATA_ID)...
-out/images/<camera>/<index>.<ext>        symlinks to the scene's images (copies with copy_images)
+out/images/<camera>/<index>.<ext>        relative symlinks to the scene's images (copies with copy_images)
 out/masks/<camera>/<index>.<ext>.png     when the scene has masks (COLMAP's ImageReader.mask_path): 0 = ignore
 ```
 Poses are world -> camera (`cam_from_world`), quaternions w, x, y, z, OpenCV camera axes, in the dataset's world
