@@ -34,18 +34,16 @@ def lidar_cloud(scene, pose_set, frames: list[CameraFrame], subsequence: str | N
     moving = len(boxes) > 0 and bool(np.any(boxes.moving))
     colours = _Colourer(scene, frames)
     scans = list(_scans(scene, pose_set, subsequence))
-    xyz_parts, rgb_parts = [], []
+    cloud = _VoxelCloud()
     with progress.task("nerfstudio: LiDAR points", total=len(scans)) as task:
         for lidar, i, t, T_world_from_lidar in scans:
             world = se3.transform_points(T_world_from_lidar, scene.load_points(lidar, i)[:, :3].astype(np.float64))
             if moving:
                 world = world[points_outside_boxes(world, boxes_at(boxes, t), DYNAMIC_MARGIN_M)]
-            xyz_parts.append(world - shift)
-            rgb_parts.append(colours(world, t))
+            local = cloud.first_per_cell(world - shift)  # colour only the points that stay
+            cloud.add(world[local] - shift, colours(world[local], t))
             task.advance(1)
-    if not xyz_parts:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
-    return _thin(np.concatenate(xyz_parts), np.concatenate(rgb_parts))
+    return cloud.result()
 
 
 def _scans(scene, pose_set, subsequence: str | None):
@@ -103,14 +101,59 @@ class _Colourer:
         return self._images[key]
 
 
-def _thin(xyz: np.ndarray, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One point per `VOXEL_M` cell (the first), then at most `MAX_POINTS` (a seeded random subset, in order)."""
-    cells = np.floor(xyz / VOXEL_M).astype(np.int64)
-    _, first = np.unique(cells, axis=0, return_index=True)
-    keep = np.sort(first)
-    if len(keep) > MAX_POINTS:
-        keep = np.sort(np.random.default_rng(0).choice(keep, MAX_POINTS, replace=False))
-    return xyz[keep], rgb[keep]
+class _VoxelCloud:
+    """Points gathered scan by scan, one per `VOXEL_M` cell (the earliest): each scan is thinned on its own and the
+    whole cloud whenever it has grown by `COMPACT_EVERY` points, so memory follows the scene, not the scan count."""
+
+    COMPACT_EVERY = 4_000_000
+
+    def __init__(self):
+        self._xyz: list[np.ndarray] = []
+        self._rgb: list[np.ndarray] = []
+        self._reference: np.ndarray | None = None  # the first cell: keys are offsets from it
+        self._pending = 0
+        self.size = 0
+
+    def _keys(self, xyz: np.ndarray) -> np.ndarray:
+        """One int64 per cell: 21 bits per axis around the first cell (+-100 km at 10 cm)."""
+        cells = np.floor(xyz / VOXEL_M).astype(np.int64)
+        if self._reference is None:
+            self._reference = cells[0].copy()
+        offset = np.clip(cells - self._reference + (1 << 20), 0, (1 << 21) - 1)
+        return (offset[:, 0] << 42) | (offset[:, 1] << 21) | offset[:, 2]
+
+    def first_per_cell(self, xyz: np.ndarray) -> np.ndarray:
+        """Indices of the first point of each cell of `xyz`, in their order."""
+        if not len(xyz):
+            return np.zeros(0, np.int64)
+        return np.sort(np.unique(self._keys(xyz), return_index=True)[1])
+
+    def add(self, xyz: np.ndarray, rgb: np.ndarray) -> None:
+        if not len(xyz):
+            return
+        self._xyz.append(xyz)
+        self._rgb.append(rgb)
+        self.size += len(xyz)
+        self._pending += len(xyz)
+        if self._pending >= self.COMPACT_EVERY:
+            self._compact()
+
+    def _compact(self) -> None:
+        xyz, rgb = np.concatenate(self._xyz), np.concatenate(self._rgb)
+        keep = self.first_per_cell(xyz)
+        self._xyz, self._rgb = [xyz[keep]], [rgb[keep]]
+        self.size, self._pending = len(keep), 0
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """The thinned cloud, at most `MAX_POINTS` (a seeded random subset, in order)."""
+        if not self._xyz:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
+        self._compact()
+        xyz, rgb = self._xyz[0], self._rgb[0]
+        if len(xyz) > MAX_POINTS:
+            keep = np.sort(np.random.default_rng(0).choice(len(xyz), MAX_POINTS, replace=False))
+            xyz, rgb = xyz[keep], rgb[keep]
+        return xyz, rgb
 
 
 def write_ply(path: Path, xyz: np.ndarray, rgb: np.ndarray, comment: str) -> Path:

@@ -187,3 +187,25 @@ def test_nerfstudio_parses_the_export(exported):
     outputs = config.setup().get_dataparser_outputs("train")
     assert len(outputs.image_filenames) == len(doc["frames"]) and len(outputs.mask_filenames) == len(doc["frames"])
     assert len(outputs.metadata["points3D_xyz"]) == len(read_ply(out / doc["ply_file_path"])[0])
+
+
+def test_the_cloud_keeps_the_earliest_point_per_voxel_across_scans_and_compactions(monkeypatch):
+    from drivepose.export import lidar_points
+
+    monkeypatch.setattr(lidar_points._VoxelCloud, "COMPACT_EVERY", 3)
+    monkeypatch.setattr(lidar_points, "MAX_POINTS", 3)
+    cloud = lidar_points._VoxelCloud()
+    scans = [np.array([[0.01, 0.0, 0.0], [0.02, 0.0, 0.0], [5.0, 0.0, 0.0]]),  # two points share a 10 cm cell
+             np.array([[0.05, 0.05, 0.05], [-3.0, 1.0, 2.0]]),  # the first cell again, and a new one
+             np.array([[7.0, 0.0, 0.0], [9.0, 0.0, 0.0]])]
+    for k, xyz in enumerate(scans):
+        keep = cloud.first_per_cell(xyz)
+        cloud.add(xyz[keep], np.full((len(keep), 3), k, np.uint8))
+    xyz, rgb = cloud.result()
+    assert len(xyz) == 3  # 5 cells, a seeded subset of MAX_POINTS
+    full = lidar_points._VoxelCloud()
+    for k, scan in enumerate(scans):
+        full.add(scan, np.full((len(scan), 3), k, np.uint8))
+    monkeypatch.setattr(lidar_points, "MAX_POINTS", 10)
+    xyz, rgb = full.result()
+    assert len(xyz) == 5 and tuple(xyz[0]) == (0.01, 0.0, 0.0) and rgb[0, 0] == 0  # the earliest of the cell
