@@ -413,6 +413,7 @@ def override_prefix_fix(text: str, kind: str, names: Iterable[str]) -> str:
     from .plugins import load_plugin
 
     key, _, value = text.partition("=")
+    value = value or "VALUE"
     keys, example = [], None
     for name in names:
         try:
