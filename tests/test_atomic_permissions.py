@@ -118,8 +118,6 @@ def test_scene_and_nerfstudio_export_keep_umask_0077(tmp_path):
         os.umask(old)
 
 
-@pytest.mark.xfail(reason="drivepose.export.staged_output stages a fresh --out in tempfile.mkdtemp (mode 0700); "
-                          "atomic.make_temporary_directory gives the umask's mode", strict=False)
 def test_a_fresh_export_folder_gets_the_plain_mkdir_mode(tmp_path):
     from drivepose.testing import minimal_scene
 

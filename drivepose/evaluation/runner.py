@@ -131,6 +131,8 @@ def _split_metric_config(names: list[str], data: dict, overrides: Iterable[str],
                          source: Path | None) -> tuple[dict[str, dict], dict[str, list[str]]]:
     import difflib
 
+    from ..config import override_prefix_fix
+
     per_file: dict[str, dict] = {}
     for key, value in (data or {}).items():
         key = str(key)
@@ -148,7 +150,7 @@ def _split_metric_config(names: list[str], data: dict, overrides: Iterable[str],
         metric, _, rest = key.partition(".")
         if "=" not in text or not rest:
             raise ConfigError(f"override {text!r} is not METRIC.KEY=VALUE", f"--set {text}",
-                              "write e.g. --set reprojection.min_track_length=3")
+                              override_prefix_fix(text, "metric", names))
         if metric not in names:
             close = difflib.get_close_matches(metric, names, n=1)
             hint = f"did you mean {close[0]!r}? " if close else ""
@@ -191,7 +193,7 @@ def prepare_metrics(spec: str | Sequence[str] | None = "all", config_file: Path 
             prepared.append(PreparedMetric(n, None, None, "", distribution=info.distribution, version=info.version,
                                            unavailable=e.one_line()))
             continue
-        config = build_config(cls.Config, per_file.get(n, {}), per_set.get(n, []), config_file)
+        config = build_config(cls.Config, per_file.get(n, {}), per_set.get(n, []), config_file, key_prefix=n)
         # the result's key: options that only change how it is computed (threads, logging) are left out
         cfg_hash = config_hash({"metric": n, "config": result_config_dict(config)})
         pm = PreparedMetric(n, cls, config, cfg_hash, str(cls.unit), bool(cls.higher_is_better),
