@@ -15,7 +15,8 @@ from .common import emit_json, progress
 @click.option("--poses", "poses", default="original", show_default=True, help="Pose set to export.")
 @click.option("--format", "fmt", required=True, type=click.Choice(FORMATS),
               help="Dataset format (the adapter's own files) or nerfstudio, colmap, tum, kitti.")
-@click.option("--out", "out", required=True, type=click.Path(path_type=Path), help="Folder to write into.")
+@click.option("--out", "out", required=True, type=click.Path(path_type=Path),
+              help="Folder to write into (for dataset formats: a folder of its own, not the dataset).")
 @click.option("--cameras", default=None, help="nerfstudio/colmap: comma-separated cameras (default: all).")
 @click.option("--subsequence", default=None, help="Only frames inside this subsequence id.")
 @click.option("--sensor", default=None, help="tum/kitti: sensor whose trajectory to write, or 'rig' "
@@ -31,8 +32,10 @@ def export(scene_path, poses, fmt, out, cameras, subsequence, sensor, copy_image
            as_json):
     """Write pose set --poses of SCENE as --format into --out.
 
-    Dataset formats write the dataset's own pose and calibration files (overlay them on a copy of the dataset);
-    nerfstudio writes transforms.json, colmap a text model with rigs, tum/kitti trajectory files for evo."""
+    Dataset formats (kitti360, nuscenes, pandaset, waymo) write only the pose and calibration files the pose set
+    changes, at the dataset's relative paths, and never copy the dataset; --out/README.md names the dataset root and
+    gives the commands that overlay the files on it (with a backup) or on a merged view of symlinks. nerfstudio
+    writes transforms.json, colmap a text model with rigs, tum/kitti trajectory files for evo."""
     from drivepose.export import ExportOptions, export_scene, parse_list
 
     from .info import require_scene_directory

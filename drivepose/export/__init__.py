@@ -12,13 +12,15 @@ Formats:
   dataset's own pose/calibration files. An adapter supports it with an optional method
   `export(self, scene, pose_set, out: Path, progress) -> Path` that writes into `out` (an empty directory the
   caller moves into place) and returns the main path it wrote; the scene must have been converted by that adapter.
+  The adapter writes only the files the pose set changes, at the dataset's relative paths (never a copy of the
+  dataset); drivepose adds `README.md` (`overlay.py`): the dataset root and the commands that overlay the files on
+  it, with a backup, or on a merged view of symlinks that leaves the dataset untouched.
 
 Core formats also write what was exported (scene, pose set, the origin subtracted) to `drivepose_export.json`
 (nerfstudio, colmap) or `<file stem>_info.json` (tum, kitti).
 
 Writes are staged in a hidden sibling of `out` and moved into place at the end: a failing export leaves `out` as it
-was. `out` may exist (e.g. a copy of the dataset to overlay the files on); files that would be replaced are an
-error unless `overwrite`.
+was. `out` may exist; files that would be replaced are an error unless `overwrite`.
 """
 from __future__ import annotations
 
@@ -117,6 +119,8 @@ def export_scene(scene, poses: Any, fmt: str, out: Path, progress=None, options:
         raise DriveposeError("refusing to export into the scene itself", str(out), "choose an --out outside the scene")
     if options.subsequence is not None:
         scene.subsequence(options.subsequence)  # fails early with the list of ids
+    if fmt in DATASET_FORMATS:
+        _refuse_the_dataset(scene, fmt, out, options)
 
     with staged_output(out, overwrite) as tmp:
         if fmt in DATASET_FORMATS:
@@ -161,6 +165,19 @@ def export_scene(scene, poses: Any, fmt: str, out: Path, progress=None, options:
             "scene": str(scene.path)}
 
 
+def _refuse_the_dataset(scene, fmt: str, out: Path, options: ExportOptions) -> None:
+    """A dataset export only reads the dataset: `out` may not be the dataset folder or inside it."""
+    from .overlay import dataset_root
+
+    root = dataset_root(scene, fmt, options.adapter_overrides)
+    if root is None or not Path(root).is_dir():
+        return
+    target, dataset = out.resolve(), Path(root).resolve()
+    if target == dataset or dataset in target.parents:
+        raise DriveposeError("refusing to export into the dataset the scene was converted from", str(out),
+                             "export to a folder of its own, then overlay its files as its README.md shows")
+
+
 def _dataset_export(scene, pose_set, fmt: str, staging: Path, progress, options: ExportOptions) -> Path:
     from ..config import load_config
     from ..plugins import load_plugin
@@ -177,6 +194,9 @@ def _dataset_export(scene, pose_set, fmt: str, staging: Path, progress, options:
                              f"adapter {fmt}", f"use one of {', '.join(CORE_FORMATS)}")
     adapter = cls(load_config(cls.Config, None, list(options.adapter_overrides)))
     result = adapter.export(scene, pose_set, staging, progress)
+    from .overlay import dataset_root, write_overlay_readme
+
+    write_overlay_readme(staging, scene, pose_set.name, fmt, dataset_root(scene, fmt, options.adapter_overrides))
     return Path(result) if result is not None else staging
 
 

@@ -204,7 +204,7 @@ def test_export_round_trip_gives_back_the_pose_set(fixture, tmp_path):
     root2 = tmp_path / "KITTI-360-refined"
     shutil.copytree(truth.root, root2)
     summary = export_scene(scene, "refined", "kitti360", root2, NullProgress(), overwrite=True)
-    assert summary["files"] == 4
+    assert summary["files"] == 5  # the four pose and calibration files and the README
     poses_txt = root2 / "data_poses" / fx.SEQ / "poses.txt"
     assert [int(line.split()[0]) for line in poses_txt.read_text().splitlines()] == list(fx.POSED)
     again = open_scene(convert(root2, tmp_path / "again")).pose_set("original")

@@ -1,10 +1,11 @@
 """A pose set -> nuScenes `ego_pose.json` and `calibrated_sensor.json` (the inverse of the adapter's conversion).
 
-Written under `out` as `<version>/ego_pose.json` and `<version>/calibrated_sensor.json`, nothing else: overlay
-them on a copy of the dataroot's `<version>/` (the other tables, samples/ and sweeps/ are unchanged).
+Written under `out` as `<version>/ego_pose.json` and `<version>/calibrated_sensor.json`, nothing else (the other
+tables, samples/ and sweeps/ are unchanged; `drivepose export` adds a README saying how to overlay the two on the
+dataroot).
 - Each table is the full original table (read from `export_source`, default the dataroot the scene was converted
   from) with this scene's records replaced; when the original table cannot be read, only this scene's records
-  are written (and the log says so).
+  are written, and the log and the README's notes say that such a table must not be overlaid.
 - ego_pose: every ego_pose of the scene's converted span (all channels) gets `T_world_from_rig` at its
   sample_data's timestamp, or, for the frames of a sensor with per-frame poses in the pose set,
   `T_world_from_sensor(t) @ inv(T_rig_from_sensor)`: converting again reproduces every frame's sensor pose.
@@ -21,6 +22,7 @@ import numpy as np
 
 from drivepose.atomic import write_text
 from drivepose.errors import DriveposeError
+from drivepose.export.overlay import add_readme_note
 from drivepose.geometry import se3
 from drivepose.model import PoseSet
 
@@ -32,10 +34,15 @@ def _pose_fields(T: np.ndarray) -> dict:
     return {"translation": [float(x) for x in T[:3, 3]], "rotation": [float(x) for x in q]}
 
 
-def _read_table(path: Path | None, progress) -> list | None:
+def _read_table(dataroot: Path | None, version: str, name: str, out: Path, progress) -> list | None:
+    """The dataset's table `<version>/<name>`, or None (noted in the log and the README) when it is not there."""
+    path = dataroot / version / name if dataroot else None
     if path is None or not path.is_file():
-        progress.log(f"nuscenes export: original table {path or '(no dataroot recorded)'} not found: writing only "
-                     "this scene's records")
+        where = path or "(no dataroot recorded)"
+        progress.log(f"nuscenes export: original table {where} not found: writing only this scene's records")
+        add_readme_note(out, f"**{version}/{name}** holds only this scene's records (the original table {where} "
+                        "was not found): do not overlay it on the dataset, it would drop every other record. "
+                        "Export again with `--set export_source=DATAROOT` to write the full table.")
         return None
     try:
         with open(path, "rb") as f:
@@ -84,7 +91,7 @@ def export_pose_set(scene, pose_set: PoseSet, out: Path, progress, export_source
             else:
                 T = pose_set.T_world_from_rig(t_ns)[0]
             ego_updates[rec["token"]] = {"token": rec["token"], **_pose_fields(T), "timestamp": int(rec["timestamp"])}
-        table = _merge(_read_table(dataroot / version / "ego_pose.json" if dataroot else None, progress), ego_updates)
+        table = _merge(_read_table(dataroot, version, "ego_pose.json", out, progress), ego_updates)
         write_text(out / version / "ego_pose.json", json.dumps(table, indent=0) + "\n")
         task.advance(1)
 
@@ -94,8 +101,10 @@ def export_pose_set(scene, pose_set: PoseSet, out: Path, progress, export_source
             if ch in pose_set.extrinsics:
                 update.update(_pose_fields(pose_set.T_rig_from_sensor(ch)))
             cs_updates[rec["token"]] = update
-        table = _merge(_read_table(dataroot / version / "calibrated_sensor.json" if dataroot else None, progress),
+        table = _merge(_read_table(dataroot, version, "calibrated_sensor.json", out, progress),
                        cs_updates)
         write_text(out / version / "calibrated_sensor.json", json.dumps(table, indent=0) + "\n")
+        add_readme_note(out, "A calibrated_sensor record is shared by every scene of its log: overlaid, these "
+                        f"extrinsics (from {scene.name}) apply to all of them.")
         task.advance(1)
     return out
