@@ -35,16 +35,25 @@ class Sensor:
         if self.kind not in ("camera", "lidar"):
             raise DriveposeError(f"unknown sensor kind {self.kind!r}", f"sensor {self.name}", "use 'camera' or 'lidar'")
         if self.kind == "camera":
+            where = f"sensor {self.name}"
             if self.width is None or self.height is None or self.K is None:
-                raise DriveposeError("a camera needs width, height and K", f"sensor {self.name}")
-            object.__setattr__(self, "K", np.asarray(self.K, dtype=np.float64).reshape(3, 3))
+                raise DriveposeError("a camera needs width, height and K", where, "give the image size and the 3x3 K")
+            if not (int(self.width) > 0 and int(self.height) > 0):
+                raise DriveposeError(f"image size {self.width}x{self.height} is empty", where,
+                                     "give the width and height in pixels (both > 0)")
+            K = np.asarray(self.K, dtype=np.float64)
+            if K.size != 9 or not np.isfinite(K).all():
+                raise DriveposeError(f"K must be a finite 3x3 matrix, got {K.tolist()}", where,
+                                     "give the intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
+            object.__setattr__(self, "K", K.reshape(3, 3))
             if self.camera_model is None:
                 object.__setattr__(self, "camera_model", "opencv" if self.distortion else "pinhole")
 
     @property
     def camera(self) -> CameraModel:
         if self.kind != "camera":
-            raise DriveposeError(f"sensor {self.name} is a {self.kind}, not a camera", f"sensor {self.name}")
+            raise DriveposeError(f"sensor {self.name} is a {self.kind}, not a camera", f"sensor {self.name}",
+                                 "choose a camera sensor")
         return CameraModel(int(self.width), int(self.height), self.K, self.camera_model, self.distortion)
 
     def to_dict(self) -> dict[str, Any]:
@@ -80,7 +89,8 @@ def _check_timestamps(timestamps_ns: np.ndarray, where: str) -> np.ndarray:
 def _check_poses(T: np.ndarray, n: int, where: str) -> np.ndarray:
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (n, 4, 4):
-        raise DriveposeError(f"expected {n} 4x4 poses, got shape {T.shape}", where)
+        raise DriveposeError(f"expected {n} 4x4 poses, got shape {T.shape}", where,
+                             "store one 4x4 pose per timestamp")
     finite = np.isfinite(T).all(axis=(1, 2))
     if not finite.all():
         raise DriveposeError(f"pose {int(np.argmin(finite))} is not finite (NaN or inf)", where,
@@ -152,7 +162,7 @@ class PoseSet:
                                                    f"T_rig_from_sensor[{sensor}]")[0]
         if self.reference_sensor not in self.extrinsics:
             raise DriveposeError(f"reference sensor {self.reference_sensor!r} has no extrinsic",
-                                 f"pose set {self.name}")
+                                 f"pose set {self.name}", f"give an extrinsic for {self.reference_sensor!r}")
 
     @property
     def sensors(self) -> list[str]:

@@ -27,6 +27,7 @@ from drivepose.errors import ConfigError, DriveposeError
 from drivepose.model import Boxes, PoseSet, Sensor
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+REPAIR_FILE = "fix the line or restore the file (re-download or re-extract)"
 
 
 def _help(text: str) -> dict:
@@ -72,7 +73,7 @@ class CommonOptions:
                               f"{where}: dynamic_mask_margin_m", "use e.g. 0.5")
         if self.subsequence_length_m is not None and not self.subsequence_length_m > 0:
             raise ConfigError(f"subsequence_length_m must be positive, got {self.subsequence_length_m!r}",
-                              f"{where}: subsequence_length_m")
+                              f"{where}: subsequence_length_m", "use e.g. --subsequence-length-m 30")
 
     # --- derived settings -------------------------------------------------------------------------------------
     @property
@@ -99,7 +100,7 @@ def parse_camera_list(value: Any, where: str) -> list[str] | None:
     if not names:
         raise ConfigError("no camera named", where, "give at least one camera, or leave the option out")
     if len(set(names)) != len(names):
-        raise ConfigError(f"a camera is named twice in {names}", where)
+        raise ConfigError(f"a camera is named twice in {names}", where, "name each camera once")
     return names
 
 
@@ -118,7 +119,8 @@ def parse_frames(text: str | None, where: str) -> tuple[int, int | None]:
         raise ConfigError(f"frames must be START:END, got {text!r}", where,
                           "e.g. --frames 500:1000, --frames 500: or --frames :100") from None
     if start < 0 or (end is not None and end <= start):
-        raise ConfigError(f"frames {text!r} selects nothing (need 0 <= START < END)", where)
+        raise ConfigError(f"frames {text!r} selects nothing (need 0 <= START < END)", where,
+                          "give END > START, e.g. --frames 0:100, or leave END out (--frames 100:)")
     return start, end
 
 
@@ -143,7 +145,7 @@ def select_cameras(requested: list[str] | None, available: Sequence[str], defaul
 
 def require_dir(path: Path, what: str, fix: str | None = None) -> Path:
     if not Path(path).is_dir():
-        raise DriveposeError(f"{what} is missing", str(path), fix)
+        raise DriveposeError(f"{what} is missing", str(path), fix or "restore the folder (re-download or re-extract)")
     return Path(path)
 
 
@@ -210,15 +212,18 @@ def open_image(path: Path, expected_size: tuple[int, int] | None = None, what: s
     return rgb
 
 
-def parse_floats(tokens: Iterable[str], count: int | None, where: str) -> np.ndarray:
+def parse_floats(tokens: Iterable[str], count: int | None, where: str, fix: str = REPAIR_FILE) -> np.ndarray:
+    """The numbers of one line of a text file (`where` names the file and line); all finite, `count` of them."""
+    tokens = list(tokens)
     try:
         values = np.array([float(t) for t in tokens], dtype=np.float64)
     except ValueError as e:
-        raise DriveposeError(f"not a number ({e})", where) from None
+        raise DriveposeError(f"not a number ({e})", where, fix) from None
     if count is not None and len(values) != count:
-        raise DriveposeError(f"expected {count} numbers, got {len(values)}", where)
+        raise DriveposeError(f"expected {count} numbers, got {len(values)}", where, fix)
     if not np.isfinite(values).all():
-        raise DriveposeError("non-finite number", where)
+        bad = tokens[int(np.argmin(np.isfinite(values)))]
+        raise DriveposeError(f"non-finite number {bad!r}", where, fix)
     return values
 
 
@@ -399,7 +404,7 @@ def seconds_to_ns(value: Any, where: str) -> int:
             raise ValueError
         return int((d * 1_000_000_000).to_integral_value())
     except (TypeError, ValueError, InvalidOperation):
-        raise DriveposeError(f"not a time in seconds: {value!r}", where) from None
+        raise DriveposeError(f"not a time in seconds: {value!r}", where, REPAIR_FILE) from None
 
 
 def prepare_export_dir(out: Path) -> None:

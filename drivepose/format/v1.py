@@ -16,7 +16,9 @@ A scene directory is built in a temporary sibling and renamed into place, so a s
 """
 from __future__ import annotations
 
+import errno
 import json
+import math
 import os
 import shutil
 from dataclasses import dataclass
@@ -34,6 +36,18 @@ FORMAT_NAME = "drivepose-scene"
 FORMAT_VERSION = 1
 PROTECTED_POSE_SETS = ("original", "ground_truth")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
+RECONVERT = "reconvert the scene"
+REWRITE_POSE_SET = ("rerun the command that wrote this pose set with --overwrite (reconvert the scene for "
+                    "original and ground_truth)")
+# errno -> fix of a write that fails because of the storage, not the data.
+STORAGE_FIXES = {
+    errno.ENOSPC: "free disk space, or write to another disk",
+    errno.EDQUOT: "free space within your disk quota, or write to another disk",
+    errno.EROFS: "write to a writable folder",
+    errno.EACCES: "write to a folder you have write permission for",
+    errno.EPERM: "write to a folder you have write permission for",
+    errno.EFBIG: "write to a file system that allows larger files",
+}
 
 
 @dataclass(frozen=True)
@@ -66,8 +80,32 @@ class Frames(Sequence[Frame]):
         return Frame(i, int(self.timestamps_ns[i]), self._dir / "data" / f"{i:06d}{self._ext}", mask)
 
 
-def _fail(what: str, where: Path | str, fix: str | None = None) -> SceneFormatError:
+def _fail(what: str, where: Path | str, fix: str | None = RECONVERT) -> SceneFormatError:
     return SceneFormatError(what, str(where), fix)
+
+
+def _is_output_path(path: Path, target: Path) -> bool:
+    """`path` is `target`, a folder above it, or inside `target` or one of its temporary siblings (`.NAME.*`)."""
+    if path == target or path in target.parents:
+        return True
+    try:
+        first = path.relative_to(target.parent).parts[0]
+    except (ValueError, IndexError):
+        return False
+    return first == target.name or first.startswith(f".{target.name}.")
+
+
+def write_failure(error: BaseException, target: Path, what: str) -> DriveposeError | None:
+    """The one-line error for a write of `what` at `target` that the storage refused (disk full, read-only,
+    no permission), or None when `error` is something else (a failure to read an input, a bug)."""
+    target = Path(target)
+    if not isinstance(error, OSError) or error.errno not in STORAGE_FIXES:
+        return None
+    if error.filename is not None and not _is_output_path(Path(os.fsdecode(error.filename)), target):
+        return None
+    reason = error.strerror or os.strerror(error.errno)
+    return DriveposeError(f"cannot write {what}: {reason}; nothing was written", str(target),
+                          STORAGE_FIXES[error.errno])
 
 
 def _read_json(path: Path, expect: type | None = None) -> Any:
@@ -141,9 +179,9 @@ def _matrix(value: Any, where: str) -> np.ndarray:
     try:
         T = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise _fail("not a numeric 4x4 matrix", where) from None
+        raise _fail("not a numeric 4x4 matrix", where, REWRITE_POSE_SET) from None
     if T.shape != (4, 4):
-        raise _fail(f"expected a 4x4 matrix, got shape {T.shape}", where)
+        raise _fail(f"expected a 4x4 matrix, got shape {T.shape}", where, REWRITE_POSE_SET)
     return T
 
 
@@ -153,9 +191,9 @@ def read_pose_set(directory: Path) -> PoseSet:
     meta = _read_json(meta_path, dict)
     for key in ("name", "reference_sensor", "T_rig_from_sensor"):
         if key not in meta:
-            raise _fail(f"missing field {key!r}", meta_path)
+            raise _fail(f"missing field {key!r}", meta_path, REWRITE_POSE_SET)
     if not isinstance(meta["T_rig_from_sensor"], dict):
-        raise _fail("expected an object {sensor: 4x4 matrix}", f"{meta_path}: T_rig_from_sensor")
+        raise _fail("expected an object {sensor: 4x4 matrix}", f"{meta_path}: T_rig_from_sensor", REWRITE_POSE_SET)
     extrinsics = {s: _matrix(T, f"{meta_path}: T_rig_from_sensor.{s}") for s, T in meta["T_rig_from_sensor"].items()}
     traj_path = directory / "trajectory.npz"
     arrays = _read_npz(traj_path, ("timestamps_ns", "T_world_from_rig"))
@@ -164,6 +202,8 @@ def read_pose_set(directory: Path) -> PoseSet:
 
         # Validated separately so an error names the field that is wrong.
         _check_timestamps(arrays["timestamps_ns"], f"{traj_path}: timestamps_ns")
+        if len(arrays["timestamps_ns"]) == 0:
+            raise _fail("the trajectory has no poses", f"{traj_path}: timestamps_ns", REWRITE_POSE_SET)
         trajectory = Trajectory(arrays["timestamps_ns"], arrays["T_world_from_rig"],
                                 where=f"{traj_path}: T_world_from_rig")
         sensor_trajectories = {}
@@ -176,6 +216,9 @@ def read_pose_set(directory: Path) -> PoseSet:
                     if key not in st:
                         raise _fail(f"missing field {key!r}", st_path, "reconvert or rewrite the pose set")
                 _check_timestamps(st[t_key], f"{st_path}: {t_key}")
+                if len(st[t_key]) == 0:
+                    raise _fail(f"the per-frame trajectory of {sensor!r} has no poses", f"{st_path}: {t_key}",
+                                REWRITE_POSE_SET)
                 sensor_trajectories[sensor] = Trajectory(st[t_key], st[T_key], where=f"{st_path}: {T_key}")
         return PoseSet(meta["name"], meta["reference_sensor"], extrinsics, trajectory, sensor_trajectories,
                        meta.get("metadata", {}))
@@ -189,9 +232,28 @@ def read_pose_set(directory: Path) -> PoseSet:
 
 def write_pose_set(directory: Path, pose_set: PoseSet, overwrite: bool = False) -> Path:
     """Write one pose set atomically (the whole directory appears at once)."""
+    _check_writable(pose_set)
+    try:
+        _write_pose_set_files(directory, pose_set, overwrite)
+    except OSError as e:
+        failure = write_failure(e, directory, f"pose set {pose_set.name!r}")
+        if failure is None:
+            raise
+        raise failure from None
+    return directory
+
+
+def _check_writable(pose_set: PoseSet) -> None:
     for sensor, traj in [("rig", pose_set.trajectory), *pose_set.sensor_trajectories.items()]:
         if not np.isfinite(traj.T_world_from_x).all():
-            raise DriveposeError("refusing to write non-finite poses", f"pose set {pose_set.name}: {sensor}")
+            raise DriveposeError("refusing to write non-finite poses", f"pose set {pose_set.name}: {sensor}",
+                                 "find where the poses became NaN or infinite; drivepose never writes them")
+        if len(traj) == 0:
+            raise DriveposeError("refusing to write a trajectory without poses", f"pose set {pose_set.name}: "
+                                 f"{sensor}", "give at least one pose")
+
+
+def _write_pose_set_files(directory: Path, pose_set: PoseSet, overwrite: bool) -> None:
     with atomic_directory(directory, overwrite=overwrite) as tmp:
         write_npz(tmp / "trajectory.npz", timestamps_ns=pose_set.trajectory.timestamps_ns,
                   T_world_from_rig=pose_set.trajectory.T_world_from_x)
@@ -208,7 +270,6 @@ def write_pose_set(directory: Path, pose_set: PoseSet, overwrite: bool = False) 
             "metadata": pose_set.metadata,
             "drivepose_version": __version__,
         })
-    return directory
 
 
 class Scene:
@@ -221,22 +282,19 @@ class Scene:
             raise _fail("scene directory does not exist", self.path, "run `drivepose convert` first")
         meta = _read_json(meta_path, dict)
         if meta.get("format") != FORMAT_NAME:
-            raise _fail(f"not a drivepose scene (format={meta.get('format')!r})", f"{meta_path}: format")
+            raise _fail(f"not a drivepose scene (format={meta.get('format')!r})", f"{meta_path}: format",
+                        "pass a scene directory written by `drivepose convert`")
         version = meta.get("format_version")
         if version != FORMAT_VERSION:
             raise _fail(f"unknown format version {version!r} (this drivepose reads {FORMAT_VERSION})",
                         f"{meta_path}: format_version", "upgrade drivepose or reconvert the scene")
         self.meta = meta
         self.name: str = meta.get("name", self.path.name)
-        try:
-            self.sensors: dict[str, Sensor] = {n: Sensor.from_dict(n, d) for n, d in meta["sensors"].items()}
-        except (KeyError, TypeError, ValueError) as e:
-            raise _fail(f"invalid sensor description ({e})", f"{meta_path}: sensors") from None
-        except DriveposeError as e:
-            raise _fail(e.what, f"{meta_path}: sensors ({e.where})") from None
+        self.sensors: dict[str, Sensor] = _read_sensors(meta, meta_path)
         self.reference_sensor: str = meta.get("reference_sensor", "")
-        if self.reference_sensor not in self.sensors:
-            raise _fail(f"reference sensor {self.reference_sensor!r} is not a sensor", f"{meta_path}: reference_sensor")
+        if not isinstance(self.reference_sensor, str) or self.reference_sensor not in self.sensors:
+            raise _fail(f"reference sensor {self.reference_sensor!r} is not a sensor", f"{meta_path}: reference_sensor",
+                        f"name one of {sorted(self.sensors)}, or reconvert the scene")
         self._frames: dict[str, Frames] = {}
         for name, d in meta["sensors"].items():
             sdir = self.path / "sensors" / name
@@ -290,7 +348,8 @@ class Scene:
         except (UnidentifiedImageError, OSError) as e:
             raise _fail(f"corrupt image: {e}", path, "reconvert the scene") from None
         if rgb.shape[:2] != (s.height, s.width):
-            raise _fail(f"image is {rgb.shape[1]}x{rgb.shape[0]}, the sensor says {s.width}x{s.height}", path)
+            raise _fail(f"image is {rgb.shape[1]}x{rgb.shape[0]}, the sensor says {s.width}x{s.height}", path,
+                        f"replace the image with one of {s.width}x{s.height} pixels, or reconvert the scene")
         return rgb
 
     def load_mask(self, sensor: str, i: int) -> np.ndarray | None:
@@ -314,7 +373,8 @@ class Scene:
         path = self.frames(sensor)[i].path
         pts = _read_npy(path)
         if pts.ndim != 2 or pts.shape[1] != len(s.point_columns) or pts.dtype != np.float32:
-            raise _fail(f"scan has shape {pts.shape} {pts.dtype}, expected (N, {len(s.point_columns)}) float32", path)
+            raise _fail(f"scan has shape {pts.shape} {pts.dtype}, expected (N, {len(s.point_columns)}) float32", path,
+                        RECONVERT)
         return pts
 
     # --- poses ---------------------------------------------------------------------------------------------
@@ -333,10 +393,16 @@ class Scene:
             ps = read_pose_set(directory)
             unknown = set(ps.extrinsics) - set(self.sensors)
             if unknown:
-                raise _fail(f"extrinsics for unknown sensors {sorted(unknown)}", directory / "pose_set.json")
+                raise _fail(f"extrinsics for unknown sensors {sorted(unknown)}", directory / "pose_set.json",
+                            f"keep only the scene's sensors {sorted(self.sensors)}; {REWRITE_POSE_SET}")
             missing = set(self.sensors) - set(ps.extrinsics)
             if missing:
-                raise _fail(f"no extrinsic for sensors {sorted(missing)}", directory / "pose_set.json")
+                raise _fail(f"no extrinsic for sensors {sorted(missing)}", directory / "pose_set.json",
+                            REWRITE_POSE_SET)
+            unknown = set(ps.sensor_trajectories) - set(self.sensors)
+            if unknown:
+                raise _fail(f"per-frame trajectories of unknown sensors {sorted(unknown)}",
+                            directory / "sensor_trajectories.npz", REWRITE_POSE_SET)
             self._pose_set_cache[name] = ps
         return self._pose_set_cache[name]
 
@@ -364,9 +430,11 @@ class Scene:
             return []
         data = _read_json(path, list)
         try:
-            return [Subsequence.from_dict(d) for d in data]
-        except (KeyError, TypeError, ValueError) as e:
-            raise _fail(f"invalid subsequence ({e})", path) from None
+            subsequences = [Subsequence.from_dict(d) for d in data]
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise _fail(f"invalid subsequence ({type(e).__name__}: {e})", path) from None
+        check_subsequences(subsequences, str(path))
+        return subsequences
 
     def subsequence(self, sub_id: str) -> Subsequence:
         for s in self.subsequences():
@@ -422,18 +490,34 @@ class SceneWriter:
         self._pose_sets: list[str] = []
 
     def __enter__(self) -> SceneWriter:
-        self.dir = self._ctx.__enter__()
+        try:
+            self.dir = self._ctx.__enter__()
+        except OSError as e:
+            failure = write_failure(e, self.out, "the scene")
+            if failure is None:
+                raise
+            raise failure from None
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
+        error = exc
+        if exc is None:
             try:
                 self._finish()
-            except BaseException as e:
-                # Let the atomic directory clean up its temporary folder before the error propagates.
-                self._ctx.__exit__(type(e), e, e.__traceback__)
-                raise
-        return self._ctx.__exit__(exc_type, exc, tb)
+            except BaseException as e:  # noqa: BLE001 - raised below, once the temporary folder is gone
+                error = e
+        try:
+            # The atomic directory removes its temporary folder before any error propagates.
+            self._ctx.__exit__(type(error) if error is not None else None, error,
+                               error.__traceback__ if error is not None else None)
+        except OSError as e:  # renaming the finished scene into place
+            error = e
+        failure = write_failure(error, self.out, "the scene") if error is not None else None
+        if failure is not None:
+            raise failure from None
+        if error is not None and error is not exc:
+            raise error
+        return False
 
     def _sensor_dir(self, sensor: str) -> Path:
         if sensor not in self._sensors:
@@ -494,7 +578,9 @@ class SceneWriter:
 
     def add_pose_set(self, pose_set: PoseSet) -> None:
         _check_pose_set_name(pose_set.name)
-        write_pose_set(self.dir / "pose_sets" / pose_set.name, pose_set)
+        _check_writable(pose_set)
+        # A storage failure propagates as OSError: leaving the block reports it for the whole scene.
+        _write_pose_set_files(self.dir / "pose_sets" / pose_set.name, pose_set, overwrite=False)
         self._pose_sets.append(pose_set.name)
 
     def set_boxes(self, boxes: Boxes) -> None:
@@ -504,6 +590,7 @@ class SceneWriter:
                   category=np.asarray(boxes.category, dtype=str))
 
     def set_subsequences(self, subsequences: Sequence[Subsequence]) -> None:
+        check_subsequences(subsequences, "scene writer: subsequences")
         write_json(self.dir / "subsequences.json", [s.to_dict() for s in subsequences])
 
     def _finish(self) -> None:
@@ -538,6 +625,42 @@ class SceneWriter:
             "metadata": self.metadata,
             "created_by": {"drivepose_version": __version__},
         })
+
+
+def _read_sensors(meta: dict[str, Any], meta_path: Path) -> dict[str, Sensor]:
+    """The `sensors` object of scene.json as `Sensor`s, with one error naming the sensor that is wrong."""
+    described = meta.get("sensors")
+    if not isinstance(described, dict) or not described:
+        raise _fail(f"expected an object {{sensor name: description}}, got {type(described).__name__}",
+                    f"{meta_path}: sensors")
+    sensors = {}
+    for name, d in described.items():
+        where = f"{meta_path}: sensors.{name}"
+        if not isinstance(d, dict):
+            raise _fail(f"expected an object, got {type(d).__name__}", where)
+        try:
+            sensors[name] = Sensor.from_dict(name, d)
+        except (KeyError, TypeError, ValueError) as e:
+            raise _fail(f"invalid sensor description ({type(e).__name__}: {e})", where) from None
+        except DriveposeError as e:
+            raise _fail(e.what, where, e.fix or RECONVERT) from None
+    return sensors
+
+
+def check_subsequences(subsequences: Sequence[Subsequence], where: str) -> None:
+    """Each subsequence spans time and frames (start < end, first index < last index), ids are unique."""
+    seen: set[str] = set()
+    for k, s in enumerate(subsequences):
+        label = f"{where}: [{k}] (id {s.id!r})"
+        if s.id in seen:
+            raise _fail(f"subsequence id {s.id!r} appears twice", label, "give every subsequence its own id")
+        seen.add(s.id)
+        if not (s.start_ns < s.end_ns and 0 <= s.first_index < s.last_index):
+            raise _fail(f"subsequence {s.id!r} is empty or reversed (start_ns {s.start_ns}, end_ns {s.end_ns}, "
+                        f"frames {s.first_index}..{s.last_index})", label,
+                        "remove it or reconvert the scene with --subsequence-length-m")
+        if not (math.isfinite(s.length_m) and s.length_m >= 0):
+            raise _fail(f"subsequence {s.id!r} has length_m {s.length_m}", label, RECONVERT)
 
 
 def iter_frames_in(scene: Scene, sensor: str, subsequence: Subsequence | None) -> Iterator[Frame]:

@@ -26,4 +26,4 @@ class Config(CommonOptions):
 
         if self.subsequence_first_frame < 0:
             raise ConfigError(f"subsequence_first_frame must be >= 0, got {self.subsequence_first_frame}",
-                              "kitti360 config: subsequence_first_frame")
+                              "kitti360 config: subsequence_first_frame", "use a frame id >= 0, e.g. 0")

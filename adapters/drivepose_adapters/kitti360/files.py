@@ -214,7 +214,8 @@ def rectified_camera(perspective: dict[str, np.ndarray], camera: str, path: Path
         if key not in perspective:
             raise DriveposeError(f"no {key} line for camera {camera}", str(path), "restore the calibration file")
         if len(perspective[key]) != count:
-            raise DriveposeError(f"{key} has {len(perspective[key])} numbers, expected {count}", str(path))
+            raise DriveposeError(f"{key} has {len(perspective[key])} numbers, expected {count}", str(path),
+                                 "restore the calibration file")
         values[key] = perspective[key]
     P = values[f"P_rect_{k}"].reshape(3, 4)
     R = np.eye(4)
@@ -222,10 +223,11 @@ def rectified_camera(perspective: dict[str, np.ndarray], camera: str, path: Path
     R = _orthonormal(R, f"{path} (R_rect_{k})")
     w, h = (int(float(x)) for x in values[f"S_rect_{k}"])
     if w < 1 or h < 1:
-        raise DriveposeError(f"S_rect_{k} gives an empty image ({w}x{h})", str(path))
+        raise DriveposeError(f"S_rect_{k} gives an empty image ({w}x{h})", str(path), "restore the calibration file")
     K = P[:3, :3].copy()
     if abs(K[2, 2] - 1.0) > 1e-9 or abs(K[1, 0]) + abs(K[2, 0]) + abs(K[2, 1]) > 1e-9:
-        raise DriveposeError(f"P_rect_{k}[:3, :3] is not an intrinsic matrix", str(path))
+        raise DriveposeError(f"P_rect_{k}[:3, :3] is not an intrinsic matrix", str(path),
+                             "restore the calibration file")
     return RectifiedCamera(K, P, R, w, h)
 
 
@@ -241,9 +243,10 @@ def read_fisheye_yaml(path: Path) -> dict:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise DriveposeError(f"corrupt fisheye calibration ({str(e).splitlines()[0]})", str(path)) from None
+        raise DriveposeError(f"corrupt fisheye calibration ({str(e).splitlines()[0]})", str(path),
+                             "restore the calibration file") from None
     if not isinstance(data, dict):
-        raise DriveposeError("corrupt fisheye calibration: not a mapping", str(path))
+        raise DriveposeError("corrupt fisheye calibration: not a mapping", str(path), "restore the calibration file")
     try:
         return {
             "model_type": str(data.get("model_type", "MEI")),
@@ -253,7 +256,7 @@ def read_fisheye_yaml(path: Path) -> dict:
             **{k: float(data["projection_parameters"][k]) for k in ("gamma1", "gamma2", "u0", "v0")},
         }
     except (KeyError, TypeError, ValueError) as e:
-        raise DriveposeError(f"fisheye calibration lacks {e}", str(path)) from None
+        raise DriveposeError(f"fisheye calibration lacks {e}", str(path), "restore the calibration file") from None
 
 
 # --- poses and timestamps ----------------------------------------------------------------------------------------
@@ -268,7 +271,8 @@ def read_pose_file(path: Path, numbers: int) -> tuple[np.ndarray, np.ndarray]:
         where = f"{path}:{n}"
         values = parse_floats(parts, numbers + 1, where)
         if values[0] != int(values[0]) or values[0] < 0:
-            raise DriveposeError(f"frame index {parts[0]!r} is not a non-negative integer", where)
+            raise DriveposeError(f"frame index {parts[0]!r} is not a non-negative integer", where,
+                                 "re-download data_poses")
         T = np.eye(4)
         T[: numbers // 4, :] = values[1:].reshape(numbers // 4, 4)
         ids.append(int(values[0]))
@@ -278,7 +282,8 @@ def read_pose_file(path: Path, numbers: int) -> tuple[np.ndarray, np.ndarray]:
     ids_a = np.asarray(ids, dtype=np.int64)
     if (np.diff(ids_a) <= 0).any():
         i = int(np.argmax(np.diff(ids_a) <= 0))
-        raise DriveposeError(f"frame ids are not increasing ({ids_a[i]} then {ids_a[i + 1]})", str(path))
+        raise DriveposeError(f"frame ids are not increasing ({ids_a[i]} then {ids_a[i + 1]})", str(path),
+                             "sort the lines by frame id and drop duplicates, or re-download data_poses")
     return ids_a, np.stack(poses)
 
 
@@ -324,7 +329,8 @@ def timestamps_of(all_ns: np.ndarray, frames: np.ndarray, path: Path) -> np.ndar
     t = all_ns[frames]
     if len(t) > 1 and (np.diff(t) <= 0).any():
         i = int(np.argmax(np.diff(t) <= 0))
-        raise DriveposeError(f"timestamps of frames {frames[i]} and {frames[i + 1]} are not increasing", str(path))
+        raise DriveposeError(f"timestamps of frames {frames[i]} and {frames[i + 1]} are not increasing", str(path),
+                             "restore the file (re-download or re-extract), or leave those frames out with --frames")
     return t
 
 
@@ -357,9 +363,10 @@ def _opencv_matrix(node, where: str) -> np.ndarray:
         rows, cols = int(node.find("rows").text), int(node.find("cols").text)
         data = [float(x) for x in node.find("data").text.split()]
     except (AttributeError, TypeError, ValueError) as e:
-        raise DriveposeError(f"malformed opencv-matrix ({e})", where) from None
+        raise DriveposeError(f"malformed opencv-matrix ({e})", where, "re-download data_3d_bboxes") from None
     if len(data) != rows * cols:
-        raise DriveposeError(f"opencv-matrix has {len(data)} values for {rows}x{cols}", where)
+        raise DriveposeError(f"opencv-matrix has {len(data)} values for {rows}x{cols}", where,
+                             "re-download data_3d_bboxes")
     return np.asarray(data, dtype=np.float64).reshape(rows, cols)
 
 
@@ -371,7 +378,7 @@ def box_from_transform(transform: np.ndarray, vertices: np.ndarray, where: str) 
     M, t = transform[:3, :3], transform[:3, 3]
     scale = np.linalg.norm(M, axis=0)
     if not (np.isfinite(M).all() and (scale > 1e-9).all()):
-        raise DriveposeError("box transform is degenerate", where)
+        raise DriveposeError("box transform is degenerate", where, "re-download data_3d_bboxes")
     U, _, Vt = np.linalg.svd(M / scale)
     R = U @ Vt
     if np.linalg.det(R) < 0:  # a mirrored box: flip one axis (the box is symmetric)
@@ -399,15 +406,16 @@ def read_bboxes(path: Path) -> list[BoxRecord]:
             if node is None or node.text is None:
                 if default is not None:
                     return default
-                raise DriveposeError(f"missing <{tag}>", where)
+                raise DriveposeError(f"missing <{tag}>", where, "re-download data_3d_bboxes")
             try:
                 return int(node.text.strip())
             except ValueError:
-                raise DriveposeError(f"<{tag}> is not an integer: {node.text!r}", where) from None
+                raise DriveposeError(f"<{tag}> is not an integer: {node.text!r}", where,
+                                     "re-download data_3d_bboxes") from None
 
         transform = _opencv_matrix(child.find("transform"), where)
         if transform.shape != (4, 4):
-            raise DriveposeError(f"<transform> is {transform.shape}, expected 4x4", where)
+            raise DriveposeError(f"<transform> is {transform.shape}, expected 4x4", where, "re-download data_3d_bboxes")
         vnode = child.find("vertices")
         vertices = _opencv_matrix(vnode, where) if vnode is not None else np.array(
             [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])

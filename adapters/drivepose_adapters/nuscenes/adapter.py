@@ -58,9 +58,11 @@ def T_from_record(record: dict, where: str) -> np.ndarray:
         t = np.asarray(record["translation"], dtype=np.float64).reshape(3)
         q = np.asarray(record["rotation"], dtype=np.float64).reshape(4)
     except (KeyError, TypeError, ValueError) as e:
-        raise DriveposeError(f"record {record.get('token')!r} has no valid translation/rotation ({e})", where) from None
+        raise DriveposeError(f"record {record.get('token')!r} has no valid translation/rotation ({e})", where,
+                             "re-extract the metadata") from None
     if not (np.isfinite(t).all() and np.isfinite(q).all()) or np.linalg.norm(q) < 1e-9:
-        raise DriveposeError(f"record {record.get('token')!r} has a non-finite pose or a zero quaternion", where)
+        raise DriveposeError(f"record {record.get('token')!r} has a non-finite pose or a zero quaternion", where,
+                             "re-extract the metadata")
     return se3.from_quat_wxyz(q, t).reshape(4, 4)
 
 
@@ -98,6 +100,7 @@ class NuScenesAdapter:
             ch for ch in streams if modality[ch] == "camera" and ch not in CAMERA_ORDER)
         cameras = select_cameras(c.cameras, available, available, where="nuscenes --cameras")
         frames = select_frames(c, root, streams, cameras, name)
+        check_distinct_times(frames, tables.path("sample_data"))
         rig_ns, T_world_from_rig, ego_records, conflicts = ego_trajectory(tables, streams, frames)
         extrinsics, calibrated = sensor_calibration(tables, calib_token, [*cameras, LIDAR])
         sensors = camera_sensors(tables, root, calibrated, frames, cameras)
@@ -230,6 +233,17 @@ def select_frames(c: Config, root: Path, streams: dict[str, list[dict]], cameras
         check_files_exist([root / sd["filename"] for sd in sds], f"{ch} files of scene {name}",
                           "restore the files (samples/ and sweeps/ of the dataroot)")
     return frames
+
+
+def check_distinct_times(frames: dict[str, list[dict]], sample_data_path: Path) -> None:
+    """No channel has two converted sample_data at one timestamp (the scene's frames need distinct times)."""
+    for ch, sds in frames.items():
+        us = np.array([int(sd["timestamp"]) for sd in sds], dtype=np.int64)
+        same = np.flatnonzero(np.diff(us) == 0)
+        if len(same):
+            a, b = sds[same[0]], sds[same[0] + 1]
+            raise DriveposeError(f"{ch} has two sample_data at timestamp {us[same[0]]} us (tokens {a['token']!r} "
+                                 f"and {b['token']!r})", str(sample_data_path), "re-extract the metadata")
 
 
 def ego_trajectory(tables: Tables, streams: dict[str, list[dict]],

@@ -38,6 +38,8 @@ class Config(CommonOptions):
         from drivepose.errors import ConfigError
 
         if not (self.kiss_icp_max_range_m > self.kiss_icp_min_range_m >= 0):
-            raise ConfigError("need kiss_icp_max_range_m > kiss_icp_min_range_m >= 0", "nuscenes config: kiss_icp_*")
+            raise ConfigError("need kiss_icp_max_range_m > kiss_icp_min_range_m >= 0", "nuscenes config: kiss_icp_*",
+                              "e.g. --kiss-icp-min-range-m 3 --kiss-icp-max-range-m 60")
         if self.kiss_icp_voxel_size_m is not None and not self.kiss_icp_voxel_size_m > 0:
-            raise ConfigError("kiss_icp_voxel_size_m must be positive", "nuscenes config: kiss_icp_voxel_size_m")
+            raise ConfigError("kiss_icp_voxel_size_m must be positive", "nuscenes config: kiss_icp_voxel_size_m",
+                              "give a size in metres, e.g. 0.5, or leave it unset")

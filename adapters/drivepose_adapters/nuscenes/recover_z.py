@@ -51,7 +51,7 @@ def recover_z(T_world_from_rig: np.ndarray, rig_ns: np.ndarray, lidar_paths: Seq
     """The rig poses with z, roll and pitch from odometry; plus a record for the scene metadata."""
     if len(lidar_paths) < 2:
         raise DriveposeError(f"--recover-z needs at least 2 LIDAR_TOP scans, the scene has {len(lidar_paths)}",
-                             "nuscenes --recover-z kiss-icp")
+                             "nuscenes --recover-z kiss-icp", "convert more frames, or leave --recover-z out")
     T_lidar0 = lidar_odometry(lidar_paths, config.kiss_icp_max_range_m, config.kiss_icp_min_range_m,
                               config.kiss_icp_voxel_size_m, progress, np.asarray(lidar_ns, dtype=np.int64))
     E = np.asarray(T_ego_from_lidar, dtype=np.float64)

@@ -107,7 +107,8 @@ class PandaSetAdapter:
             lidar = _Lidar(seq_dir)
             selected, traj_idx, trajectory = _select_frames(c, lidar)
             available = _camera_folders(seq_dir)
-            names = select_cameras(c.cameras, available, available, where=f"{WHERE}: cameras")
+            names = select_cameras(c.cameras, available, available,
+                                   where=f"{WHERE}: cameras; camera folders in {seq_dir / 'camera'}")
             rig = _CameraRig(c, seq_dir, names, selected, trajectory)
             boxes, box_info = _read_boxes(seq_dir, lidar, traj_idx)
         original = _original_pose_set(c, seq, trajectory, rig)

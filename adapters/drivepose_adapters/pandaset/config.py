@@ -41,10 +41,10 @@ class Config(CommonOptions):
 
         if self.camera_poses not in ("rig", "per_frame"):
             raise ConfigError(f"camera_poses must be 'rig' or 'per_frame', got {self.camera_poses!r}",
-                              "pandaset config: camera_poses")
+                              "pandaset config: camera_poses", "use --camera-poses rig or --camera-poses per_frame")
         if self.lidar_device not in (None, 0, 1):
             raise ConfigError(f"lidar_device must be 0 (Pandar64), 1 (PandarGT) or unset, got {self.lidar_device!r}",
-                              "pandaset config: lidar_device")
+                              "pandaset config: lidar_device", "use --lidar-device 0 or 1, or leave it out")
         if not self.rig_outlier_sigma > 0:
             raise ConfigError(f"rig_outlier_sigma must be positive, got {self.rig_outlier_sigma!r}",
-                              "pandaset config: rig_outlier_sigma")
+                              "pandaset config: rig_outlier_sigma", "use a positive number, e.g. 3")

@@ -50,9 +50,10 @@ class Config(CommonOptions):
 
         if self.camera_poses not in ("rig", "per_image"):
             raise ConfigError(f"camera_poses must be 'rig' or 'per_image', got {self.camera_poses!r}",
-                              "waymo config: camera_poses")
+                              "waymo config: camera_poses", "use --camera-poses rig or --camera-poses per_image")
         if not math.isfinite(self.vehicle_pose_time_offset_ms):
-            raise ConfigError("vehicle_pose_time_offset_ms must be finite", "waymo config: vehicle_pose_time_offset_ms")
+            raise ConfigError("vehicle_pose_time_offset_ms must be finite", "waymo config: vehicle_pose_time_offset_ms",
+                              "give a number of milliseconds, e.g. 50")
         if not (math.isfinite(self.moving_speed_mps) and self.moving_speed_mps >= 0):
             raise ConfigError(f"moving_speed_mps must be >= 0, got {self.moving_speed_mps!r}",
-                              "waymo config: moving_speed_mps")
+                              "waymo config: moving_speed_mps", "use a speed >= 0 in m/s, e.g. 0.5")
