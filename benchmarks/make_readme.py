@@ -323,8 +323,40 @@ def demo_section(results: Path) -> list[str]:
                                                                           else [])
 
 
+# --- rehearsal ----------------------------------------------------------------------------------------------------
+def rehearsal_section(results: Path) -> list[str]:
+    from rehearsal import HEADER, method_row, paper_table
+
+    entries = load("rehearsal", results)
+    if not entries:
+        return ["No rehearsal results yet: run `benchmarks/rehearsal.py`.", ""]
+    by_step = {step: [e for e in entries if e["config"]["step"] == step] for step in ("convert", "optimize", "bench")}
+    out = [provenance(entries), ""]
+    rows = []
+    for e in by_step["convert"]:
+        c, n = e["config"], e["numbers"]
+        cost = (f"derived from {n['derived_from']}" if "derived_from" in n
+                else f"{n['wall_s'] / 60:.1f} min, {n['peak_rss_mb'] / 1024:.1f} GB")
+        rows.append([c["preset"], c["level"], str(c["seed"]), c.get("drive", "full"),
+                     f"{n['images']} ({n['megapixels']:.0f} Mpx)", ", ".join(n["subsequences"]), cost,
+                     f"{n['disk_mb'] / 1024:.1f} GB"])
+    out += table(["preset", "level", "seed", "drive", "images", "subsequences", "convert", "disk"], rows) + [""]
+    out += [HEADER, *(method_row(e["config"]["preset"], e["config"]["level"], e["config"]["seed"],
+                                 e["config"]["method"], e["numbers"]) for e in by_step["optimize"]), ""]
+    for e in by_step["bench"]:
+        c, n = e["config"], e["numbers"]
+        if n.get("status") == "failed":
+            out += [f"**{c['preset']} {c['level']} seed {c['seed']}**: bench failed: {n['failure']}", ""]
+            continue
+        picked = "picked" if n["vote_picked_truly_best"] else "missed"
+        out += [f"**{c['preset']} {c['level']} seed {c['seed']}**, subsequences {c['subsequences']} (bench "
+                f"{n['wall_s'] / 60:.0f} min; the vote {picked} the truly best pose set):", "", paper_table(n), ""]
+    return out
+
+
 SECTIONS: dict[str, Callable[[Path], list[str]]] = {"accuracy": accuracy_section, "selection": selection_section,
-                                                     "speed": speed_section, "demo_timing": demo_section}
+                                                     "speed": speed_section, "demo_timing": demo_section,
+                                                     "rehearsal": rehearsal_section}
 
 
 def render(text: str, results: Path) -> str:
