@@ -1,8 +1,12 @@
-"""`drivepose plugins list [--kind KIND] [--json]` and `drivepose plugins show KIND NAME [--json]`.
+"""`drivepose plugins list [--kind KIND] [--json]`, `drivepose plugins show KIND NAME [--json]` and
+`drivepose plugins new KIND NAME --out DIR [--json]`.
 
-`list` reads entry-point metadata only (imports no plugin); `show` loads the plugin and describes its Config.
+`list` reads entry-point metadata only (imports no plugin); `show` loads the plugin and describes its Config;
+`new` writes a plugin package to start from (`drivepose.scaffold`).
 """
 from __future__ import annotations
+
+from pathlib import Path
 
 import click
 
@@ -110,3 +114,27 @@ def show_command(kind: str, name: str, as_json: bool) -> None:
         default = f["default"] if isinstance(f["default"], str) else json.dumps(f["default"])
         table.add_row(f["name"], escape(f["type"]), escape(default), escape(f["help"] or ""))
     console.print(table)
+
+
+@plugins.command("new")
+@click.argument("kind", type=KIND_CHOICE)
+@click.argument("name")
+@click.option("--out", required=True, type=click.Path(path_type=Path),
+              help="Folder to create: the package's project root (must not exist, or be empty).")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout.")
+def new_command(kind: str, name: str, out: Path, as_json: bool) -> None:
+    """Write a package for a new plugin NAME of KIND: pyproject.toml with its entry point, a Config dataclass, a
+    small working implementation, a README and a test that uses the conformance kit (drivepose.testing)."""
+    from drivepose.scaffold import new_plugin
+
+    names, files = new_plugin(kind, name, out)
+    if as_json:
+        emit_json({"kind": names.kind, "name": names.name, "package": names.package,
+                   "distribution": names.distribution, "entry_point": {
+                       "group": names.group, "name": names.name,
+                       "value": f"{names.package}.plugin:{names.class_name}"},
+                   "path": str(out), "files": [str(f) for f in files]})
+        return
+    click.echo(f"wrote {out}: {kind} {name!r} ({names.distribution}, class {names.package}.plugin."
+               f"{names.class_name})")
+    click.echo(f"next: pip install -e '{out}[test]' && drivepose plugins list --kind {kind} && pytest {out}")
