@@ -121,7 +121,7 @@ def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overri
     spec.force = force
     from drivepose.parallel.executors import make_executor
 
-    reporter = progress(as_json)
+    reporter = progress()
     with make_executor(executor, workers, address, progress=reporter) as jobs_executor:
         doc = run_bench(spec, reporter, executor=jobs_executor, cache_dir=cache_dir)
     if as_json:

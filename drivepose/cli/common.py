@@ -26,7 +26,8 @@ def _default(o: Any):
 
 
 def progress(quiet: bool = False):
-    """Rich progress bars on stderr when it is a terminal; `DRIVEPOSE_PROGRESS=always|never` forces either."""
+    """Rich progress bars on stderr when it is a terminal, plain progress lines otherwise (also under `--json`,
+    whose document goes to stdout); `quiet` or `DRIVEPOSE_PROGRESS=never` shows none, `always` forces the bars."""
     import os
 
     from drivepose.progress import NullProgress, RichProgress

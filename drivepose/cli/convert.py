@@ -70,7 +70,7 @@ def convert(dataset, args, out, scene_name, config_file, overrides, overwrite, a
         import shutil
 
         shutil.rmtree(tmp_out, ignore_errors=True)
-        path = adapter.convert(source, scene_name, tmp_out, progress(as_json))
+        path = adapter.convert(source, scene_name, tmp_out, progress())
         trash = out.with_name(f".{out.name}.old")
         shutil.rmtree(trash, ignore_errors=True)
         out.rename(trash)
@@ -78,7 +78,7 @@ def convert(dataset, args, out, scene_name, config_file, overrides, overwrite, a
         shutil.rmtree(trash, ignore_errors=True)
         path = out
     else:
-        path = adapter.convert(source, scene_name, out, progress(as_json))
+        path = adapter.convert(source, scene_name, out, progress())
     seconds = time.perf_counter() - started
     from drivepose import open_scene
 

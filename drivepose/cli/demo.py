@@ -300,7 +300,7 @@ def demo(quick, out, executor, workers, address, cache_dir, as_json):
                               f"use one of {', '.join(BUDGETS)} or unset it")
         budget = hidden
     out = out or Path("demo-quick" if budget != "full" else "demo")
-    reporter = make_progress(as_json)
+    reporter = make_progress()
     with make_executor(executor, workers, address, progress=reporter) as jobs_executor:
         doc = run_demo(out, budget, jobs_executor, reporter, cache_dir)
     if as_json:

@@ -45,7 +45,7 @@ def evaluate(scene_path: Path, poses: str, metric_spec: str, subsequences: str, 
 
     metrics = prepare_metrics(metric_spec, config_file, list(overrides))
     scene = open_scene(scene_path)
-    evaluation = run_evaluation(scene, poses, metrics, subsequences, progress(as_json), force=force,
+    evaluation = run_evaluation(scene, poses, metrics, subsequences, progress(), force=force,
                                 cache_dir=cache_dir)
     if as_json:
         emit_json(evaluation.to_dict())

@@ -43,7 +43,7 @@ def export(scene_path, poses, fmt, out, cameras, subsequence, sensor, copy_image
     scene_path = require_scene_directory(scene_path, "export")
     options = ExportOptions(cameras=parse_list(cameras), subsequence=subsequence, sensor=sensor,
                             copy_images=copy_images, recenter=recenter, adapter_overrides=tuple(overrides))
-    summary = export_scene(scene_path, poses, fmt, out, progress(as_json), options, overwrite=overwrite)
+    summary = export_scene(scene_path, poses, fmt, out, progress(), options, overwrite=overwrite)
     if as_json:
         emit_json(summary)
     else:

@@ -41,7 +41,7 @@ def optimize(scene_path: Path, method: str, init: str, subsequences: str, config
     scene_path = require_scene_directory(scene_path, "optimize")
     try:
         summary = run_optimizer(scene_path, method, init, subsequences, config_file, list(overrides), out_poses,
-                                overwrite, device, stage, progress(as_json), warn=lambda m: click.echo(m, err=True))
+                                overwrite, device, stage, progress(), warn=lambda m: click.echo(m, err=True))
     except InvalidArgumentError as e:
         raise click.BadParameter(e.what, param_hint=e.param) from None
     summary.pop("config_hash", None)
