@@ -151,6 +151,18 @@ class Results:
         self.write()
         return entry
 
+    def measured(self, config: dict[str, Any], measure: Any, rerun: bool = False) -> dict[str, Any]:
+        """The entry of `config`: the stored one, or (none stored, `rerun`, or a stored failure) a new one with
+        `measure()`'s numbers; a `CommandFailed` is recorded as `{"status": "failed", "failure": message}`."""
+        entry = self.find(config)
+        if entry is None or rerun or entry["numbers"].get("status") == "failed":
+            try:
+                numbers = measure()
+            except CommandFailed as e:
+                numbers = {"status": "failed", "failure": e.message}
+            entry = self.put(config, numbers)
+        return entry
+
     def write(self) -> None:
         from drivepose.atomic import write_text
 

@@ -34,7 +34,6 @@ from typing import Any
 from _common import (
     RESULTS,
     WORK,
-    CommandFailed,
     Results,
     drivepose,
     optimizer_overrides,
@@ -221,13 +220,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             for method in args.methods:
                 config = run_config(args, method, seed, level)
-                entry = results.find(config)
-                if entry is None or args.rerun or entry["numbers"].get("status") == "failed":
-                    try:
-                        numbers = measure(scene_path, config, args.rerun)
-                    except CommandFailed as e:
-                        numbers = {"status": "failed", "failure": e.message}
-                    entry = results.put(config, numbers)
+                entry = results.measured(config, lambda: measure(scene_path, config, args.rerun), args.rerun)
                 rows.append(row(config, entry["numbers"]))
                 print(rows[-1], flush=True)
     if rows:

@@ -36,7 +36,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from _common import RESULTS, WORK, CommandFailed, Results, drivepose
+from _common import RESULTS, WORK, Results, drivepose
 from accuracy import method_overrides, numbers_of, optimize
 
 DATASETS = ("kitti360", "nuscenes", "pandaset", "waymo")
@@ -357,13 +357,7 @@ def main(argv: list[str] | None = None) -> int:
             config = {"step": "optimize", "method": method, "preset": preset, "level": level, "seed": seed,
                       "subsequences": args.subsequences, "init": init, "budget": args.budget,
                       "overrides": method_overrides(args, method), **({"device": args.device} if args.device else {})}
-            entry = results.find(config)
-            if entry is None or args.rerun or entry["numbers"].get("status") == "failed":
-                try:
-                    numbers = measure_method(args, scene_path, config)
-                except CommandFailed as e:
-                    numbers = {"status": "failed", "failure": e.message}
-                entry = results.put(config, numbers)
+            entry = results.measured(config, lambda: measure_method(args, scene_path, config), args.rerun)
             failed |= entry["numbers"].get("status") == "failed"
             if "pose_set" in entry["numbers"]:
                 names[method] = entry["numbers"]["pose_set"]
@@ -373,14 +367,10 @@ def main(argv: list[str] | None = None) -> int:
             continue
         config = {"step": "bench", "preset": preset, "level": level, "seed": seed, "subsequences": args.subsequences,
                   "metrics": args.metrics, "pose_sets": names}
-        entry = results.find(config)
-        if entry is None or args.rerun or entry["numbers"].get("status") == "failed":
-            out = args.work / "bench" / f"rehearsal-{preset}-seed{seed}-{level}"
-            try:
-                numbers = bench_numbers(bench(args, scene_path, ["original", *names.values()], out), names)
-            except CommandFailed as e:
-                numbers = {"status": "failed", "failure": e.message}
-            entry = results.put(config, numbers)
+        out = args.work / "bench" / f"rehearsal-{preset}-seed{seed}-{level}"
+        entry = results.measured(
+            config, lambda: bench_numbers(bench(args, scene_path, ["original", *names.values()], out), names),
+            args.rerun)
         n = entry["numbers"]
         if n.get("status") == "failed":
             failed = True

@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from _common import RESULTS, WORK, CommandFailed, Results, drivepose, optimizer_overrides
+from _common import RESULTS, WORK, Results, drivepose, optimizer_overrides
 
 STEPS = ("convert", "optimize", "evaluate")
 EVALUATE_METRICS = "reprojection,p2m,psnr"
@@ -170,13 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         for axis in args.axes:
             for p in points(axis, args.frames):
                 config = {"axis": axis, **p, "steps": sorted(args.steps)}
-                entry = results.find(config)
-                if entry is None or args.rerun or entry["numbers"].get("status") == "failed":
-                    try:
-                        numbers = run_point(args, axis, p)
-                    except CommandFailed as e:
-                        numbers = {"status": "failed", "failure": e.message}
-                    entry = results.put(config, numbers)
+                entry = results.measured(config, lambda: run_point(args, axis, p), args.rerun)
                 failed |= entry["numbers"].get("status") == "failed"
                 print(axis, p, entry["numbers"], flush=True)
     print(report(results, args.axes, args.png))
