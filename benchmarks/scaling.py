@@ -136,6 +136,7 @@ def draw(series: dict[str, dict[str, tuple[list, list, list]]], png: Path) -> No
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     from drivepose.atomic import write_bytes
 
@@ -149,6 +150,9 @@ def draw(series: dict[str, dict[str, tuple[list, list, list]]], png: Path) -> No
         ax.plot([s0, s1], [ref, ref * s1 / s0], "k:", lw=1, label="linear")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.set_xticks(sorted({x for v in steps.values() for x in v[0]}), minor=False)
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_xlabel(labels[axis])
         ax.set_ylabel("wall time s")
         ax.grid(True, which="both", alpha=0.3)
