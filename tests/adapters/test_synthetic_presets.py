@@ -98,12 +98,16 @@ def test_generic_presets_keep_their_values():
     assert c.dataset is None and not any(v for k, v in vars(c.realism).items() if k != "exposure_time_ms")
 
 
-def test_tiny_variant_converts_with_each_cameras_size(tmp_path):
-    out = tmp_path / "waymo"
-    SyntheticAdapter(Config(preset="waymo-tiny")).convert(None, None, out, NullProgress())
+@pytest.mark.parametrize("name", list(EXPECTED))
+def test_tiny_variant_converts_with_each_cameras_size(tmp_path, name):
+    out = tmp_path / name
+    SyntheticAdapter(Config(preset=f"{name}-tiny")).convert(None, None, out, NullProgress())
     scene = open_scene(out)
-    sizes = {scene.sensors[c].height for c in scene.cameras()}
-    assert sizes == {round(1280 * 0.1), round(886 * 0.1)}
-    assert scene.meta["source"]["dataset"] == "waymo" and scene.meta["source"]["image_scale"] == 0.1
-    assert len(scene.subsequences()) >= 2 and scene.reference_sensor == "TOP"
+    cameras, sizes, _, _, reference = EXPECTED[name]
+    assert scene.cameras() == cameras and scene.reference_sensor == reference
+    assert {(scene.sensors[c].width, scene.sensors[c].height) for c in scene.cameras()} == \
+        {(round(w * 0.1), round(h * 0.1)) for w, h in sizes}
+    assert scene.meta["source"]["dataset"] == name and scene.meta["source"]["image_scale"] == 0.1
+    assert len(scene.subsequences()) >= 2
+    assert all(len(scene.frames(c).timestamps_ns) > 0 for c in scene.cameras())
     assert set(DATASET_RIGS) == set(EXPECTED)
