@@ -2,6 +2,7 @@
 `open()` / `mkdir()` would give them, for scenes and exports alike."""
 from __future__ import annotations
 
+import contextlib
 import os
 import stat
 from pathlib import Path
@@ -16,13 +17,20 @@ from drivepose.cli.main import cli
 UMASKS = [0o022, 0o077]
 
 
-@pytest.fixture(params=UMASKS, ids=lambda m: f"umask{m:04o}")
-def umask(request):
-    old = os.umask(request.param)
+@contextlib.contextmanager
+def umask_set_to(value: int):
+    """The process umask is `value` inside the block and what it was after."""
+    old = os.umask(value)
     try:
-        yield request.param
+        yield value
     finally:
         os.umask(old)
+
+
+@pytest.fixture(params=UMASKS, ids=lambda m: f"umask{m:04o}")
+def umask(request):
+    with umask_set_to(request.param) as value:
+        yield value
 
 
 def mode(path: Path) -> int:
@@ -86,8 +94,7 @@ def test_atomic_directory_gets_the_plain_mkdir_mode(tmp_path, umask):
 def test_synthetic_scene_and_its_tum_export_are_readable_under_umask_0022(tmp_path):
     from drivepose.testing import tiny_scene
 
-    old = os.umask(0o022)
-    try:
+    with umask_set_to(0o022):
         scene = tiny_scene(tmp_path / "tiny")
         assert assert_tree_modes(scene, 0o022) > 20
         assert mode(scene / "scene.json") == 0o644 and mode(scene / "sensors") == 0o755
@@ -97,15 +104,12 @@ def test_synthetic_scene_and_its_tum_export_are_readable_under_umask_0022(tmp_pa
                                           "--out", str(out)])
         assert result.exit_code == 0, result.output
         assert assert_tree_modes(out, 0o022) >= 2
-    finally:
-        os.umask(old)
 
 
 def test_scene_and_nerfstudio_export_keep_umask_0077(tmp_path):
     from drivepose.testing import minimal_scene
 
-    old = os.umask(0o077)
-    try:
+    with umask_set_to(0o077):
         scene = minimal_scene(tmp_path / "minimal")
         assert assert_tree_modes(scene, 0o077) > 10
         out = tmp_path / "ns"
@@ -114,21 +118,16 @@ def test_scene_and_nerfstudio_export_keep_umask_0077(tmp_path):
         assert result.exit_code == 0, result.output
         assert mode(out / "transforms.json") == 0o600
         assert assert_tree_modes(out, 0o077) >= 3
-    finally:
-        os.umask(old)
 
 
 def test_a_fresh_export_folder_gets_the_plain_mkdir_mode(tmp_path):
     from drivepose.testing import minimal_scene
 
-    old = os.umask(0o022)
-    try:
+    with umask_set_to(0o022):
         scene = minimal_scene(tmp_path / "minimal", subsequences=False)
         result = CliRunner().invoke(cli, ["export", str(scene), "--format", "tum", "--out", str(tmp_path / "tum")])
         assert result.exit_code == 0, result.output
         assert mode(tmp_path / "tum") == 0o755
-    finally:
-        os.umask(old)
 
 
 def test_umask_without_proc(umask, monkeypatch):
