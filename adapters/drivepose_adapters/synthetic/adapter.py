@@ -191,7 +191,7 @@ def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
         "mesh": {"path": MESH_PATH, "frame": "world", "triangles": mesh_triangles} if mesh_triangles else None,
         "rig": model.rig.dataset or "generic",
         "camera_trigger": model.rig.trigger,
-        "camera_time_offsets_ns": _camera_offsets_ns(model.rig),
+        "camera_time_offsets_ns": rig.trigger_offsets_ns(model.rig),
         "camera_time_jitter_ns": rig.CAMERA_JITTER_NS,
         "keyframes": rig.keyframes(model.lidar_ns, model.camera_ns, model.rig),
         "sun_direction_world": model.shader.sun.tolist(),
@@ -270,15 +270,6 @@ class SyntheticAdapter:
         timings["total"] = time.perf_counter() - t0
         progress.log("synthetic: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
         return out
-
-
-def _camera_offsets_ns(spec: RigSpec) -> dict[str, int]:
-    """Each camera's nominal delay after the sweep that triggers it."""
-    if spec.trigger == "offsets":
-        return {cam.name: rig.camera_offset_ns(i) for i, cam in enumerate(spec.cameras)}
-    if spec.trigger == "with_lidar":
-        return {cam.name: 0 for cam in spec.cameras}
-    return {cam.name: rig.lidar_pass_offset_ns(cam.yaw_deg, spec.lidar.rate_hz) for cam in spec.cameras}
 
 
 def _renderer(model: SceneModel) -> render.Renderer:

@@ -81,18 +81,23 @@ def camera_timestamps(lidar_ns: np.ndarray, spec: RigSpec, rng: np.random.Genera
     """Per camera: its image times (see `rigs` for the triggers), each with +-0.3 ms of jitter. No image follows
     the last sweep, so every camera time lies inside the reference trajectory."""
     out = {}
-    for i, cam in enumerate(spec.cameras):
-        if spec.trigger == "offsets":
-            base = lidar_ns[:-1] + camera_offset_ns(i)
-        elif spec.trigger == "with_lidar":
-            base = lidar_ns[:-1]
-        else:
-            base = lidar_ns[:-1] + lidar_pass_offset_ns(cam.yaw_deg, spec.lidar.rate_hz)
-            if spec.camera_rate_hz is not None and spec.camera_rate_hz < spec.lidar.rate_hz:
-                base = base[_nearest_to_clock(base, spec.camera_rate_hz)]
+    for cam, offset_ns in trigger_offsets_ns(spec).items():
+        base = lidar_ns[:-1] + offset_ns
+        if spec.trigger == "lidar_passes" and spec.camera_rate_hz is not None \
+                and spec.camera_rate_hz < spec.lidar.rate_hz:
+            base = base[_nearest_to_clock(base, spec.camera_rate_hz)]
         jitter = rng.integers(-CAMERA_JITTER_NS, CAMERA_JITTER_NS + 1, len(base))
-        out[cam.name] = np.maximum(base + jitter, lidar_ns[0])  # a camera fired with the first sweep is not earlier
+        out[cam] = np.maximum(base + jitter, lidar_ns[0])  # a camera fired with the first sweep is not earlier
     return out
+
+
+def trigger_offsets_ns(spec: RigSpec) -> dict[str, int]:
+    """Each camera's nominal delay after the sweep that triggers it (see `rigs` for the triggers)."""
+    if spec.trigger == "offsets":
+        return {cam.name: camera_offset_ns(i) for i, cam in enumerate(spec.cameras)}
+    if spec.trigger == "with_lidar":
+        return {cam.name: 0 for cam in spec.cameras}
+    return {cam.name: lidar_pass_offset_ns(cam.yaw_deg, spec.lidar.rate_hz) for cam in spec.cameras}
 
 
 def camera_offset_ns(index: int) -> int:

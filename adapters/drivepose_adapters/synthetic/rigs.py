@@ -16,6 +16,7 @@ The LiDAR itself is instantaneous at its sweep time: the spin's motion within a 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -60,8 +61,6 @@ class RigSpec:
 
 
 def _cam(name, yaw, position, size, fx, pitch=3.0) -> CameraSpec:
-    import math
-
     width, height = size
     return CameraSpec(name, float(yaw), tuple(float(v) for v in position), width, height,
                       round(math.degrees(2 * math.atan(width / (2 * fx))), 2), pitch)
