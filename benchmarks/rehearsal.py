@@ -87,18 +87,17 @@ def plan_of(args: argparse.Namespace) -> list[tuple[str, str, int, tuple[str, ..
 
 
 # --- 1. the scene -------------------------------------------------------------------------------------------------
-def drive_options(preset: str, drive: str) -> list[str]:
-    """`--set` options of the drive: the preset's whole drive, or (`first`) only its first subsequence and 15 %
-    more, at the preset's speed and rate (rendering costs what the pixels cost: a third of the drive, a third of
-    the time)."""
+def drive_overrides(preset: str, drive: str) -> dict[str, Any]:
+    """Synthetic-adapter options of the drive: none for the preset's whole drive, or (`first`) only its first
+    subsequence and 15 % more, at the preset's speed and rate (rendering costs what the pixels cost: a third of the
+    drive, a third of the time). Values as the command line writes them, so a scene derived later matches."""
     if drive == "full":
-        return []
+        return {}
     from drivepose_adapters.synthetic.config import PRESETS
 
     p = PRESETS[preset]
     length = min(p["length_m"], 1.15 * p["subsequence_length_m"])
-    frames = round(1 + (p["frames"] - 1) * length / p["length_m"])
-    return ["--set", f"length_m={length:g}", "--set", f"frames={frames}"]
+    return {"length_m": float(f"{length:g}"), "frames": round(1 + (p["frames"] - 1) * length / p["length_m"])}
 
 
 def convert(args: argparse.Namespace, results: Results, preset: str, level: str, seed: int) -> Path:
@@ -118,7 +117,8 @@ def convert(args: argparse.Namespace, results: Results, preset: str, level: str,
         results.put(config, {"derived_from": sibling.name, **scene_size(path)})
         return path
     run = drivepose(["convert", "synthetic", "--out", str(path), "--overwrite", "--preset", preset,
-                     "--seed", str(seed), "--set", f"calibration_error={level}", *drive_options(preset, drive)])
+                     "--seed", str(seed), "--set", f"calibration_error={level}",
+                     *[a for k, v in drive_overrides(preset, drive).items() for a in ("--set", f"{k}={v}")]])
     results.put(config, {"wall_s": run.wall_s, "cpu_s": run.cpu_s, "peak_rss_mb": run.peak_rss_mb,
                          **scene_size(path)})
     return path
@@ -140,9 +140,8 @@ def derive_level(sibling: Path, path: Path, preset: str, seed: int, level: str, 
     from drivepose_adapters.synthetic.adapter import build
     from drivepose_adapters.synthetic.config import Config, resolve
 
-    sets = dict(o.split("=", 1) for o in drive_options(preset, drive)[1::2])
     model = build(resolve(Config(preset=preset, seed=seed, calibration_error=level,
-                                 **{k: (float(v) if k == "length_m" else int(v)) for k, v in sets.items()})))
+                                 **drive_overrides(preset, drive))))
     truth = open_scene(sibling).pose_set("ground_truth")
     if not np.array_equal(truth.trajectory.T_world_from_x, model.ground_truth.trajectory.T_world_from_x):
         raise SystemExit(f"{sibling}: its ground truth is not the generator's any more; convert again")
