@@ -75,8 +75,7 @@ def test_camera_triggers(models):
 def test_pose_errors_of_the_datasets_kind(models):
     n = models["nuscenes"]
     T = n.original.trajectory.T_world_from_x
-    roll, pitch = Rotation.from_matrix(T[:, :3, :3]).as_euler("ZYX")[:, 2], \
-        Rotation.from_matrix(T[:, :3, :3]).as_euler("ZYX")[:, 1]
+    _, pitch, roll = Rotation.from_matrix(T[:, :3, :3]).as_euler("ZYX").T
     assert np.abs(T[:, 2, 3]).max() == 0.0 and np.abs(roll).max() < 1e-9 and np.abs(pitch).max() < 1e-9
     k = models["kitti360"]
     rot, trans = se3.relative_error(k.original.trajectory.T_world_from_x, k.ground_truth.trajectory.T_world_from_x)
