@@ -116,5 +116,24 @@ def with_downscale(config_values: dict[str, Any], factor: int) -> dict[str, Any]
     return {**config_values, "images": {**(images if isinstance(images, dict) else {}), "downscale": int(factor)}}
 
 
-__all__ = ["FAMILIES", "PAPER_DOWNSCALE", "Downscale", "default_downscale", "resolve_downscale", "scene_dataset",
-           "scene_source", "stored_image_scale", "with_downscale"]
+def downscale_rgb(rgb: Any, factor: int) -> Any:
+    """(H // f, W // f, C) uint8: the mean of each f x f block of the image cropped to a multiple of f (right and
+    bottom); the image as uint8 for f = 1. The pixels `CameraModel.downscaled(f)` describes."""
+    import numpy as np
+
+    a = np.asarray(rgb, dtype=np.uint8)
+    if factor == 1:
+        return a
+    h, w = a.shape[0] // factor, a.shape[1] // factor
+    blocks = a[: h * factor, : w * factor].reshape(h, factor, w, factor, -1).astype(np.float64)
+    return np.round(blocks.mean(axis=(1, 3))).astype(np.uint8)
+
+
+def downscale_valid(valid: Any, factor: int) -> Any:
+    """(H // f, W // f) bool: a block is valid only where all its pixels are (a dynamic pixel taints its block)."""
+    h, w = valid.shape[0] // factor, valid.shape[1] // factor
+    return valid[: h * factor, : w * factor].reshape(h, factor, w, factor).all(axis=(1, 3))
+
+
+__all__ = ["FAMILIES", "PAPER_DOWNSCALE", "Downscale", "default_downscale", "downscale_rgb", "downscale_valid",
+           "resolve_downscale", "scene_dataset", "scene_source", "stored_image_scale", "with_downscale"]

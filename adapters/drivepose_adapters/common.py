@@ -23,6 +23,7 @@ from typing import Any, Callable, ClassVar, Iterable, Sequence
 
 import numpy as np
 
+from drivepose.downscale import downscale_rgb
 from drivepose.errors import ConfigError, DriveposeError
 from drivepose.model import Boxes, PoseSet, Sensor
 
@@ -237,31 +238,15 @@ def check_output(out: Path, overwrite: bool) -> Path:
 # --- cameras ----------------------------------------------------------------------------------------------------
 
 def downscaled_sensor(sensor: Sensor, factor: int) -> Sensor:
-    """The camera after cropping to a multiple of `factor` (right/bottom) and box-downsampling by `factor`.
-
-    Pixel centres follow OpenCV's convention (pixel (c, r) at (c, r)): u' = (u + 0.5) / factor - 0.5.
-    """
+    """The camera after cropping to a multiple of `factor` (right/bottom) and box-downsampling by `factor`
+    (`CameraModel.downscaled`: pixel centres follow OpenCV's convention, u' = (u + 0.5) / factor - 0.5)."""
     if factor == 1:
         return sensor
-    K = np.array(sensor.K, dtype=np.float64)
-    K[:2] /= factor
-    K[0, 2] = (sensor.K[0, 2] + 0.5) / factor - 0.5
-    K[1, 2] = (sensor.K[1, 2] + 0.5) / factor - 0.5
-    w, h = int(sensor.width) // factor, int(sensor.height) // factor
-    if w < 1 or h < 1:
+    if int(sensor.width) // factor < 1 or int(sensor.height) // factor < 1:
         raise DriveposeError(f"downscale {factor} leaves no pixel of a {sensor.width}x{sensor.height} image",
                              f"sensor {sensor.name}", "use a smaller --downscale")
-    return dataclasses.replace(sensor, width=w, height=h, K=K)
-
-
-def downscale_image(rgb, factor: int) -> np.ndarray:
-    """(H // f, W // f, 3) uint8: the mean of each f x f block (after cropping to a multiple of f)."""
-    a = np.asarray(rgb, dtype=np.uint8)
-    if factor == 1:
-        return a
-    h, w = a.shape[0] // factor, a.shape[1] // factor
-    blocks = a[: h * factor, : w * factor].reshape(h, factor, w, factor, a.shape[2]).astype(np.float64)
-    return np.round(blocks.mean(axis=(1, 3))).astype(np.uint8)
+    camera = sensor.camera.downscaled(factor)
+    return dataclasses.replace(sensor, width=camera.width, height=camera.height, K=camera.K)
 
 
 # --- dynamic objects --------------------------------------------------------------------------------------------
@@ -325,7 +310,7 @@ def write_camera_frames(writer, sensor: Sensor, timestamps_ns: np.ndarray, paths
         for i, path in enumerate(paths):
             rgb = open_image(Path(path), (int(sensor.width), int(sensor.height)), what)
             if mode == "write":
-                writer.write_image(sensor.name, i, downscale_image(rgb, options.downscale))
+                writer.write_image(sensor.name, i, downscale_rgb(rgb, options.downscale))
             else:
                 writer.link_image(sensor.name, i, Path(path), copy=(mode == "copy"))
             if use_masks:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from drivepose.downscale import downscale_rgb, downscale_valid
 from drivepose.errors import DriveposeError
 from drivepose.geometry import se3
 from drivepose.model import PoseSet, Subsequence
@@ -55,20 +56,6 @@ def _points_in_boxes(points_world: np.ndarray, boxes, margin: float) -> np.ndarr
         p = se3.transform_points(se3.inverse(T), points_world)
         inside |= (np.abs(p) <= np.asarray(size) / 2 + margin).all(axis=1)
     return inside
-
-
-def downscale_rgb(rgb: np.ndarray, factor: int) -> np.ndarray:
-    """(H // f, W // f, C) uint8: the mean of each f x f block of the image cropped to a multiple of f."""
-    a = np.asarray(rgb)
-    h, w = a.shape[0] // factor, a.shape[1] // factor
-    blocks = a[: h * factor, : w * factor].reshape(h, factor, w, factor, -1).astype(np.float64)
-    return np.round(blocks.mean(axis=(1, 3))).astype(np.uint8)
-
-
-def downscale_valid(valid: np.ndarray, factor: int) -> np.ndarray:
-    """(H // f, W // f) bool: a block is valid only where all its pixels are (a dynamic pixel taints its block)."""
-    h, w = valid.shape[0] // factor, valid.shape[1] // factor
-    return valid[: h * factor, : w * factor].reshape(h, factor, w, factor).all(axis=(1, 3))
 
 
 def blur_images(images: torch.Tensor, valid: torch.Tensor, sigma_px: float) -> torch.Tensor:

@@ -16,9 +16,10 @@ torch = pytest.importorskip("torch")
 from progress_recorder import Recorder  # noqa: E402
 from scene_helpers import SHORT_DEFAULT_SCHEDULE, configured, make_scene  # noqa: E402
 
+from drivepose.downscale import downscale_rgb, downscale_valid  # noqa: E402
 from drivepose.format.v1 import open_scene  # noqa: E402
 from drivepose.nerf.checkpoint import run_key  # noqa: E402
-from drivepose.nerf.data import SubsequenceData, downscale_rgb, downscale_valid  # noqa: E402
+from drivepose.nerf.data import SubsequenceData  # noqa: E402
 from drivepose.nerf.session import whole_scene_subsequence  # noqa: E402
 
 DISTORTION = {"k1": -0.3, "k2": 0.1, "p1": 1e-3, "p2": -2e-3, "k3": 0.0}

@@ -12,13 +12,14 @@ from typing import Any
 import numpy as np
 
 from drivepose.config import config_to_dict
+from drivepose.downscale import downscale_rgb
 from drivepose.errors import ConfigError, DriveposeError
 from drivepose.format.v1 import SceneWriter
 from drivepose.geometry import se3
 from drivepose.model import Boxes, PoseSet, Sensor, Trajectory
 from drivepose.progress import Progress
 
-from ..common import DynamicObjects, downscale_image, downscaled_sensor, seconds_to_ns, select_cameras
+from ..common import DynamicObjects, downscaled_sensor, seconds_to_ns, select_cameras
 from . import range_image as rimg
 from . import tables as tb
 from .config import Config
@@ -476,7 +477,7 @@ def write_camera_frames(w: SceneWriter, c: Config, ctx: str, cameras: Cameras, o
             if factor == 1:
                 w.frame_path(name, j).write_bytes(bytes(data))
             else:
-                w.write_image(name, j, downscale_image(rgb, factor))
+                w.write_image(name, j, downscale_rgb(rgb, factor))
             if use_masks:
                 m = dynamic.mask(sensors[name], T_wc[name][j], int(cameras.images[name]["ns"][j]))
                 masked[name] += int(m.sum())
