@@ -248,12 +248,14 @@ def _relay_stderr(stream: Any, tail: deque[str]) -> None:
 
 
 # --- scenes and pose sets -----------------------------------------------------------------------------------------
-def synthetic_scene(work: Path, preset: str, seed: int, options: dict[str, Any] | None = None) -> Path:
+def synthetic_scene(work: Path, preset: str, seed: int, options: dict[str, Any] | None = None,
+                    label: str | None = None) -> Path:
     """The synthetic scene of `preset`, `seed` and adapter `options`, converted once by `drivepose convert
-    synthetic` into `work/scenes/`, then reused."""
+    synthetic` into `work/scenes/`, then reused. Its directory is named after the options, or `label` where they
+    are too many for one file name."""
     options = dict(sorted((options or {}).items()))
-    name = f"{preset}-seed{seed}" + "".join(f"-{k}{v:g}" if isinstance(v, float) else f"-{k}{v}"
-                                            for k, v in options.items())
+    name = f"{preset}-seed{seed}" + (f"-{label}" if label else "".join(
+        f"-{k}{v:g}" if isinstance(v, float) else f"-{k}{v}" for k, v in options.items()))
     path = Path(work).resolve() / "scenes" / name
     if not (path / "scene.json").is_file():
         sets = [a for k, v in options.items() for a in ("--set", f"{k}={v}")]

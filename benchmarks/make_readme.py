@@ -337,6 +337,8 @@ def rehearsal_section(results: Path) -> list[str]:
         c, n = e["config"], e["numbers"]
         cost = (f"derived from {n['derived_from']}" if "derived_from" in n
                 else f"{n['wall_s'] / 60:.1f} min, {n['peak_rss_mb'] / 1024:.1f} GB")
+        if e.get("note"):
+            cost += f" ({e['note']})"
         rows.append([c["preset"], c["level"], str(c["seed"]), c.get("drive", "full"),
                      f"{n['images']} ({n['megapixels']:.0f} Mpx)", ", ".join(n["subsequences"]), cost,
                      f"{n['disk_mb'] / 1024:.1f} GB"])
@@ -354,9 +356,33 @@ def rehearsal_section(results: Path) -> list[str]:
     return out
 
 
+# --- photometric bias ---------------------------------------------------------------------------------------------
+def photometric_bias_section(results: Path) -> list[str]:
+    from photometric_bias import BLUR_PX, VARIANTS
+
+    entries = load("photometric_bias", results)
+    if not entries:
+        return ["No photometric-bias results yet: run `benchmarks/photometric_bias.py`.", ""]
+    names = {json.dumps(v, sort_keys=True): k for k, v in VARIANTS.items()}
+    rows = []
+    for e in sorted(entries, key=lambda e: (list(VARIANTS).index(names.get(json.dumps(e["config"]["variant"],
+                                                                                      sort_keys=True), "unfiltered")),
+                                            e["config"]["seed"])):
+        c, n = e["config"], e["numbers"]
+        cells = [" / ".join(num(n.get(f"{ax}_blur{b:g}_minimum_cm"), 1) for b in BLUR_PX) for ax in c["axes"]]
+        rows.append([names.get(json.dumps(c["variant"], sort_keys=True), str(c["variant"])), str(c["seed"]),
+                     f"{n['points']} / {n['observations']}", *cells])
+    axes = entries[0]["config"]["axes"]
+    blur = " / ".join(f"{b:g}" for b in BLUR_PX)
+    return [provenance(entries), "",
+            *table(["variant", "seed", "points / observations", *(f"{ax} minimum cm (blur {blur} px)" for ax in axes)],
+                   rows), ""]
+
+
 SECTIONS: dict[str, Callable[[Path], list[str]]] = {"accuracy": accuracy_section, "selection": selection_section,
                                                      "speed": speed_section, "demo_timing": demo_section,
-                                                     "rehearsal": rehearsal_section}
+                                                     "rehearsal": rehearsal_section,
+                                                     "photometric_bias": photometric_bias_section}
 
 
 def render(text: str, results: Path) -> str:

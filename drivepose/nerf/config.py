@@ -177,6 +177,12 @@ class PhotometricConfig:
     blur_px: list[float] = _field(default_factory=lambda: [4.0, 2.0, 1.0, 0.5])  # image pyramid, coarse to fine
     points: int = 30000  # LiDAR points per subsequence
     lr: float = 0.1  # Adam learning rate of E_cor (units)
+    # Which LiDAR points and observations the colour comparison trusts (docs/experiments.md, "Stage 0's bias";
+    # off by default: on the KITTI-360 rehearsal they fixed the rotations and the height but lost the forward
+    # translation): points on a plane only (surface variation of their neighbours <= this; 1 = every point) ...
+    max_surface_variation: float = 1.0
+    # ... and not seen edge-on (|cos| of the camera ray and the surface normal >= this; 0 = every observation)
+    min_incidence_cos: float = 0.0
 
 
 @dataclass

@@ -41,6 +41,17 @@ class PhotometricSettings:
     max_depth_m: float = 40.0  # far points move < 0.1 px for a few cm of translation: little signal, more noise
     border_px: float = 2.0  # projections this close to the image border are not used
     visibility_tol_m: float = 0.3  # a point is visible where it lies in the occupied run the camera ray meets first
+    # Observations whose ray meets the point's surface this close to edge-on (|cos| of the ray and the surface normal
+    # below this) are not used: a car roof or a ledge near the camera's height, seen from a LiDAR mounted higher,
+    # shows in the image as a sliver whose colour changes with the camera's height (docs/experiments.md, "Stage 0's
+    # bias"). 0 keeps them.
+    min_incidence_cos: float = 0.0
+    # Points whose neighbourhood is not a plane (surface variation: smallest eigenvalue of the neighbours'
+    # covariance over their sum; 0 on a plane, 1/3 for isotropic scatter) are not drawn: edges, corners and
+    # foliage, whose colour in an image depends on which of their surfaces the camera sees (the same study). 1 keeps
+    # every point.
+    max_surface_variation: float = 1.0
+    normal_neighbours: int = 16  # LiDAR points (of the drawn ones) each normal and surface variation is fitted to
     robust_scale: float = 0.1  # Cauchy scale of the colour residuals (colours in 0..1): occlusion errors, edges
     min_observations: int = 3  # points seen by fewer images are dropped
     time_window_s: float = 1.0  # a point is compared across the images within this time of its scan
@@ -59,7 +70,8 @@ class PhotometricSettings:
     def alignment(cls, config) -> PhotometricSettings:
         """Stage 0 (`config.photometric`): the initial trajectory, every pyramid level."""
         p = config.photometric
-        return cls(solver=p.solver, iterations=p.iterations, blur_px=tuple(p.blur_px), lr=p.lr, max_points=p.points)
+        return cls(solver=p.solver, iterations=p.iterations, blur_px=tuple(p.blur_px), lr=p.lr, max_points=p.points,
+                   **cls._selection(config))
 
     @classmethod
     def refinement(cls, config) -> PhotometricSettings:
@@ -67,12 +79,19 @@ class PhotometricSettings:
         p, r = config.photometric, config.refine
         return cls(solver=p.solver, iterations=p.iterations, blur_px=tuple(r.blur_px), lr=p.lr * r.lr_scale,
                    max_points=r.points or p.points, trajectory_lr=r.trajectory_lr, trajectory_prior=r.trajectory_prior,
-                   trajectory_rotation_prior=r.trajectory_rotation_prior)
+                   trajectory_rotation_prior=r.trajectory_rotation_prior, **cls._selection(config))
 
     @classmethod
     def acceptance(cls, config) -> PhotometricSettings:
         """The held-out test (`config.acceptance`): the refinement's finest level, its own number of points."""
-        return cls(blur_px=(float(config.refine.blur_px[-1]),), max_points=config.acceptance.points)
+        return cls(blur_px=(float(config.refine.blur_px[-1]),), max_points=config.acceptance.points,
+                   **cls._selection(config))
+
+    @staticmethod
+    def _selection(config) -> dict:
+        """The point and observation filters (`photometric` section), the same in every use."""
+        p = config.photometric
+        return {"max_surface_variation": p.max_surface_variation, "min_incidence_cos": p.min_incidence_cos}
 
 
 def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None) -> torch.Tensor:
@@ -118,8 +137,16 @@ class PhotometricProblem:
         scan_time_s = point_times_s(data)
         pick = _spread_points(points_local, scan_time_s, settings.voxel_m, settings.time_window_s,
                               settings.max_points, seed, exclude_rows)
+        self.drawn = pick  # the draw (what the acceptance test replays), before the planarity filter
+        normals = np.full((len(pick), 3), np.nan)  # no fitted surface: every observation passes `not_edge_on`
+        if settings.max_surface_variation < 1 or settings.min_incidence_cos > 0:
+            normals, variation = surface_normals(points_local[pick], settings.normal_neighbours)
+            planar = variation <= settings.max_surface_variation
+            if planar.any():
+                pick, normals = pick[planar], normals[planar]
         self.pick = pick  # rows of data.points_local
         self.points = torch.as_tensor(points_local[pick], dtype=torch.float32, device=dev)
+        self.normals = torch.as_tensor(normals, dtype=torch.float32, device=dev)
         if self.trajectory is not None:  # a moving trajectory moves each point with its scan
             pick_t = torch.as_tensor(pick, device=dev)
             self.point_scan, self.point_ray = data.lidar_scan[pick_t], rays_lidar[pick_t]
@@ -217,6 +244,7 @@ class PhotometricProblem:
             dist = torch.linalg.vector_norm(ray, dim=1)
             t_hit, t_end, hit = self.occupancy.first_hit(origin, ray / dist[:, None], 0.1, s.max_depth_m * 1.5)
             seen = hit & (dist >= t_hit - s.visibility_tol_m) & (dist <= t_end + s.visibility_tol_m)
+            seen &= not_edge_on(ray / dist[:, None], self.normals[j], s.min_incidence_cos)
             j = j[seen]
             pairs.append(torch.stack([j, image[: len(j)]], dim=1))
         pairs = torch.cat(pairs) if pairs else torch.zeros(0, 2, dtype=torch.int64, device=self.points.device)
@@ -264,6 +292,30 @@ class PhotometricProblem:
         and point positions (the same rows as `self.points`)."""
         point, rho = self._robust_residuals(T_local_from_camera, points, sigma)
         return torch.zeros(len(points), device=rho.device, dtype=rho.dtype).index_add(0, point, rho)
+
+
+def surface_normals(points: np.ndarray, neighbours: int) -> tuple[np.ndarray, np.ndarray]:
+    """Principal-component surface of each point's `neighbours` nearest points: (N, 3) unit normals (sign
+    arbitrary; the eigenvector of the covariance's smallest eigenvalue) and (N,) surface variation (that eigenvalue
+    over their sum). Fewer than 3 points: NaN normals and variation 0 (kept, never filtered)."""
+    from scipy.spatial import cKDTree
+
+    n = len(points)
+    k = min(int(neighbours), n)
+    if k < 3:
+        return np.full((n, 3), np.nan), np.zeros(n)
+    _, idx = cKDTree(points).query(points, k=k)
+    nb = np.asarray(points, dtype=np.float64)[idx]  # (N, k, 3)
+    centred = nb - nb.mean(axis=1, keepdims=True)
+    values, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred) / k)  # ascending eigenvalues
+    return vectors[:, :, 0], values[:, 0] / np.maximum(values.sum(axis=1), 1e-12)
+
+
+def not_edge_on(rays: torch.Tensor, normals: torch.Tensor, min_cos: float) -> torch.Tensor:
+    """(N,) bool: unit `rays` (N, 3) meet the surfaces of `normals` (N, 3) at |cos| >= `min_cos`; a NaN normal
+    (no fitted surface) passes."""
+    cos = (rays * normals).sum(1).abs()
+    return (cos >= min_cos) | ~torch.isfinite(cos)
 
 
 def point_times_s(data: SubsequenceData) -> np.ndarray:

@@ -58,11 +58,12 @@ def test_replayed_draws_are_the_photometric_stages_points(scene):
     cfg = MoisstOptimizer.Config(device="cpu")
     data = SubsequenceData(scene, scene.pose_set("original"), scene.subsequences()[0], scene.cameras(),
                            scene.lidars(), torch.device("cpu"))
-    settings = PhotometricSettings(max_points=2000, blur_px=(1.0,))
+    settings = PhotometricSettings(max_points=2000, blur_px=(1.0,), max_surface_variation=0.02)
     stage0 = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=3)
-    assert np.array_equal(used_rows(data, settings, [Draw(None, 2000, 3)]), np.unique(stage0.pick))
-    held = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=4, exclude_rows=stage0.pick)
-    assert not set(held.pick) & set(stage0.pick) and len(held.pick) == 2000
+    assert np.array_equal(used_rows(data, settings, [Draw(None, 2000, 3)]), np.unique(stage0.drawn))
+    assert set(stage0.pick) <= set(stage0.drawn) and len(stage0.pick) > 1000  # the planar points of the draw
+    held = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=4, exclude_rows=stage0.drawn)
+    assert not set(held.drawn) & set(stage0.drawn) and len(held.drawn) == 2000
 
 
 def _stage0_then_test(scene, init_name):

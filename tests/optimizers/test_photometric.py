@@ -145,3 +145,36 @@ def test_refinement_with_a_trained_trajectory_pulls_a_displaced_sample_back(scen
             offset_m = float(moved[k, 1] * trajectory.units[1])
             assert abs(offset_m) < 0.02, offset_m  # at least halved
             assert torch.isfinite(moved).all()
+
+
+def test_surface_normals_of_a_noisy_plane_an_edge_and_a_blob():
+    from drivepose.nerf.photometric import surface_normals
+
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.uniform(0, 2, (400, 2)), rng.normal(0, 0.002, 400)]  # z = 0, 2 mm noise
+    normals, variation = surface_normals(plane, 16)
+    assert np.all(np.abs(normals[:, 2]) > 0.99)
+    assert np.all(variation < 0.005)
+    # a fold: z = 0 for x < 1, a vertical wall x = 1 above; points at the fold are not planar, far ones are
+    wall = np.c_[np.ones(400), rng.uniform(0, 2, 400), rng.uniform(0, 2, 400)]
+    pts = np.r_[plane[plane[:, 0] < 1], wall]
+    fold_v = surface_normals(pts, 16)[1]
+    at_fold = (np.abs(pts[:, 0] - 1) < 0.05) & (pts[:, 2] < 0.05)
+    far = (pts[:, 0] < 0.6) | (pts[:, 2] > 0.6)
+    assert np.median(fold_v[at_fold]) > 0.05 > np.median(fold_v[far])
+    blob_v = surface_normals(rng.normal(0, 1, (500, 3)), 16)[1]
+    assert np.median(blob_v) > 0.1
+    few_n, few_v = surface_normals(plane[:2], 16)
+    assert np.isnan(few_n).all() and np.all(few_v == 0)
+
+
+def test_edge_on_rays_are_rejected_and_unfitted_normals_pass():
+    import torch
+
+    from drivepose.nerf.photometric import not_edge_on
+
+    up = torch.tensor([[0.0, 0.0, 1.0]] * 3 + [[float("nan")] * 3])
+    rays = torch.tensor([[1.0, 0.0, -0.2], [1.0, 0.0, -0.01], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+    rays = rays / rays.norm(dim=1, keepdim=True)
+    assert not_edge_on(rays, up, 0.05).tolist() == [True, False, True, True]
+    assert not_edge_on(rays, up, 0.0).all()

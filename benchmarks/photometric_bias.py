@@ -1,0 +1,116 @@
+"""Where stage 0's colour spread has its minimum when every pose is exact: the objective's own bias.
+
+```
+.venv/bin/python benchmarks/photometric_bias.py                      # seeds 0 1 2, every variant
+.venv/bin/python benchmarks/photometric_bias.py --seeds 0 --variants default --axes y
+```
+On the `kitti360` preset at half size (704x188, the resolution MOISST works at on KITTI-360: x2 of 1408x376), the
+first 58 m, sensor effects off, LiDAR range noise 2 cm: the photometric problem of subsequence 000 is built with
+`ground_truth` (exact trajectory and extrinsics) and its loss evaluated with both cameras moved together along one
+camera-frame axis (x right, y down, z forward) by `--offsets` cm; the minimum of the parabola fitted to those values
+is where stage 0 would move the pair. Per `--variants` (the point and observation filters of the `photometric`
+section), per axis and pyramid level: the minimum (cm) and the curvature (loss per cm^2, how firmly the level holds
+the translation). An unbiased objective has its minimum at 0.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from _common import RESULTS, WORK, Results, synthetic_scene
+
+SCENE_OPTIONS = {"image_scale": 0.5, "frames": 78, "length_m": 58.0, "lidar_range_noise_m": 0.02,
+                 **{f"realism.{k}": False for k in ("lidar_dropouts", "exposure_changes", "vignetting", "sensor_noise",
+                                                    "motion_blur", "specular", "box_errors")}}
+VARIANTS = {  # photometric.* overrides (the first: the defaults)
+    "unfiltered": {"max_surface_variation": 1.0, "min_incidence_cos": 0.0},
+    "incidence": {"max_surface_variation": 1.0, "min_incidence_cos": 0.05},
+    "planar": {"max_surface_variation": 0.02, "min_incidence_cos": 0.05},
+}
+AXES = {"x": 0, "y": 1, "z": 2}
+BLUR_PX = (4.0, 2.0, 1.0, 0.5)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    ap.add_argument("--axes", nargs="+", choices=list(AXES), default=list(AXES))
+    ap.add_argument("--offsets", type=float, nargs="+", default=[-4, -3, -2, -1, 0, 1, 2, 3, 4])
+    ap.add_argument("--out", type=Path, default=RESULTS / "photometric_bias.json")
+    ap.add_argument("--work", type=Path, default=WORK)
+    ap.add_argument("--rerun", action="store_true")
+    return ap.parse_args(argv)
+
+
+def problem_at_ground_truth(scene_path: Path, overrides: dict[str, Any]):
+    """(problem, extrinsic correction, cameras, translation unit) of subsequence 000 with exact poses."""
+    import torch
+
+    from drivepose import open_scene
+    from drivepose.config import load_config
+    from drivepose.nerf.data import LidarFilter, SubsequenceData
+    from drivepose.nerf.model import occupancy_of
+    from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings
+    from drivepose.nerf.pose import ExtrinsicCorrection
+    from drivepose_optimizers.moisst.config import Config
+
+    scene = open_scene(scene_path)
+    truth = scene.pose_set("ground_truth")
+    cfg = load_config(Config, None, [f"photometric.{k}={v}" for k, v in overrides.items()] +
+                      [f"photometric.blur_px=[{', '.join(str(b) for b in BLUR_PX)}]"])
+    cameras = [s for s in scene.cameras() if s in truth.extrinsics]
+    lidars = [s for s in scene.lidars() if s in truth.extrinsics]
+    data = SubsequenceData(scene, truth, scene.subsequences()[0], cameras, lidars, torch.device("cpu"),
+                           LidarFilter(dynamic_margin_m=cfg.sampling.dynamic_margin_m), seed=0)
+    problem = PhotometricProblem(data, occupancy_of(data, cfg), PhotometricSettings.alignment(cfg), seed=0)
+    corrected = [s for s in [*cameras, *lidars] if s != truth.reference_sensor]
+    extrinsic = ExtrinsicCorrection(corrected, 1, cfg.pose.translation_unit_m, cfg.pose.rotation_unit_rad)
+    problem.update_visibility(extrinsic, 0)
+    return problem, extrinsic, cameras, cfg.pose.translation_unit_m
+
+
+def measure(scene_path: Path, variant: str, axes: list[str], offsets_cm: list[float]) -> dict[str, Any]:
+    import torch
+
+    problem, extrinsic, cameras, unit_m = problem_at_ground_truth(scene_path, VARIANTS[variant])
+    gain, bias = torch.ones(len(cameras), 3), torch.zeros(len(cameras), 3)
+    out: dict[str, Any] = {"points": len(problem.points), "observations": len(problem.pairs)}
+    for axis in axes:
+        for sigma in BLUR_PX:
+            losses = []
+            for offset in offsets_cm:
+                with torch.no_grad():
+                    extrinsic.params.zero_()
+                    for cam in cameras:
+                        extrinsic.params[0, extrinsic.index[cam], AXES[axis]] = offset / 100 / unit_m
+                    losses.append(float(problem.loss(extrinsic, 0, sigma, gain, bias)[0]))
+            a, b, _ = np.polyfit(offsets_cm, losses, 2)
+            out[f"{axis}_blur{sigma:g}_minimum_cm"] = float(-b / (2 * a)) if a > 0 else None
+            out[f"{axis}_blur{sigma:g}_curvature"] = float(a)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    results = Results(args.out, "photometric_bias")
+    for seed in args.seeds:
+        scene_path = synthetic_scene(args.work, "kitti360", seed, SCENE_OPTIONS, label="half-no-effects")
+        for variant in args.variants:
+            config = {"preset": "kitti360", "seed": seed, "scene": SCENE_OPTIONS, "variant": VARIANTS[variant],
+                      "axes": args.axes, "offsets_cm": args.offsets}
+            entry = results.measured(config, lambda: measure(scene_path, variant, args.axes, args.offsets),
+                                     rerun=args.rerun)
+            n = entry["numbers"]
+            cells = "  ".join(f"{ax} " + "/".join(f"{n.get(f'{ax}_blur{s:g}_minimum_cm') or float('nan'):+.2f}"
+                                                  for s in BLUR_PX) for ax in args.axes)
+            print(f"seed {seed} {variant:10s} minimum cm at blur {'/'.join(f'{s:g}' for s in BLUR_PX)} px: {cells}",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
