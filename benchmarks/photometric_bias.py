@@ -2,7 +2,7 @@
 
 ```
 .venv/bin/python benchmarks/photometric_bias.py                      # seeds 0 1 2, every variant
-.venv/bin/python benchmarks/photometric_bias.py --seeds 0 --variants default --axes y
+.venv/bin/python benchmarks/photometric_bias.py --seeds 0 --variants planar --axes y
 ```
 On the `kitti360` preset at half size (704x188, the resolution MOISST works at on KITTI-360: x2 of 1408x376), the
 first 58 m, sensor effects off, LiDAR range noise 2 cm: the photometric problem of subsequence 000 is built with

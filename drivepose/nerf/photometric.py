@@ -242,9 +242,11 @@ class PhotometricProblem:
             origin = T[k, :3, 3].expand(len(j), 3)
             ray = points[j] - origin
             dist = torch.linalg.vector_norm(ray, dim=1)
-            t_hit, t_end, hit = self.occupancy.first_hit(origin, ray / dist[:, None], 0.1, s.max_depth_m * 1.5)
+            direction = ray / dist[:, None]
+            t_hit, t_end, hit = self.occupancy.first_hit(origin, direction, 0.1, s.max_depth_m * 1.5)
             seen = hit & (dist >= t_hit - s.visibility_tol_m) & (dist <= t_end + s.visibility_tol_m)
-            seen &= not_edge_on(ray / dist[:, None], self.normals[j], s.min_incidence_cos)
+            if s.min_incidence_cos > 0:
+                seen &= not_edge_on(direction, self.normals[j], s.min_incidence_cos)
             j = j[seen]
             pairs.append(torch.stack([j, image[: len(j)]], dim=1))
         pairs = torch.cat(pairs) if pairs else torch.zeros(0, 2, dtype=torch.int64, device=self.points.device)
