@@ -37,6 +37,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
              "The quickstart in one command: synthetic scene, every optimizer, bench, leaderboard and plots."),
     "export": ("drivepose.cli.export", "export",
                "Write a pose set to the dataset's own files, nerfstudio, COLMAP, TUM or KITTI."),
+    "plot": ("drivepose.cli.plot", "plot",
+             "PNGs of LiDAR points projected into camera images under each pose set (calibration check)."),
     "plugins": ("drivepose.cli.plugins", "plugins", "List and inspect adapter, optimizer and metric plugins."),
 }
 
