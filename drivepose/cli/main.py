@@ -39,6 +39,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                "Write a pose set to the dataset's own files, nerfstudio, COLMAP, TUM or KITTI."),
     "plot": ("drivepose.cli.plot", "plot",
              "PNGs of LiDAR points projected into camera images under each pose set (calibration check)."),
+    "view": ("drivepose.cli.view", "view",
+             "A Rerun recording of the drive under each pose set: LiDAR clouds, camera frusta, images, boxes."),
     "plugins": ("drivepose.cli.plugins", "plugins", "List and inspect adapter, optimizer and metric plugins."),
 }
 
