@@ -21,11 +21,14 @@ from .common import emit_json, progress
 @click.option("--max-depth", "max_depth_m", type=float, default=None,
               help="Depth (m) at the end of the colour scale; farther points are left out (default: the 95th "
                    "percentile of the drawn depths, every point drawn).")
+@click.option("--panel-width", "panel_width_px", type=int, default=None,
+              help="Width of each image panel in pixels (default: the image's, between 480 and 1400).")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
-              help="Folder for the PNGs (default: ./<scene name>-plots).")
+              help="Folder for the PNGs (default: ./<scene folder name>-plots).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON document on stdout (the written files).")
 def plot(scene_path: Path, poses: str, camera: str | None, lidar: str | None, frames: str | None,
-         reference: str | None, max_depth_m: float | None, out: Path | None, as_json: bool) -> None:
+         reference: str | None, max_depth_m: float | None, panel_width_px: int | None, out: Path | None,
+         as_json: bool) -> None:
     """PNGs of SCENE's LiDAR points projected into camera images under each pose set of --poses, coloured by
     depth: misaligned calibration shows as points off their edges. Needs matplotlib (drivepose[plots])."""
     from drivepose import open_scene
@@ -39,9 +42,9 @@ def plot(scene_path: Path, poses: str, camera: str | None, lidar: str | None, fr
     names = select_pose_sets(scene, poses)
     if reference is not None:
         select_pose_sets(scene, [reference])
-    out = out if out is not None else Path(f"{scene.name}-plots")
+    out = out if out is not None else Path(f"{scene.path.resolve().name}-plots")
     summary = write_plots(scene, names, camera, frames, out, progress(), lidar=lidar, reference=reference,
-                          max_depth_m=max_depth_m)
+                          max_depth_m=max_depth_m, panel_width_px=panel_width_px)
     if as_json:
         emit_json(summary)
         return

@@ -12,7 +12,7 @@ from .common import emit_json, progress
 @click.argument("scene_path", metavar="SCENE", type=click.Path(path_type=Path))
 @click.option("--poses", required=True, help="Comma-separated pose sets, one subtree each (e.g. original,moisst).")
 @click.option("--out", type=click.Path(path_type=Path), default=None,
-              help="The .rrd file to write (default: ./<scene name>.rrd).")
+              help="The .rrd file to write (default: ./<scene folder name>.rrd).")
 @click.option("--every", type=int, default=1, show_default=True, help="Keep every N-th frame of each sensor.")
 @click.option("--max-frames", type=int, default=None, help="At most this many frames per sensor (after --every).")
 @click.option("--subsequence", default=None, help="Only the frames inside this subsequence id.")
@@ -39,7 +39,7 @@ def view(scene_path: Path, poses: str, out: Path | None, every: int, max_frames:
     names = select_pose_sets(scene, poses)
     options = ViewOptions(every=every, max_frames=max_frames, image_downscale=image_downscale,
                           max_points=max_points or None, images=not no_images, subsequence=subsequence)
-    out = out if out is not None else Path(f"{scene.name}.rrd")
+    out = out if out is not None else Path(f"{scene.path.resolve().name}.rrd")
     summary = write_recording(scene, names, out, progress(), options)
     if spawn:
         spawn_viewer(out)

@@ -72,14 +72,19 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
-def _panel_width_px(width: int) -> int:
-    """Small images are enlarged to at least 480 pixels, large ones shrunk to at most 1400."""
+def _panel_width_px(width: int, requested: int | None = None) -> int:
+    """`requested`, else the image's width with small images enlarged to 480 pixels and large ones shrunk to 1400."""
+    if requested is not None:
+        if requested < 16:
+            raise DriveposeError(f"panel width {requested} px is too small", "--panel-width",
+                                 "give at least 16 pixels")
+        return int(requested)
     return int(np.clip(width, 480, 1400))
 
 
-def _marker_size(width: int) -> float:
-    """matplotlib scatter size (points²) of a dot 2.5 to 6 screen pixels wide."""
-    scale = _panel_width_px(width) / width
+def _marker_size(width: int, panel_width_px: int) -> float:
+    """matplotlib scatter size (points²) of a dot 2.5 to 6 screen pixels wide (about 2 image pixels)."""
+    scale = panel_width_px / width
     diameter_px = float(np.clip(2.0 * scale, 2.5, 6.0))
     return (diameter_px * 72.0 / DPI) ** 2
 
@@ -107,18 +112,20 @@ def camera_errors(pose_set: Any, reference: Any, camera: str, timestamps_ns: np.
 
 
 def overlay_figure(scene: Any, pose_sets: Sequence[Any], camera: str, i: int, lidar: str, path: Path,
-                   reference: Any | None = None, max_depth_m: float | None = None) -> dict[str, Any]:
+                   reference: Any | None = None, max_depth_m: float | None = None,
+                   panel_width_px: int | None = None) -> dict[str, Any]:
     """Write the PNG of image `i` of `camera` with the nearest `lidar` scan projected under each pose set (one
     panel each); returns what was drawn: the frame, the scan, the number of points per pose set and, with a
     reference, the camera pose error of each pose set at the image time."""
-    fig, info = draw_overlay(scene, pose_sets, camera, i, lidar, reference, max_depth_m)
+    fig, info = draw_overlay(scene, pose_sets, camera, i, lidar, reference, max_depth_m, panel_width_px)
     _save(fig, path)
     return {**info, "file": str(path)}
 
 
 def draw_overlay(scene: Any, pose_sets: Sequence[Any], camera: str, i: int, lidar: str, reference: Any | None = None,
-                 max_depth_m: float | None = None) -> tuple[Any, dict[str, Any]]:
-    """The figure of `overlay_figure` (one image panel per pose set, then the colour bar) and its summary."""
+                 max_depth_m: float | None = None, panel_width_px: int | None = None) -> tuple[Any, dict[str, Any]]:
+    """The figure of `overlay_figure` (one image panel per pose set, then the colour bar) and its summary;
+    `panel_width_px` is the width of each image panel in the PNG (default: see `_panel_width_px`)."""
     from matplotlib.figure import Figure
 
     sensor = scene.sensors[camera]
@@ -136,12 +143,13 @@ def draw_overlay(scene: Any, pose_sets: Sequence[Any], camera: str, i: int, lida
             _, rot, trans = camera_errors(ps, reference, camera, np.array([t_image]))
             if len(rot):
                 errors[ps.name] = {"rotation_deg": float(rot[0]), "translation_m": float(trans[0])}
-    panel_w = _panel_width_px(sensor.width) / DPI
+    panel_px = _panel_width_px(sensor.width, panel_width_px)
+    panel_w = panel_px / DPI
     panel_h = panel_w * sensor.height / sensor.width
     fig = Figure(figsize=(panel_w + 1.3, len(pose_sets) * (panel_h + 0.3) + 0.45), constrained_layout=True)
     axes = fig.subplots(len(pose_sets), 1, squeeze=False)[:, 0]
     _draw_panels(axes, scene.load_image(camera, i), mask, pose_sets, projections, errors, reference,
-                 _depth_limit(projections, max_depth_m), _marker_size(sensor.width))
+                 _depth_limit(projections, max_depth_m), _marker_size(sensor.width, panel_px))
     offset_ms = (t_scan - t_image) * 1e-6
     fig.suptitle(f"{scene.name}: {camera} frame {i}, {lidar} scan {j} ({offset_ms:+.0f} ms)", fontsize=10)
     info = {"index": i, "timestamp_ns": t_image, "scan_index": j, "scan_offset_ms": offset_ms,
@@ -158,9 +166,10 @@ def _draw_panels(axes: Sequence[Any], rgb: np.ndarray, mask: np.ndarray | None, 
 
     norm = Normalize(0.0, depth_limit_m)
     height, width = rgb.shape[:2]
+    grey = rgb.astype(np.float64) @ [0.299, 0.587, 0.114]  # a grey image: the colours are the depths
     extent = (-0.5, width - 0.5, height - 0.5, -0.5)  # pixel centres at integers, as OpenCV
     for ax, ps, proj in zip(axes, pose_sets, projections):
-        ax.imshow(rgb, extent=extent, interpolation="nearest")
+        ax.imshow(grey, cmap="gray", vmin=0.0, vmax=255.0, extent=extent, interpolation="nearest")
         if mask is not None and mask.any():
             overlay = np.zeros(mask.shape + (4,))
             overlay[mask] = MASK_RGBA
@@ -226,7 +235,7 @@ def error_figure(scene: Any, pose_sets: Sequence[Any], reference: Any, camera: s
 
 def write_plots(scene: Any, pose_sets: Sequence[str], camera: str | None, frames: str | None, out: Path,
                 progress: Any, lidar: str | None = None, reference: str | None = None,
-                max_depth_m: float | None = None) -> dict[str, Any]:
+                max_depth_m: float | None = None, panel_width_px: int | None = None) -> dict[str, Any]:
     """Every figure of `drivepose plot` for `scene` under `out`; returns a JSON-ready summary with the written
     files. `camera` defaults to the scene's first camera, `lidar` to its first LiDAR."""
     require_matplotlib()
@@ -239,13 +248,15 @@ def write_plots(scene: Any, pose_sets: Sequence[str], camera: str | None, frames
     loaded = [scene.pose_set(name) for name in pose_sets]
     ref = scene.pose_set(reference) if reference else None
     indices = select_frames(len(scene.frames(camera)), frames)
+    _panel_width_px(1, panel_width_px)  # a bad width fails before any file is written
     out = Path(out)
     summary: dict[str, Any] = {"scene": str(scene.path), "camera": camera, "lidar": lidar,
                                "pose_sets": list(pose_sets), "reference": reference, "out": str(out), "frames": []}
     with progress.task(f"plot {camera}", total=len(indices) + (ref is not None)) as task:
         for i in indices:
             path = out / f"{camera}-{i:06d}.png"
-            summary["frames"].append(overlay_figure(scene, loaded, camera, i, lidar, path, ref, max_depth_m))
+            summary["frames"].append(overlay_figure(scene, loaded, camera, i, lidar, path, ref, max_depth_m,
+                                                    panel_width_px))
             task.advance(1)
         if ref is not None:
             summary["errors"] = error_figure(scene, loaded, ref, camera, indices, out / f"{camera}-errors.png")

@@ -105,3 +105,19 @@ def test_plot_without_matplotlib_names_the_extra(tmp_path, capsys, monkeypatch):
     assert main(["plot", str(path), "--poses", "original", "--json"]) == 1
     doc = json.loads(capsys.readouterr().out)
     assert doc["error"]["type"] == "MissingDependencyError" and "drivepose[plots]" in doc["error"]["fix"]
+
+
+def test_plot_default_folder_and_panel_width(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("matplotlib")
+    path, _ = posed_scene(tmp_path / "scene")
+    monkeypatch.chdir(tmp_path)
+    assert main(["plot", str(path), "--poses", "original", "--frames", "1", "--panel-width", "300", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["files"] == ["scene-plots/cam_0-000001.png"]
+    narrow = Image.open(tmp_path / doc["files"][0]).size
+    assert main(["plot", str(path), "--poses", "original", "--frames", "1", "--panel-width", "600", "--json"]) == 0
+    capsys.readouterr()
+    wide = Image.open(tmp_path / doc["files"][0]).size
+    assert wide[0] - narrow[0] == pytest.approx(300, abs=8)
+    assert main(["plot", str(path), "--poses", "original", "--panel-width", "4", "--out", "other"]) == 1
+    assert "--panel-width" in capsys.readouterr().err and not (tmp_path / "other").exists()
