@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
 import sys
 
 import numpy as np
@@ -49,7 +50,10 @@ def test_view_writes_a_recording_with_each_pose_set_at_sensor_time(tmp_path, cap
     assert doc["file"] == str(out) and doc["bytes"] == out.stat().st_size > 0
     assert doc["frames"] == {"lidar": 1, "cam_0": 1, "cam_1": 1}
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary file left
-    rows = read_back(out)
+    rows = read_back(out)  # skips with an SDK too old to read recordings back
+    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)], capture_output=True,
+                            text=True, timeout=120)  # the viewer's own loader decodes every archetype
+    assert verify.returncode == 0, verify.stdout + verify.stderr
     for ps in ("ground_truth", "perturbed"):
         for entity in ("trajectory", "lidar", "cam_0", "cam_0/image", "cam_0/image/mask", "cam_1/image"):
             assert f"/world/{ps}/{entity}" in rows, entity
