@@ -14,7 +14,9 @@ Every pose set has its own subtree, so each can be shown or hidden. One timeline
 timestamps), holds every frame. Frames are read one at a time and streamed to the file, so memory stays bounded
 whatever the drive's length; `every`, `max_frames`, `image_downscale` and `max_points` bound the file's size.
 The viewer's pinhole has no distortion: images of distorted lenses are drawn as if undistorted, points and poses
-are exact. The file is written to a temporary sibling and renamed into place when complete.
+are exact. A pose set logs nothing at the frames outside its time span (an optimizer's output may cover only its
+subsequences): the viewer keeps showing its last pose there. The file is written to a temporary sibling and renamed
+into place when complete.
 """
 from __future__ import annotations
 
@@ -122,12 +124,14 @@ def write_recording(scene: Any, pose_sets: Sequence[str], out: Path, progress: A
     writer = _Writer(rr, scene, loaded, origin, options)
     with atomic_path(out) as tmp:
         writer.rec.save(tmp)
-        writer.log_static()
-        with progress.task("view: recording", total=len(events)) as task:
-            for t, sensor, i in events:
-                writer.log_frame(t, sensor, i)
-                task.advance(1)
-        writer.close()
+        try:
+            writer.log_static()
+            with progress.task("view: recording", total=len(events)) as task:
+                for t, sensor, i in events:
+                    writer.log_frame(t, sensor, i)
+                    task.advance(1)
+        finally:
+            writer.close()  # the file is complete before it is renamed, and closed before an error removes it
     counts = {s: 0 for s in sensors}
     for _, s, _ in events:
         counts[s] += 1
@@ -140,7 +144,7 @@ class _Writer:
 
     def __init__(self, rr: Any, scene: Any, pose_sets: Sequence[Any], origin: np.ndarray, options: ViewOptions):
         self.rr, self.scene, self.pose_sets, self.origin, self.options = rr, scene, pose_sets, origin, options
-        self.rec = rr.RecordingStream("drivepose", recording_id=f"drivepose-view-{scene.name}")
+        self.rec = rr.RecordingStream("drivepose")
         self.boxes = scene.boxes()
         self.entities: set[str] = set()
         self.colors = {ps.name: PALETTE[k % len(PALETTE)] for k, ps in enumerate(pose_sets)}
@@ -164,7 +168,8 @@ class _Writer:
                                                                       radii=rr.Radius.ui_points(1.5)), static=True)
             for camera in self.scene.cameras():
                 self._log(f"world/{ps.name}/{camera}/image", self._pinhole(camera), static=True)
-                if self.scene.frames(camera)[0].mask_path is not None:
+                frames = self.scene.frames(camera)
+                if len(frames) and frames[0].mask_path is not None:
                     self._log(f"world/{ps.name}/{camera}/image/mask",
                               rr.AnnotationContext([(1, "dynamic", MASK_RGBA)]), static=True)
 

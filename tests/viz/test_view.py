@@ -111,3 +111,21 @@ def test_view_bad_options_and_missing_rerun_fail_in_one_line(tmp_path, capsys, m
     assert main(["view", str(path), "--poses", "original"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "needs rerun-sdk" in err and "pip install 'drivepose[view]'" in err
+
+
+def test_an_interrupted_recording_leaves_no_file(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("rerun")
+    from drivepose.viz import rerun_view
+
+    path, _ = posed_scene(tmp_path / "scene")
+    calls = []
+
+    def fail_on_second_frame(self, t, sensor, i):
+        calls.append(i)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(rerun_view._Writer, "log_frame", fail_on_second_frame)
+    out = tmp_path / "out" / "drive.rrd"
+    assert main(["view", str(path), "--poses", "original", "--out", str(out)]) == 130
+    assert len(calls) == 2 and list(out.parent.iterdir()) == []
