@@ -183,6 +183,11 @@ class PhotometricConfig:
     max_surface_variation: float = 1.0
     # ... and not seen edge-on (|cos| of the camera ray and the surface normal >= this; 0 = every observation)
     min_incidence_cos: float = 0.0
+    # > 0: the observations are fixed between two visibility updates, taken at least this many pixels inside the
+    # image, and none is dropped when a pose step moves it towards the border. 0: an observation a step pushes out
+    # of the image leaves the loss, which then favours poses that push the noisiest (near, peripheral) observations
+    # out (docs/experiments.md, "Stage 0's bias").
+    view_margin_px: float = 0.0
 
 
 @dataclass

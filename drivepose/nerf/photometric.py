@@ -51,6 +51,10 @@ class PhotometricSettings:
     # foliage, whose colour in an image depends on which of their surfaces the camera sees (the same study). 1 keeps
     # every point.
     max_surface_variation: float = 1.0
+    # > 0: observations are taken this far inside the image at each visibility update and kept until the next one
+    # however a pose step moves them (a fixed set: the loss cannot improve by dropping observations); 0: an
+    # observation a step moves out of the image leaves the loss.
+    view_margin_px: float = 0.0
     normal_neighbours: int = 16  # LiDAR points (of the drawn ones) each normal and surface variation is fitted to
     robust_scale: float = 0.1  # Cauchy scale of the colour residuals (colours in 0..1): occlusion errors, edges
     min_observations: int = 3  # points seen by fewer images are dropped
@@ -91,7 +95,8 @@ class PhotometricSettings:
     def _selection(config) -> dict:
         """The point and observation filters (`photometric` section), the same in every use."""
         p = config.photometric
-        return {"max_surface_variation": p.max_surface_variation, "min_incidence_cos": p.min_incidence_cos}
+        return {"max_surface_variation": p.max_surface_variation, "min_incidence_cos": p.min_incidence_cos,
+                "view_margin_px": p.view_margin_px}
 
 
 def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None) -> torch.Tensor:
@@ -193,9 +198,9 @@ class PhotometricProblem:
         return compose_sensor_poses(d.image_T_local_from_rig, T_cor, d.T_rig_from_camera[d.image_sensor], E_cor)
 
     def _project_pairs(self, T_local_from_camera: torch.Tensor, point: torch.Tensor, image: torch.Tensor,
-                       points: torch.Tensor | None = None):
+                       points: torch.Tensor | None = None, margin_px: float = 0.0):
         """Pixels (N, 2), depth (N,) and in-image mask (N,) of point `point` (of `points`, default the fixed
-        ones) in image `image`."""
+        ones) in image `image`; in the image means `border_px` + `margin_px` inside it."""
         d = self.data
         points = self.points if points is None else points
         T = se3_torch.inverse(T_local_from_camera)[image]
@@ -203,7 +208,7 @@ class PhotometricProblem:
         sensor = d.image_sensor[image]
         uv = torch.empty(len(point), 2, device=p.device, dtype=p.dtype)
         inside = torch.zeros(len(point), dtype=torch.bool, device=p.device)
-        b = self.s.border_px
+        b = self.s.border_px + margin_px
         for ci in range(len(d.cameras)):
             m = sensor == ci
             if bool(m.any()):
@@ -231,7 +236,7 @@ class PhotometricProblem:
             if len(near) == 0:
                 continue
             image = torch.full((len(near),), k, dtype=torch.int64, device=self.points.device)
-            uv, z, inside = self._project_pairs(T, near, image, points)
+            uv, z, inside = self._project_pairs(T, near, image, points, margin_px=s.view_margin_px)
             sel = inside.nonzero(as_tuple=True)[0]
             if len(sel) == 0:
                 continue
@@ -264,12 +269,14 @@ class PhotometricProblem:
         return out[0, :, 0].T
 
     def _robust_residuals(self, T_local_from_camera: torch.Tensor, points: torch.Tensor, sigma: float,
-                          gain: torch.Tensor | None = None, bias: torch.Tensor | None = None):
-        """(point, Cauchy residual) of every observation in `self.pairs` still in view: each colour against the
-        mean colour of its point over its images (per-camera gain and bias applied where given)."""
+                          gain: torch.Tensor | None = None, bias: torch.Tensor | None = None, fixed: bool = False):
+        """(point, Cauchy residual) of the observations in `self.pairs`: each colour against the mean colour of
+        its point over its images (per-camera gain and bias applied where given). `fixed`: every observation (a
+        read beyond the border takes the border's colour); otherwise those still in view."""
         point, image = self.pairs[:, 0], self.pairs[:, 1]
         uv, _, inside = self._project_pairs(T_local_from_camera, point, image, points)
-        point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
+        if not fixed:
+            point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
         colour = self._sample(self.atlas[sigma], uv, image, mode=self.s.interpolation)
         if gain is not None:
             sensor = self.data.image_sensor[image]
@@ -286,7 +293,7 @@ class PhotometricProblem:
         if len(self.pairs) == 0:
             return torch.zeros((), device=self.points.device), 0
         point, rho = self._robust_residuals(self.camera_poses(extrinsic, group), self.current_points(), sigma,
-                                            gain, bias)
+                                            gain, bias, fixed=self.s.view_margin_px > 0)
         return rho.mean(), len(point)
 
     def point_losses(self, T_local_from_camera: torch.Tensor, points: torch.Tensor, sigma: float) -> torch.Tensor:

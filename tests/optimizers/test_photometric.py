@@ -178,3 +178,33 @@ def test_edge_on_rays_are_rejected_and_unfitted_normals_pass():
     rays = rays / rays.norm(dim=1, keepdim=True)
     assert not_edge_on(rays, up, 0.05).tolist() == [True, False, True, True]
     assert not_edge_on(rays, up, 0.0).all()
+
+
+def test_a_view_margin_keeps_every_observation_through_a_pose_step(scene):
+    """`view_margin_px` > 0: the observations are taken that far inside the images, and a pose step that moves
+    some of them past the border keeps them all in the loss; without a margin those leave it."""
+    from drivepose.nerf.model import occupancy_of
+    from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings
+    from drivepose.nerf.stages import TwoStageRun
+
+    cfg = MoisstOptimizer.Config(device="cpu")
+    run = TwoStageRun(cfg, scene, scene.pose_set("ground_truth"), scene.subsequences()[:1], None, NullProgress())
+    data = run.data(run.subsequences[0])
+    counts = {}
+    for margin in (0.0, 8.0):
+        settings = PhotometricSettings(blur_px=(1.0,), max_points=3000, view_margin_px=margin)
+        problem = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=0)
+        n = problem.update_visibility(run.extrinsic, 0)
+        gain, bias = torch.ones(len(run.cameras), 3), torch.zeros(len(run.cameras), 3)
+        with torch.no_grad():
+            run.extrinsic.params.zero_()
+            _, at_start = problem.loss(run.extrinsic, 0, 1.0, gain, bias)
+            run.extrinsic.params[0, :, 3:] = 0.05 / cfg.pose.rotation_unit_rad  # 2.9 deg about every axis
+            loss, after_step = problem.loss(run.extrinsic, 0, 1.0, gain, bias)
+            run.extrinsic.params.zero_()
+        assert torch.isfinite(loss)
+        counts[margin] = (n, at_start, after_step)
+    (n0, start0, step0), (n8, start8, step8) = counts[0.0], counts[8.0]
+    assert n8 < n0  # the margin takes fewer observations
+    assert start0 == n0 and step0 < n0  # without it, the step drops some
+    assert start8 == n8 and step8 == n8  # with it, none
