@@ -358,25 +358,32 @@ def rehearsal_section(results: Path) -> list[str]:
 
 # --- photometric bias ---------------------------------------------------------------------------------------------
 def photometric_bias_section(results: Path) -> list[str]:
-    from photometric_bias import BLUR_PX, VARIANTS
+    from photometric_bias import BLUR_PX, EFFECTS, VARIANTS
 
     entries = load("photometric_bias", results)
     if not entries:
         return ["No photometric-bias results yet: run `benchmarks/photometric_bias.py`.", ""]
     names = {json.dumps(v, sort_keys=True): k for k, v in VARIANTS.items()}
+
+    def variant(e: dict) -> str:
+        return names.get(json.dumps(e["config"]["variant"], sort_keys=True), str(e["config"]["variant"]))
+
+    def effects(e: dict) -> str:
+        on = [k for k in EFFECTS if e["config"]["scene"].get(f"realism.{k}")]
+        return "all" if len(on) == len(EFFECTS) else "+".join(on) or "none"
+
+    axes = [ax for ax in ("x", "y", "z") if any(ax in e["config"]["axes"] for e in entries)]
     rows = []
-    for e in sorted(entries, key=lambda e: (list(VARIANTS).index(names.get(json.dumps(e["config"]["variant"],
-                                                                                      sort_keys=True), "unfiltered")),
-                                            e["config"]["seed"])):
-        c, n = e["config"], e["numbers"]
-        cells = [" / ".join(num(n.get(f"{ax}_blur{b:g}_minimum_cm"), 1) for b in BLUR_PX) for ax in c["axes"]]
-        rows.append([names.get(json.dumps(c["variant"], sort_keys=True), str(c["variant"])), str(c["seed"]),
-                     f"{n['points']} / {n['observations']}", *cells])
-    axes = entries[0]["config"]["axes"]
+    for e in sorted(entries, key=lambda e: (effects(e) != "none", effects(e), list(VARIANTS).index(variant(e))
+                                            if variant(e) in VARIANTS else 99, e["config"]["seed"])):
+        n = e["numbers"]
+        cells = [" / ".join(num(n.get(f"{ax}_blur{b:g}_minimum_cm"), 1) for b in BLUR_PX)
+                 if ax in e["config"]["axes"] else "" for ax in axes]
+        rows.append([effects(e), variant(e), str(e["config"]["seed"]), f"{n['points']} / {n['observations']}", *cells])
     blur = " / ".join(f"{b:g}" for b in BLUR_PX)
     return [provenance(entries), "",
-            *table(["variant", "seed", "points / observations", *(f"{ax} minimum cm (blur {blur} px)" for ax in axes)],
-                   rows), ""]
+            *table(["sensor effects", "variant", "seed", "points / observations",
+                    *(f"{ax} minimum cm (blur {blur} px)" for ax in axes)], rows), ""]
 
 
 SECTIONS: dict[str, Callable[[Path], list[str]]] = {"accuracy": accuracy_section, "selection": selection_section,

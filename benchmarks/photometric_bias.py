@@ -3,9 +3,13 @@
 ```
 .venv/bin/python benchmarks/photometric_bias.py                      # seeds 0 1 2, every variant
 .venv/bin/python benchmarks/photometric_bias.py --seeds 0 --variants planar --axes y
+.venv/bin/python benchmarks/photometric_bias.py --seeds 0 --variants unfiltered fixed --axes z \
+    --offsets -8 -6 -4 -2 0 2 4 6 8 \
+    --effects all exposure_changes vignetting sensor_noise motion_blur+specular lidar_dropouts box_errors
 ```
 On the `kitti360` preset at half size (704x188, the resolution MOISST works at on KITTI-360: x2 of 1408x376), the
-first 58 m, sensor effects off, LiDAR range noise 2 cm: the photometric problem of subsequence 000 is built with
+first 58 m, LiDAR range noise 2 cm, sensor effects off (`--effects none`) or some of them on (`all`, or effect names
+joined by `+`; docs/synthetic.md): the photometric problem of subsequence 000 is built with
 `ground_truth` (exact trajectory and extrinsics) and its loss evaluated with both cameras moved together along one
 camera-frame axis (x right, y down, z forward) by `--offsets` cm; the minimum of the parabola fitted to those values
 is where stage 0 would move the pair. Per `--variants` (the point and observation filters of the `photometric`
@@ -22,13 +26,14 @@ from typing import Any
 import numpy as np
 from _common import RESULTS, WORK, Results, synthetic_scene
 
+EFFECTS = ("lidar_dropouts", "exposure_changes", "vignetting", "sensor_noise", "motion_blur", "specular", "box_errors")
 SCENE_OPTIONS = {"image_scale": 0.5, "frames": 78, "length_m": 58.0, "lidar_range_noise_m": 0.02,
-                 **{f"realism.{k}": False for k in ("lidar_dropouts", "exposure_changes", "vignetting", "sensor_noise",
-                                                    "motion_blur", "specular", "box_errors")}}
+                 **{f"realism.{k}": False for k in EFFECTS}}
 VARIANTS = {  # photometric.* overrides (the first: the defaults)
     "unfiltered": {"max_surface_variation": 1.0, "min_incidence_cos": 0.0},
     "incidence": {"max_surface_variation": 1.0, "min_incidence_cos": 0.05},
     "planar": {"max_surface_variation": 0.02, "min_incidence_cos": 0.05},
+    "fixed": {"max_surface_variation": 1.0, "min_incidence_cos": 0.0, "view_margin_px": 10.0},
 }
 AXES = {"x": 0, "y": 1, "z": 2}
 BLUR_PX = (4.0, 2.0, 1.0, 0.5)
@@ -39,11 +44,21 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     ap.add_argument("--axes", nargs="+", choices=list(AXES), default=list(AXES))
+    ap.add_argument("--effects", nargs="+", default=["none"], help="none, all, or effect names joined by +")
     ap.add_argument("--offsets", type=float, nargs="+", default=[-4, -3, -2, -1, 0, 1, 2, 3, 4])
     ap.add_argument("--out", type=Path, default=RESULTS / "photometric_bias.json")
     ap.add_argument("--work", type=Path, default=WORK)
     ap.add_argument("--rerun", action="store_true")
     return ap.parse_args(argv)
+
+
+def scene_options(effects: str) -> tuple[dict[str, Any], str]:
+    """(adapter options, scene label) of the half-size scene with the sensor effects `effects` on."""
+    on = set(EFFECTS) if effects == "all" else set() if effects == "none" else set(effects.split("+"))
+    if on - set(EFFECTS):
+        raise SystemExit(f"--effects {effects}: unknown {sorted(on - set(EFFECTS))}; use none, all or {EFFECTS}")
+    label = "half-no-effects" if effects == "none" else f"half-{effects}"
+    return {**SCENE_OPTIONS, **{f"realism.{k}": k in on for k in EFFECTS}}, label
 
 
 def problem_at_ground_truth(scene_path: Path, overrides: dict[str, Any]):
@@ -97,17 +112,18 @@ def measure(scene_path: Path, variant: str, axes: list[str], offsets_cm: list[fl
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     results = Results(args.out, "photometric_bias")
-    for seed in args.seeds:
-        scene_path = synthetic_scene(args.work, "kitti360", seed, SCENE_OPTIONS, label="half-no-effects")
+    for seed, effects in [(s, e) for s in args.seeds for e in args.effects]:
+        options, label = scene_options(effects)
+        scene_path = synthetic_scene(args.work, "kitti360", seed, options, label=label)
         for variant in args.variants:
-            config = {"preset": "kitti360", "seed": seed, "scene": SCENE_OPTIONS, "variant": VARIANTS[variant],
+            config = {"preset": "kitti360", "seed": seed, "scene": options, "variant": VARIANTS[variant],
                       "axes": args.axes, "offsets_cm": args.offsets}
             entry = results.measured(config, lambda: measure(scene_path, variant, args.axes, args.offsets),
                                      rerun=args.rerun)
             n = entry["numbers"]
             cells = "  ".join(f"{ax} " + "/".join(f"{n.get(f'{ax}_blur{s:g}_minimum_cm') or float('nan'):+.2f}"
                                                   for s in BLUR_PX) for ax in args.axes)
-            print(f"seed {seed} {variant:10s} minimum cm at blur {'/'.join(f'{s:g}' for s in BLUR_PX)} px: {cells}",
+            print(f"seed {seed} effects {effects} {variant:10s} minimum cm at blur {'/'.join(f'{s:g}' for s in BLUR_PX)} px: {cells}",
                   flush=True)
     return 0
 
