@@ -123,8 +123,8 @@ def main(argv: list[str] | None = None) -> int:
             n = entry["numbers"]
             cells = "  ".join(f"{ax} " + "/".join(f"{n.get(f'{ax}_blur{s:g}_minimum_cm') or float('nan'):+.2f}"
                                                   for s in BLUR_PX) for ax in args.axes)
-            print(f"seed {seed} effects {effects} {variant:10s} minimum cm at blur {'/'.join(f'{s:g}' for s in BLUR_PX)} px: {cells}",
-                  flush=True)
+            levels = "/".join(f"{s:g}" for s in BLUR_PX)
+            print(f"seed {seed} effects {effects} {variant:10s} minimum cm at blur {levels} px: {cells}", flush=True)
     return 0
 
 
