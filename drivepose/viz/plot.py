@@ -133,10 +133,12 @@ def draw_overlay(scene: Any, pose_sets: Sequence[Any], camera: str, i: int, lida
     j = nearest_frame(scene.frames(lidar).timestamps_ns, t_image)
     t_scan = int(scene.frames(lidar).timestamps_ns[j])
     mask = scene.load_mask(camera, i)
+    scan = scene.load_points(lidar, j)  # loaded once, posed by each pose set
     projections: list[Projection | None] = []
     for ps in pose_sets:
         posed = covers(ps, camera, t_image) and covers(ps, lidar, t_scan)
-        projections.append(lidar_in_image(scene, ps, camera, i, lidar, mask, max_depth_m)[0] if posed else None)
+        projections.append(lidar_in_image(scene, ps, camera, i, lidar, mask, max_depth_m, points_lidar=scan)[0]
+                           if posed else None)
     errors: dict[str, dict[str, float]] = {}
     if reference is not None:
         for ps in pose_sets:

@@ -90,20 +90,23 @@ def covers(pose_set: PoseSet, sensor: str, t_ns: int) -> bool:
     return trajectory.start_ns <= int(t_ns) <= trajectory.end_ns
 
 
-def scan_in_world(scene, pose_set: PoseSet, lidar: str, i: int) -> np.ndarray:
-    """(N, 3) float64 world points of scan `i` of `lidar`, posed by `pose_set` at the scan time."""
+def scan_in_world(scene, pose_set: PoseSet, lidar: str, i: int, points_lidar: np.ndarray | None = None) -> np.ndarray:
+    """(N, 3) float64 world points of scan `i` of `lidar`, posed by `pose_set` at the scan time; `points_lidar`:
+    the scan already loaded (one load for several pose sets)."""
     t = int(scene.frames(lidar).timestamps_ns[i])
     T_world_from_lidar = pose_set.T_world_from_sensor(lidar, t)[0]
-    return se3.transform_points(T_world_from_lidar, scene.load_points(lidar, i)[:, :3].astype(np.float64))
+    points = scene.load_points(lidar, i) if points_lidar is None else points_lidar
+    return se3.transform_points(T_world_from_lidar, points[:, :3].astype(np.float64))
 
 
 def lidar_in_image(scene, pose_set: PoseSet, camera: str, i: int, lidar: str, mask: np.ndarray | None = None,
-                   max_depth_m: float | None = None) -> tuple[Projection, int]:
+                   max_depth_m: float | None = None, points_lidar: np.ndarray | None = None
+                   ) -> tuple[Projection, int]:
     """The projection of the `lidar` scan nearest in time to image `i` of `camera`, both posed by `pose_set`, and
-    the scan's index."""
+    the scan's index; `points_lidar`: that scan already loaded."""
     t_image = int(scene.frames(camera).timestamps_ns[i])
     j = nearest_frame(scene.frames(lidar).timestamps_ns, t_image)
-    points = scan_in_world(scene, pose_set, lidar, j)
+    points = scan_in_world(scene, pose_set, lidar, j, points_lidar)
     T_world_from_camera = pose_set.T_world_from_sensor(camera, t_image)[0]
     return project_points(scene.sensors[camera].camera, T_world_from_camera, points, mask,
                           max_depth_m=max_depth_m), j
