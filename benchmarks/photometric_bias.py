@@ -121,8 +121,11 @@ def main(argv: list[str] | None = None) -> int:
             entry = results.measured(config, lambda: measure(scene_path, variant, args.axes, args.offsets),
                                      rerun=args.rerun)
             n = entry["numbers"]
-            cells = "  ".join(f"{ax} " + "/".join(f"{n.get(f'{ax}_blur{s:g}_minimum_cm') or float('nan'):+.2f}"
-                                                  for s in BLUR_PX) for ax in args.axes)
+            def minimum(ax: str, s: float) -> float:  # None: no minimum (the fitted parabola opens downwards)
+                value = n.get(f"{ax}_blur{s:g}_minimum_cm")
+                return float("nan") if value is None else value
+
+            cells = "  ".join(f"{ax} " + "/".join(f"{minimum(ax, s):+.2f}" for s in BLUR_PX) for ax in args.axes)
             levels = "/".join(f"{s:g}" for s in BLUR_PX)
             print(f"seed {seed} effects {effects} {variant:10s} minimum cm at blur {levels} px: {cells}", flush=True)
     return 0
