@@ -230,9 +230,26 @@ def drivepose(args: list[str], env: dict[str, str] | None = None) -> Run:
     proc.returncode = code = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - started
     if code != 0:
-        errors = [line for line in tail if line.strip()]
-        raise CommandFailed(args, code, errors[-1].strip() if errors else "no message")
+        raise CommandFailed(args, code, _json_error(out) or _last_line(tail) or "no message")
     return Run(json.loads(out), wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0)
+
+
+def _json_error(out: str) -> str | None:
+    """The error a `--json` command printed on stdout, as `message (where); fix`."""
+    try:
+        error = json.loads(out)["error"]
+    except (ValueError, KeyError, TypeError):
+        return None
+    parts = [error.get("message") or ""]
+    if error.get("where"):
+        parts.append(f"({error['where']})")
+    text = " ".join(p for p in parts if p)
+    return f"{text}; {error['fix']}" if error.get("fix") else text or None
+
+
+def _last_line(tail: deque[str]) -> str | None:
+    lines = [line.strip() for line in tail if line.strip()]
+    return lines[-1] if lines else None
 
 
 def _relay_stderr(stream: Any, tail: deque[str]) -> None:

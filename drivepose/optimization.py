@@ -41,8 +41,11 @@ def config_fields(config_cls: type) -> set[str]:
     return {f.name for f in dataclasses.fields(config_cls)}
 
 
-def check_run_dir(run_dir: Path, identity: dict[str, Any], overwrite: bool) -> None:
-    """Refuse to resume checkpoints that belong to a different run; `overwrite` starts afresh."""
+def check_run_dir(run_dir: Path, identity: dict[str, Any], overwrite: bool,
+                  defaults: dict[str, Any] | None = None) -> None:
+    """Refuse to resume checkpoints that belong to a different run; `overwrite` starts afresh. A config key that
+    the saved config lacks (an option added after the checkpoint was written) counts as its value in `defaults`,
+    so a run resumes across such an addition unless the option is set to something else."""
     import yaml
 
     if not run_dir.exists():
@@ -59,11 +62,32 @@ def check_run_dir(run_dir: Path, identity: dict[str, Any], overwrite: bool) -> N
         previous = {}
     before = {**(previous.get("run") or {}), "config": previous.get("config")}
     if isinstance(before.get("config"), dict):
-        before["config"] = {k: v for k, v in before["config"].items() if k not in RESUME_INDEPENDENT}
+        before["config"] = {k: v for k, v in _with_missing(before["config"], defaults or {}).items()
+                            if k not in RESUME_INDEPENDENT}
     if before != identity:
         changed = sorted(k for k in identity if before.get(k) != identity[k])
         raise DriveposeError(f"the run folder holds checkpoints of a run with different {', '.join(changed)}",
                              str(run_dir), "pass --overwrite to start afresh, or choose another --out-poses")
+
+
+def _default_config(optimizer_cls: type) -> dict[str, Any] | None:
+    from .config import config_to_dict
+
+    try:
+        return config_to_dict(optimizer_cls.Config())
+    except TypeError:  # a plugin config without defaults for every field
+        return None
+
+
+def _with_missing(saved: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    """`saved` with the keys it lacks taken from `defaults`, in nested sections too."""
+    out = dict(saved)
+    for key, value in defaults.items():
+        if key not in out:
+            out[key] = value
+        elif isinstance(out[key], dict) and isinstance(value, dict):
+            out[key] = _with_missing(out[key], value)
+    return out
 
 
 def pose_changes(init: Any, result: Any) -> dict[str, Any]:
@@ -172,7 +196,7 @@ def run_optimizer(scene_path: str | Path, method: str, init: str = "original", s
     cfg = config_to_dict(config)
     identity = {"method": method, "init": init, "subsequences": [s.id for s in subs],
                 "config": {k: v for k, v in cfg.items() if k not in RESUME_INDEPENDENT}}
-    check_run_dir(run_dir, identity, overwrite)
+    check_run_dir(run_dir, identity, overwrite, defaults=_default_config(optimizer_cls))
     run_dir.mkdir(parents=True, exist_ok=True)
     extra = {"kind": "optimizer", "method": method, "plugin_target": info.target,
              "plugin_distribution": info.distribution, "plugin_version": info.version, "scene": str(scene.path),
