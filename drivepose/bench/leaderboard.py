@@ -297,21 +297,39 @@ def to_markdown(doc: dict[str, Any]) -> str:
                 out.append(f"| {m} | {rho} | {c['expected_sign']} | {c['n']} | "
                            f"{acc.get('hits', 0)}/{acc.get('total', 0)} |")
             va = gt["vote_accuracy"]
-            out += ["", f"Majority vote picked the truly best pose set in {va['hits']}/{va['total']} subsequences.", ""]
+            out += ["", f"The {_rule_title(d.get('vote'))} picked the truly best pose set in "
+                        f"{va['hits']}/{va['total']} subsequences.", ""]
         if d.get("vote"):
             out.append(vote_markdown(d["vote"]))
     return "\n".join(out)
 
 
+RULE_TITLES = {"majority": "majority vote", "borda": "rank sum (Borda)", "spread": "spread-normalised sum",
+               "family": "vote of the metric families"}
+
+
+def _rule_title(votes: Sequence[dict[str, Any]] | None) -> str:
+    rule = votes[0].get("rule", "majority") if votes else "majority"
+    return RULE_TITLES.get(rule, rule)
+
+
+def _too_close(v: dict[str, Any]) -> str:
+    return f"too close to call ({' / '.join([v['winner'], *v['too_close']])})" if v.get("too_close") else "clear"
+
+
 def vote_markdown(votes: Sequence[dict[str, Any]]) -> str:
-    lines = ["#### Majority vote", "",
-             "| scene/subsequence | selected | decided by | votes | metric winners | truly best |",
-             "|---|---|---|---|---|---|"]
+    title = _rule_title(votes)
+    score = votes[0].get("score_name", "votes") if votes else "votes"
+    lines = [f"#### Selection: {title}", "",
+             f"| scene/subsequence | selected | decided by | {score} | metric winners | call | truly best |",
+             "|---|---|---|---|---|---|---|"]
     for v in votes:
-        tally = ", ".join(f"{k} {n:g}" for k, n in sorted(v["votes"].items(), key=lambda x: -x[1]))
+        scores = v.get("scores") or v["votes"]
+        reverse = score not in ("rank sum", "spread sum")  # lower is better for the sums
+        tally = ", ".join(f"{k} {n:g}" for k, n in sorted(scores.items(), key=lambda x: -x[1] if reverse else x[1]))
         winners = "; ".join(f"{m}: {'/'.join(w)}" for m, w in v["metric_winners"].items())
         lines.append(f"| {v['scene']}/{v['subsequence']} | **{v['winner']}** | {v['decided_by']} | {tally} | "
-                     f"{winners or '-'} | {v.get('truly_best') or '-'} |")
+                     f"{winners or '-'} | {_too_close(v)} | {v.get('truly_best') or '-'} |")
     return "\n".join(lines) + "\n"
 
 
@@ -396,11 +414,14 @@ def print_rich(doc: dict[str, Any], console: Any) -> None:
                 console.print(escape(f"{m}: Spearman rho with the true error {rho} (expected {c['expected_sign']}, "
                                      f"n={c['n']})"))
             va = gt["vote_accuracy"]
-            console.print(escape(f"majority vote picked the truly best pose set in {va['hits']}/{va['total']} "
-                                 f"subsequences"))
+            console.print(escape(f"the {_rule_title(d.get('vote'))} picked the truly best pose set in "
+                                 f"{va['hits']}/{va['total']} subsequences"))
         for v in d.get("vote", []):
-            console.print(escape(f"{v['scene']}/{v['subsequence']}: selected {v['winner']} ({v['decided_by']}; votes "
-                                 + ", ".join(f"{k} {n:g}" for k, n in v["votes"].items()) + ")"))
+            scores = v.get("scores") or v["votes"]
+            call = f"; {_too_close(v)}" if v.get("too_close") else ""
+            console.print(escape(f"{v['scene']}/{v['subsequence']}: selected {v['winner']} ({_rule_title([v])}, "
+                                 f"{v['decided_by']}; {v.get('score_name', 'votes')} "
+                                 + ", ".join(f"{k} {n:g}" for k, n in scores.items()) + f"{call})"))
 
 
 __all__ = ["MetricInfo", "ScoreTable", "family_of", "dense_ranks", "average_ranks", "is_better", "mean_row",

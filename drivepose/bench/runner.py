@@ -670,24 +670,27 @@ def _write_leaderboard(doc: dict[str, Any], spec: BenchSpec) -> dict[str, Any]:
 
 def _vote_and_select(doc: dict[str, Any], table: ScoreTable, plans: Sequence[_ScenePlan],
                      proxy: dict[str, MetricInfo], spec: BenchSpec, progress: Progress) -> None:
-    from .vote import BENCH_METHOD, build_selected, extrinsics_winner, majority_vote
+    from .vote import BENCH_METHOD, build_selected, extrinsics_winner, select_winner
 
     candidates = table.ranked
     votes = []
     selection = {}
     for plan in plans:
         winners: dict[str, str] = {}
+        close: dict[str, list[str]] = {}  # subsequence -> the winner and its contenders within the tolerance
         tallies = []
         for sub_id in plan.sub_ids:
             row = (plan.label, sub_id)
             values = {c: {m: table.value(row, c, m) for m in proxy} for c in candidates}
-            v = majority_vote(values, proxy, candidates, BASELINE)
+            v = select_winner(values, proxy, candidates, spec.select_rule, BASELINE, spec.close_tolerance)
             votes.append({"scene": plan.label, "subsequence": sub_id, **v.to_dict()})
             winners[sub_id] = v.winner
             tallies.append(v.votes)
+            if v.too_close:
+                close[sub_id] = [v.winner, *v.too_close]
         ext = extrinsics_winner(list(winners.values()), tallies, candidates, BASELINE)
-        entry: dict[str, Any] = {"pose_set": SELECTED, "extrinsics_from": ext, "subsequences": winners,
-                                 "written": False, "path": None}
+        entry: dict[str, Any] = {"pose_set": SELECTED, "rule": spec.select_rule, "extrinsics_from": ext,
+                                 "subsequences": winners, "too_close_to_call": close, "written": False, "path": None}
         if spec.select and not _pose_sets_writable(plan.scene):
             entry["not_written"] = "the scene is read-only (the choice is in selection.json)"
             progress.log(f"warning: pose set {SELECTED!r} not written: {plan.scene.path} is read-only; "
@@ -841,18 +844,18 @@ def _vote_tables(doc: dict[str, Any]) -> tuple[str, str]:
 
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["dataset", "scene", "subsequence", "winner", "decided_by", "voting_metrics", "pose_set", "votes",
-                "rank_sum", "metrics_won", "truly_best"])
+    w.writerow(["dataset", "scene", "subsequence", "rule", "winner", "decided_by", "too_close_to_call",
+                "voting_metrics", "pose_set", "score", "votes", "rank_sum", "metrics_won", "truly_best"])
     md = []
     for d in doc["datasets"]:
         md += [f"## {d['name']}", "", vote_markdown(d["vote"])]
         for v in d["vote"]:
             for c in v["candidates"]:
                 won = [m for m, ws in v["metric_winners"].items() if c in ws]
-                w.writerow([d["name"], v["scene"], v["subsequence"], v["winner"], v["decided_by"],
-                            " ".join(v["voting_metrics"]), c, v["votes"][c], v["rank_sum"][c], " ".join(won),
-                            v.get("truly_best", "")])
-    return buf.getvalue(), f"# Majority vote: {doc['name']}\n\n" + "\n".join(md)
+                w.writerow([d["name"], v["scene"], v["subsequence"], v["rule"], v["winner"], v["decided_by"],
+                            " ".join(v["too_close"]), " ".join(v["voting_metrics"]), c, v["scores"].get(c),
+                            v["votes"][c], v["rank_sum"][c], " ".join(won), v.get("truly_best", "")])
+    return buf.getvalue(), f"# Selection: {doc['name']}\n\n" + "\n".join(md)
 
 
 def _write_plots(doc: dict[str, Any], spec: BenchSpec, plans: Sequence[_ScenePlan], progress: Progress) -> None:

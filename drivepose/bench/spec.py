@@ -84,6 +84,8 @@ class BenchFile:
     rotation_weight_m_per_deg: float = 0.1  # true error = translation m + weight x rotation deg
     plots: bool = True  # write PNG plots (needs matplotlib)
     select: bool = True  # write the `selected` pose set per scene from the vote
+    select_rule: str = "majority"  # majority | borda | spread | family (drivepose.bench.vote)
+    close_tolerance: float = 0.01  # relative metric change within which candidates are too close to call
 
 
 # --- the resolved form --------------------------------------------------------------------------------------
@@ -137,6 +139,8 @@ class BenchSpec:
     rotation_weight_m_per_deg: float = 0.1
     plots: bool = True
     select: bool = True
+    select_rule: str = "majority"
+    close_tolerance: float = 0.01
     force: bool = False  # recompute stored metric results
     source_file: Path | None = None
 
@@ -148,7 +152,8 @@ class BenchSpec:
                 "metric_overrides": list(self.metric_overrides), "reference": self.reference,
                 "include_reference": self.include_reference, "true_error": self.true_error,
                 "rotation_weight_m_per_deg": self.rotation_weight_m_per_deg, "plots": self.plots,
-                "select": self.select, "source_file": str(self.source_file) if self.source_file else None}
+                "select": self.select, "select_rule": self.select_rule, "close_tolerance": self.close_tolerance,
+                "source_file": str(self.source_file) if self.source_file else None}
 
     def to_file_dict(self) -> dict[str, Any]:
         """This spec as a benchmark file mapping (absolute paths): `load_bench_file` reads it back."""
@@ -169,7 +174,7 @@ class BenchSpec:
                 "metric_overrides": list(self.metric_overrides), "reference": self.reference,
                 "include_reference": self.include_reference, "true_error": self.true_error,
                 "rotation_weight_m_per_deg": self.rotation_weight_m_per_deg, "plots": self.plots,
-                "select": self.select}
+                "select": self.select, "select_rule": self.select_rule, "close_tolerance": self.close_tolerance}
 
 
 def split_names(spec: str | Sequence[str] | None) -> list[str]:
@@ -224,7 +229,8 @@ def load_bench_file(path: Path | str, out: Path | None = None) -> BenchSpec:
     spec = BenchSpec(raw.name or path.stem, datasets, out_dir, _file_poses(raw.poses, path), optimizers,
                      _subsequence_spec(raw.subsequences, f"{path}: subsequences"), metrics, rel(raw.metric_config),
                      overrides + list(raw.metric_overrides), raw.reference, raw.include_reference, raw.true_error,
-                     raw.rotation_weight_m_per_deg, raw.plots, raw.select, source_file=path)
+                     raw.rotation_weight_m_per_deg, raw.plots, raw.select, raw.select_rule, raw.close_tolerance,
+                     source_file=path)
     check_spec(spec, str(path))
     return spec
 
@@ -346,6 +352,12 @@ def check_spec(spec: BenchSpec, where: str) -> None:
             raise ConfigError(f"an optimizer entry cannot write pose set {n!r}", where, "choose another `name`")
     if spec.rotation_weight_m_per_deg < 0:
         raise ConfigError("rotation_weight_m_per_deg must be >= 0", where)
+    from .vote import SELECT_RULES
+
+    if spec.select_rule not in SELECT_RULES:
+        raise ConfigError(f"select_rule must be one of {', '.join(SELECT_RULES)}, got {spec.select_rule!r}", where)
+    if not 0 <= spec.close_tolerance < 1:
+        raise ConfigError(f"close_tolerance must be in [0, 1), got {spec.close_tolerance!r}", where)
     if spec.true_error not in ("absolute", "aligned"):
         raise ConfigError(f"true_error must be 'absolute' or 'aligned', got {spec.true_error!r}", where)
 

@@ -1,6 +1,7 @@
-"""Majority-vote selection of the best pose set per subsequence, and the `selected` pose set built from it.
+"""Selection of the best pose set per subsequence (majority vote and three other rules), and the `selected` pose
+set built from it.
 
-The rule (docs/bench.md):
+The majority vote (the paper's rule, the default; docs/bench.md):
 1. Candidates: the benchmark's pose sets except the reference (`ground_truth`), which never votes nor wins.
 2. Each ground-truth-free metric with a value for at least one candidate in the subsequence casts one vote for the
    candidate with its best value (lower or higher, as the metric says); a tie for the best value splits the vote
@@ -10,6 +11,17 @@ The rule (docs/bench.md):
    for a voting metric counts 1), then by preferring `original` (an undecided vote changes nothing), then by the
    order of the pose sets in the benchmark.
 4. No voting metric: `original` is selected.
+
+The other rules (`select_winner(rule=...)`), over the same voting metrics, ties broken as above (votes, normalised
+ranks, `original`, order):
+- `borda`: the lowest sum of normalised ranks (a rank-sum rule);
+- `spread`: the lowest sum over the metrics of (distance from the best value) / (best-to-worst spread among the
+  candidates), so a metric whose values are nearly equal weighs little;
+- `family`: each metric family (triangulation, geometry, NVS) casts one vote, for its own majority-vote winner.
+
+Too close to call: a candidate that would win if each of its metric values were better, and the winner's worse, by
+the tolerance (relative, `CLOSE_TOLERANCE`, the metrics' measured run-to-run spread). The winner is still selected;
+the vote records the contenders.
 
 The `selected` pose set of a scene: extrinsics of the pose set that wins the most subsequences (ties: most votes in
 total, then `original`, then order); trajectory: on each subsequence's time range the winner's `T_world_from_rig`
@@ -31,6 +43,13 @@ from .spec import BASELINE, SELECTED
 BENCH_METHOD = "bench-vote"
 
 
+SELECT_RULES = ("majority", "borda", "spread", "family")
+DEFAULT_RULE = "majority"
+# Relative change of a metric value within which two candidates count as indistinguishable: fresh runs of the same
+# metric on the same scene differ by up to 0.9 % (benchmarks/README.md, the executors' table).
+CLOSE_TOLERANCE = 0.01
+
+
 @dataclass
 class VoteResult:
     winner: str
@@ -38,8 +57,11 @@ class VoteResult:
     rank_sum: dict[str, float]
     metric_winners: dict[str, list[str]]  # voting metric -> its best candidate(s)
     abstained: dict[str, str]  # metric -> why it did not vote
-    decided_by: str  # 'votes' | 'normalised ranks' | 'original preferred' | 'order' | 'no metric could vote'
+    decided_by: str  # 'votes' | 'normalised ranks' | 'original preferred' | 'order' | 'no metric could vote' ...
     candidates: list[str] = field(default_factory=list)
+    rule: str = DEFAULT_RULE
+    scores: dict[str, float] = field(default_factory=dict)  # what the rule ranks by (see `rule_score_name`)
+    too_close: list[str] = field(default_factory=list)  # other candidates a change within the tolerance makes win
 
     @property
     def voting_metrics(self) -> list[str]:
@@ -48,7 +70,106 @@ class VoteResult:
     def to_dict(self) -> dict[str, Any]:
         return {"winner": self.winner, "votes": self.votes, "rank_sum": self.rank_sum,
                 "metric_winners": self.metric_winners, "voting_metrics": self.voting_metrics,
-                "abstained": self.abstained, "decided_by": self.decided_by, "candidates": self.candidates}
+                "abstained": self.abstained, "decided_by": self.decided_by, "candidates": self.candidates,
+                "rule": self.rule, "score_name": rule_score_name(self.rule), "scores": self.scores,
+                "too_close": self.too_close, "too_close_to_call": bool(self.too_close)}
+
+
+def rule_score_name(rule: str) -> str:
+    return {"majority": "votes", "borda": "rank sum", "spread": "spread sum", "family": "family votes"}[rule]
+
+
+def select_winner(values: Mapping[str, Mapping[str, float | None]], metrics: Mapping[str, MetricInfo],
+                  candidates: Sequence[str], rule: str = DEFAULT_RULE, baseline: str = BASELINE,
+                  tolerance: float = CLOSE_TOLERANCE) -> VoteResult:
+    """The winner among `candidates` by `rule` (docs/bench.md, "Selection rules"), and the candidates that are too
+    close to call: those that would win if every metric value of theirs were better, and the winner's worse, by
+    `tolerance` (relative). Only metrics of kind 'proxy' take part."""
+    result = _apply_rule(values, metrics, candidates, rule, baseline)
+    if tolerance > 0 and result.metric_winners:
+        result.too_close = [c for c in result.candidates if c != result.winner and _apply_rule(
+            _shifted(values, metrics, favour=c, against=result.winner, tolerance=tolerance), metrics, candidates,
+            rule, baseline).winner == c]
+    return result
+
+
+def _shifted(values: Mapping[str, Mapping[str, float | None]], metrics: Mapping[str, MetricInfo], favour: str,
+             against: str, tolerance: float) -> dict[str, dict[str, float | None]]:
+    out = {c: dict(v) for c, v in values.items()}
+    for m, info in metrics.items():
+        sign = 1.0 if info.higher_is_better else -1.0
+        for c, direction in ((favour, sign), (against, -sign)):
+            v = out.get(c, {}).get(m)
+            if v is not None:
+                out[c][m] = v + direction * tolerance * abs(v)
+    return out
+
+
+def _apply_rule(values: Mapping[str, Mapping[str, float | None]], metrics: Mapping[str, MetricInfo],
+                candidates: Sequence[str], rule: str, baseline: str) -> VoteResult:
+    if rule not in SELECT_RULES:
+        raise ValueError(f"unknown selection rule {rule!r}: use one of {', '.join(SELECT_RULES)}")
+    result = majority_vote(values, metrics, candidates, baseline)
+    result.rule = rule
+    if rule == "majority" or not result.metric_winners:
+        result.scores = dict(result.votes)
+        return result
+    proxy = {m: i for m, i in metrics.items() if i.kind == "proxy" and m in result.metric_winners}
+    if rule == "borda":
+        scores, lower = dict(result.rank_sum), True
+    elif rule == "spread":
+        scores, lower = _spread_sum(values, proxy, result.candidates), True
+    else:
+        scores, lower = _family_votes(values, proxy, result.candidates, baseline), False
+    result.scores = {c: round(v, 9) for c, v in scores.items()}
+    result.winner, result.decided_by = _best(result.scores, lower, result, baseline)
+    return result
+
+
+def _best(scores: Mapping[str, float], lower: bool, result: VoteResult, baseline: str) -> tuple[str, str]:
+    """The candidate with the best score; ties: most votes, then lowest rank sum, then `baseline`, then order."""
+    top = (min if lower else max)(scores.values())
+    tied = [c for c in result.candidates if abs(scores[c] - top) < 1e-9]
+    decided = rule_score_name(result.rule)
+    for key, name, low in ((result.votes, "votes", False), (result.rank_sum, "normalised ranks", True)):
+        if len(tied) > 1:
+            best = (min if low else max)(key[c] for c in tied)
+            tied = [c for c in tied if abs(key[c] - best) < 1e-9]
+            decided = name
+    if len(tied) > 1:
+        if baseline in tied:
+            return baseline, "original preferred"
+        return tied[0], "order"
+    return tied[0], decided
+
+
+def _spread_sum(values: Mapping[str, Mapping[str, float | None]], proxy: Mapping[str, MetricInfo],
+                candidates: Sequence[str]) -> dict[str, float]:
+    """Per metric, each candidate's distance from the best value divided by the spread (best to worst) among the
+    candidates, 0 = best, 1 = worst or no value; summed over the metrics. Unlike ranks it keeps how far apart the
+    values are."""
+    total = {c: 0.0 for c in candidates}
+    for m, info in proxy.items():
+        column = {c: values.get(c, {}).get(m) for c in candidates}
+        known = [v for v in column.values() if v is not None]
+        best, worst = (max(known), min(known)) if info.higher_is_better else (min(known), max(known))
+        spread = abs(worst - best)
+        for c, v in column.items():
+            total[c] += 1.0 if v is None else (abs(v - best) / spread if spread > 0 else 0.0)
+    return total
+
+
+def _family_votes(values: Mapping[str, Mapping[str, float | None]], proxy: Mapping[str, MetricInfo],
+                  candidates: Sequence[str], baseline: str) -> dict[str, float]:
+    """One vote per metric family (triangulation, geometry, NVS ...): the majority vote of that family's metrics,
+    so a family with more metrics does not outvote the others."""
+    families: dict[str, dict[str, MetricInfo]] = {}
+    for m, info in proxy.items():
+        families.setdefault(info.family, {})[m] = info
+    votes = {c: 0.0 for c in candidates}
+    for members in families.values():
+        votes[majority_vote(values, members, candidates, baseline).winner] += 1.0
+    return votes
 
 
 def majority_vote(values: Mapping[str, Mapping[str, float | None]], metrics: Mapping[str, MetricInfo],
@@ -166,4 +287,5 @@ def build_selected(scene: Any, winners: Mapping[str, str], extrinsics_from: str,
                    Trajectory(t_rig, T_rig, where=f"pose set {name}: trajectory"), sensor_trajectories, meta)
 
 
-__all__ = ["VoteResult", "majority_vote", "extrinsics_winner", "build_selected", "BENCH_METHOD"]
+__all__ = ["VoteResult", "select_winner", "SELECT_RULES", "DEFAULT_RULE", "CLOSE_TOLERANCE", "majority_vote",
+           "extrinsics_winner", "build_selected", "BENCH_METHOD"]

@@ -245,3 +245,24 @@ def test_bench_jobs_carry_their_cache_keys(bench_plugins, small_scene, tmp_path,
     assert seen and all(j.config_hash == doc["metrics"]["gt_distance"]["config_hash"] for j in seen)
     scene = open_scene(small_scene)
     assert all(j.pose_set_hash == evaluation_runner.pose_set_hash(scene.pose_set(j.pose_set)) for j in seen)
+
+
+def test_near_equal_candidates_are_too_close_to_call_and_the_rule_is_recorded(bench_plugins, small_scene, tmp_path,
+                                                                              perturb):
+    perturb(small_scene, "near2", 0.0101, seed=1)  # `near` made 1 % worse: within the metrics' noise
+    doc = run_bench(spec_for(small_scene, tmp_path, poses="original,near,near2,far", metrics="gt_distance,closeness",
+                             plots=False, select_rule="borda"))
+    d = doc["datasets"][0]
+    for v in d["vote"]:
+        assert v["rule"] == "borda" and v["score_name"] == "rank sum"
+        assert v["winner"] == "near" and v["too_close"] == ["near2"] and v["too_close_to_call"] is True
+    sel = d["selection"]["small"]
+    assert sel["rule"] == "borda" and sel["too_close_to_call"] == {"0000": ["near", "near2"],
+                                                                   "0001": ["near", "near2"]}
+    vote_md = (tmp_path / "out" / "vote.md").read_text()
+    assert "Selection: rank sum (Borda)" in vote_md and "too close to call (near / near2)" in vote_md
+    # far apart: a clear call
+    doc = run_bench(spec_for(small_scene, tmp_path, poses="original,near,far", metrics="gt_distance,closeness",
+                             plots=False, close_tolerance=0.005))
+    assert all(v["too_close"] == [] for v in doc["datasets"][0]["vote"])
+    assert doc["datasets"][0]["selection"]["small"]["too_close_to_call"] == {}
