@@ -9,10 +9,32 @@ subsequence onto the reference's (`drivepose.compare.align_poses`), because the 
 rigid motion of a whole subsequence. The other columns come from `drivepose.compare`: mean extrinsic rotation /
 translation error over the subsequence's sensors, rig ATE and rotation RMSE (no alignment) at the `original` rig
 timestamps of the subsequence.
+
+Two columns state the error in the terms the proxy metrics see; both use the same `aligned` mapping of the
+estimate, and both come from one LiDAR sample:
+
+- LiDAR sample: of every LiDAR sensor, the sweeps inside the subsequence and both pose sets' time spans, at most
+  `MAX_FRAMES_PER_SENSOR` (40) of them evenly spaced; of all their points, a fixed random subset (seed
+  `SAMPLE_SEED`) of at most `MAX_POINTS` (20000); then the points inside a moving box (the scene's boxes at the
+  sweep time, enlarged by `DYNAMIC_MARGIN_M` = 0.5 m, the points placed with the reference poses) are dropped.
+- `true_lidar_m` (m): the mean, over the sample, of `|T_world_from_sensor[estimate] p - T_world_from_sensor[reference]
+  p|` for each point `p` in its sweep's sensor frame, at the sweep time: how far the pose error moves the LiDAR
+  points placed in the world. None without a LiDAR sweep or a static point.
+- `true_pixel_px` (px): the static world points are the sample placed with the reference poses. For every camera
+  frame inside the subsequence and both time spans (at most `MAX_FRAMES_PER_SENSOR` per camera, evenly spaced), the
+  points are projected through the camera's own model (`Sensor.camera`, the native resolution of the scene) with
+  the reference's and the estimate's `T_world_from_sensor` at the frame time. A (frame, point) pair counts when the
+  point is in front of the camera in both, at a reference depth (camera z) of at most `MAX_DEPTH_M` (80 m, the
+  usual LiDAR range, so the set of points does not depend on a sensor's range), and inside the image in the
+  reference projection. The column is the mean pixel distance between the two projections over every counted pair
+  of every camera. Occlusion is ignored: it is the displacement of each point's projection, whether or not the
+  point is visible. A rotation error moves every projection alike; a translation error moves a point by about
+  `f |t| / z`, so the nearest points dominate the mean. None without a camera frame, a LiDAR sample or a counted pair.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
@@ -20,12 +42,28 @@ import numpy as np
 from .leaderboard import MetricInfo
 
 TRUE_ERROR = "true_error"
+PIXEL_ERROR = "true_pixel_px"
+LIDAR_ERROR = "true_lidar_m"
+MAX_POINTS = 20_000  # LiDAR points sampled per (pose set, subsequence)
+MAX_FRAMES_PER_SENSOR = 40  # sweeps per LiDAR, frames per camera
+MAX_DEPTH_M = 80.0  # reference camera depth of the points counted in `true_pixel_px`
+DYNAMIC_MARGIN_M = 0.5  # moving boxes are enlarged by this on every side (`drivepose.dynamic`'s default)
+SAMPLE_SEED = 0
 
 
 def true_metrics(weight: float, mode: str) -> dict[str, MetricInfo]:
+    aligned = " after rigid alignment of the subsequence" if mode == "aligned" else ""
     what = f"mean over the subsequence's sensor frames of translation error (m) + {weight:g} m/deg x rotation error " \
-           f"(deg) of T_world_from_sensor" + (" after rigid alignment of the subsequence" if mode == "aligned" else "")
+           f"(deg) of T_world_from_sensor" + aligned
     return {TRUE_ERROR: MetricInfo(TRUE_ERROR, "m", False, "true", "true", what),
+            PIXEL_ERROR: MetricInfo(PIXEL_ERROR, "px", False, "true", "true",
+                                    "mean image displacement (px, native resolution) of static LiDAR points "
+                                    f"(reference-placed, within {MAX_DEPTH_M:g} m, inside the reference image) "
+                                    f"between the reference's and the estimate's camera poses{aligned}; "
+                                    "occlusion ignored"),
+            LIDAR_ERROR: MetricInfo(LIDAR_ERROR, "m", False, "true", "true",
+                                    "mean distance between the LiDAR points placed in the world with the "
+                                    f"estimate's and with the reference's sensor poses{aligned}"),
             "extrinsic_rotation_deg": MetricInfo("extrinsic_rotation_deg", "deg", False, "true", "true",
                                                  "mean over the subsequence's sensors of the T_rig_from_sensor "
                                                  "rotation error"),
@@ -37,6 +75,29 @@ def true_metrics(weight: float, mode: str) -> dict[str, MetricInfo]:
                                             "rig rotation error RMSE, no alignment")}
 
 
+@dataclass(frozen=True)
+class _Span:
+    """Which times of a sensor count: inside the subsequence (None: the whole scene) and both pose sets' spans."""
+
+    estimate: Any
+    reference: Any
+    subsequence: Any
+
+    def inside(self, t: np.ndarray) -> np.ndarray:
+        keep = np.ones(len(t), bool) if self.subsequence is None else self.subsequence.contains(t)
+        for ps in (self.estimate, self.reference):
+            keep &= (t >= ps.trajectory.start_ns) & (t <= ps.trajectory.end_ns)
+        return keep
+
+    def frames(self, scene: Any, sensor: str, cap: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(frame indices, timestamps) of `sensor` inside the span, at most `cap` of them evenly spaced."""
+        t = scene.frames(sensor).timestamps_ns
+        idx = np.flatnonzero(self.inside(t))
+        if cap is not None and len(idx) > cap:
+            idx = idx[np.unique(np.linspace(0, len(idx) - 1, cap).round().astype(int))]
+        return idx, t[idx]
+
+
 def true_errors(scene: Any, estimate: Any, reference: Any, subsequence: Any, weight: float = 0.1,
                 mode: str = "absolute") -> dict[str, float | None]:
     """The true-error columns of `estimate` against `reference` on `subsequence` (None: the whole scene)."""
@@ -44,14 +105,9 @@ def true_errors(scene: Any, estimate: Any, reference: Any, subsequence: Any, wei
     from ..geometry import se3
     from ..model import Trajectory
 
-    def inside(t: np.ndarray) -> np.ndarray:
-        keep = np.ones(len(t), bool) if subsequence is None else subsequence.contains(t)
-        for ps in (estimate, reference):
-            keep &= (t >= ps.trajectory.start_ns) & (t <= ps.trajectory.end_ns)
-        return keep
-
+    span = _Span(estimate, reference, subsequence)
     t_rig = scene.pose_set("original").trajectory.timestamps_ns
-    t_rig = t_rig[inside(t_rig)]
+    t_rig = t_rig[span.inside(t_rig)]
     out: dict[str, float | None] = {k: None for k in true_metrics(weight, mode)}
     if len(t_rig) == 0:
         return out
@@ -63,8 +119,7 @@ def true_errors(scene: Any, estimate: Any, reference: Any, subsequence: Any, wei
     for s in scene.sensors:
         if s not in estimate.extrinsics or s not in reference.extrinsics:
             continue
-        t = scene.frames(s).timestamps_ns
-        t = t[inside(t)]
+        _, t = span.frames(scene, s)
         if len(t) == 0:
             continue
         rot, trans = se3.relative_error(T_align @ estimate.T_world_from_sensor(s, t, outside="clamp"),
@@ -77,10 +132,116 @@ def true_errors(scene: Any, estimate: Any, reference: Any, subsequence: Any, wei
         out[TRUE_ERROR] = float(np.mean(np.concatenate(per_frame)))
         out["extrinsic_rotation_deg"] = float(np.mean(ext_rot))
         out["extrinsic_translation_m"] = float(np.mean(ext_trans))
+    sample = _lidar_sample(scene, span, T_align)
+    if sample is not None:
+        out[LIDAR_ERROR] = sample.displacement_m()
+        out[PIXEL_ERROR] = _pixel_displacement_px(scene, span, T_align, sample.points_world_reference())
     traj = trajectory_errors(Trajectory(t_rig, T_est_rig), reference.trajectory)
     out["ate_rmse_m"] = float(traj["ate_rmse_m"])
     out["rotation_rmse_deg"] = float(traj["rotation_rmse_deg"])
     return out
+
+
+@dataclass(frozen=True)
+class _LidarSample:
+    """LiDAR points in their sensor frame (N, 3), the sweep of each (N,), and each sweep's `T_world_from_sensor`
+    of the reference and of the (aligned) estimate (S, 4, 4)."""
+
+    points_sensor: np.ndarray
+    sweep: np.ndarray
+    T_world_from_sensor_reference: np.ndarray
+    T_world_from_sensor_estimate: np.ndarray
+
+    def points_world_reference(self) -> np.ndarray:
+        return _place(self.T_world_from_sensor_reference, self.sweep, self.points_sensor)
+
+    def displacement_m(self) -> float:
+        moved = _place(self.T_world_from_sensor_estimate, self.sweep, self.points_sensor)
+        return float(np.mean(np.linalg.norm(moved - self.points_world_reference(), axis=1)))
+
+
+def _place(T_world_from_sweep: np.ndarray, sweep: np.ndarray, points_sensor: np.ndarray) -> np.ndarray:
+    """World points of sensor-frame points (N, 3), each with the pose of its sweep."""
+    T = T_world_from_sweep[sweep]
+    return np.einsum("nij,nj->ni", T[:, :3, :3], points_sensor) + T[:, :3, 3]
+
+
+def _lidar_sample(scene: Any, span: _Span, T_align: np.ndarray) -> _LidarSample | None:
+    """The LiDAR sample of the module docstring; None when no sweep lies inside the span or no point is static."""
+    points, sweeps, T_ref, T_est, times = [], [], [], [], []
+    for lidar in scene.lidars():
+        if lidar not in span.estimate.extrinsics or lidar not in span.reference.extrinsics:
+            continue
+        idx, t = span.frames(scene, lidar, MAX_FRAMES_PER_SENSOR)
+        if len(idx) == 0:
+            continue
+        T_ref.append(span.reference.T_world_from_sensor(lidar, t, outside="clamp"))
+        T_est.append(T_align @ span.estimate.T_world_from_sensor(lidar, t, outside="clamp"))
+        for i, t_ns in zip(idx, t):
+            points.append(scene.load_points(lidar, int(i))[:, :3])  # float32 until subsampled
+            sweeps.append(np.full(len(points[-1]), len(times)))
+            times.append(int(t_ns))
+    if not times:
+        return None
+    points_sensor, sweep = np.concatenate(points), np.concatenate(sweeps)
+    if len(points_sensor) > MAX_POINTS:
+        keep = np.sort(np.random.default_rng(SAMPLE_SEED).choice(len(points_sensor), MAX_POINTS, replace=False))
+        points_sensor, sweep = points_sensor[keep], sweep[keep]
+    points_sensor, T_world_from_sensor_reference = points_sensor.astype(np.float64), np.concatenate(T_ref)
+    static = _outside_moving_boxes(scene, _place(T_world_from_sensor_reference, sweep, points_sensor), sweep,
+                                   np.asarray(times, np.int64))
+    if not static.any():
+        return None
+    return _LidarSample(points_sensor[static], sweep[static], T_world_from_sensor_reference, np.concatenate(T_est))
+
+
+def _outside_moving_boxes(scene: Any, points_world: np.ndarray, sweep: np.ndarray,
+                          sweep_times_ns: np.ndarray) -> np.ndarray:
+    """(N,) bool, True for the world points outside every moving box of the scene at their sweep's time."""
+    keep = np.ones(len(points_world), bool)
+    boxes = scene.boxes()
+    if not len(boxes) or not np.asarray(boxes.moving).any():
+        return keep
+    from .. import dynamic
+
+    for s in np.unique(sweep):
+        live = dynamic.boxes_at(boxes, int(sweep_times_ns[s]))
+        if len(live):
+            rows = np.flatnonzero(sweep == s)
+            keep[rows] = dynamic.points_outside_boxes(points_world[rows], live, DYNAMIC_MARGIN_M)
+    return keep
+
+
+def _pixel_displacement_px(scene: Any, span: _Span, T_align: np.ndarray, points_world: np.ndarray) -> float | None:
+    """`true_pixel_px` of the module docstring for static world points (N, 3); None when no pair counts."""
+    total, count = 0.0, 0
+    for camera in scene.cameras():
+        if camera not in span.estimate.extrinsics or camera not in span.reference.extrinsics:
+            continue
+        _, t = span.frames(scene, camera, MAX_FRAMES_PER_SENSOR)
+        if len(t) == 0:
+            continue
+        d = _camera_displacements(scene.sensors[camera].camera, points_world,
+                                  span.reference.T_world_from_sensor(camera, t, outside="clamp"),
+                                  T_align @ span.estimate.T_world_from_sensor(camera, t, outside="clamp"))
+        total, count = total + float(d.sum()), count + len(d)
+    return total / count if count else None
+
+
+def _camera_displacements(camera: Any, points_world: np.ndarray, T_world_from_camera_reference: np.ndarray,
+                          T_world_from_camera_estimate: np.ndarray) -> np.ndarray:
+    """Pixel distances between the reference and estimate projections of every counted (frame, point) pair of one
+    camera, for poses (F, 4, 4) of its frames."""
+    from ..geometry import se3
+
+    # Both sides go through the same operations, so equal poses give exactly equal pixels.
+    p_ref = se3.transform_points(se3.inverse(T_world_from_camera_reference), points_world[None])  # (F, N, 3)
+    p_est = se3.transform_points(se3.inverse(T_world_from_camera_estimate), points_world[None])
+    near = (p_ref[..., 2] > 0) & (p_ref[..., 2] <= MAX_DEPTH_M) & (p_est[..., 2] > 0)
+    uv_ref, front_ref = camera.project(p_ref[near])
+    uv_est, front_est = camera.project(p_est[near])
+    counted = front_ref & front_est & camera.in_image(uv_ref)
+    return np.linalg.norm(uv_est[counted] - uv_ref[counted], axis=1)
 
 
 def spearman(x: Sequence[float], y: Sequence[float]) -> dict[str, Any]:
@@ -98,4 +259,4 @@ def spearman(x: Sequence[float], y: Sequence[float]) -> dict[str, Any]:
             "reason": None}
 
 
-__all__ = ["TRUE_ERROR", "true_metrics", "true_errors", "spearman"]
+__all__ = ["TRUE_ERROR", "PIXEL_ERROR", "LIDAR_ERROR", "true_metrics", "true_errors", "spearman"]
