@@ -40,7 +40,8 @@ def _moved_trajectory(scene, T_world_from_moved_world):
 
 
 def _jittered_trajectory(scene, scale):
-    """Ground truth with each rig pose moved by exp(scale x a fixed random twist of ~1 cm / ~0.06 deg)."""
+    """Ground truth with each rig pose moved by exp(scale x a fixed random twist): 1 cm and 1 mrad (0.057 deg)
+    standard deviation per axis at scale 1."""
     ps = scene.pose_set("ground_truth").copy("jittered")
     xi = np.random.default_rng(3).normal(size=(len(ps.trajectory), 6)) * np.r_[np.full(3, 0.01), np.full(3, 1e-3)]
     ps.trajectory.T_world_from_x[:] = ps.trajectory.T_world_from_x @ se3.exp(scale * xi)
