@@ -282,10 +282,13 @@ def synthetic_scene(work: Path, preset: str, seed: int, options: dict[str, Any] 
 
 
 def derived_pose_set(reference: Any, name: str, draw: int, sensors: Iterable[str] = (),
-                     extrinsic: tuple[float, float] | None = None, jitter: tuple[float, float] | None = None) -> Any:
-    """`reference` with every extrinsic of `sensors` off by exactly `extrinsic` (deg, m) and every rig pose off by
-    exactly `jitter` (deg, m), each in its own random direction. The directions depend on `draw` only, so the same
-    draw at another magnitude moves along the same directions."""
+                     extrinsic: tuple[float, float] | None = None, jitter: tuple[float, float] | None = None,
+                     drift: tuple[float, float] | None = None) -> Any:
+    """`reference` with every extrinsic of `sensors` off by exactly `extrinsic` (deg, m), every rig pose off by
+    exactly `jitter` (deg, m), each in its own random direction, and a smooth drift of the trajectory of amplitude
+    `drift` (deg, m): per axis a sine of 0.5 to 1.5 periods over the drive with a random phase, a slowly varying
+    error such as odometry leaves. The directions depend on `draw` only, so the same draw at another magnitude
+    moves along the same directions."""
     import numpy as np
 
     from drivepose.geometry import se3
@@ -299,4 +302,12 @@ def derived_pose_set(reference: Any, name: str, draw: int, sensors: Iterable[str
         T = out.trajectory.T_world_from_x
         for i in range(len(T)):
             T[i] = T[i] @ se3.random_perturbation(rng, *jitter)
+    if drift:
+        t = out.trajectory.timestamps_ns.astype(float)
+        phase = (t - t[0]) / max(t[-1] - t[0], 1.0)  # 0 .. 1 over the drive
+        periods, offsets = rng.uniform(0.5, 1.5, 6), rng.uniform(0, 2 * np.pi, 6)
+        wave = np.sin(2 * np.pi * periods[None] * phase[:, None] + offsets[None]) / np.sqrt(3)  # |axis vector| ~ 1
+        T = out.trajectory.T_world_from_x
+        for i in range(len(T)):
+            T[i] = T[i] @ se3.from_rotvec_translation(np.deg2rad(drift[0]) * wave[i, :3], drift[1] * wave[i, 3:])
     return out

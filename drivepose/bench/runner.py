@@ -730,23 +730,27 @@ def _pose_sets_writable(scene: Any) -> bool:
 def _ground_truth(doc: dict[str, Any], table: ScoreTable, proxy: dict[str, MetricInfo],
                   truth: dict[tuple[str, str, str], dict[str, float | None]], spec: BenchSpec,
                   truth_infos: dict[str, MetricInfo]) -> dict[str, Any]:
-    """How the proxy metrics follow the true error (rank correlations) and how often the vote and each metric
-    pick the truly best pose set; adds `truly_best` and `true_error_of_winner` to the votes of `doc`."""
-    from .truth import TRUE_ERROR
+    """How the proxy metrics follow the true errors (rank correlations) and how often the selection and each metric
+    pick the truly best pose set; adds `truly_best`, `truly_best_by` and `true_error_of_winner` to the votes of
+    `doc`."""
+    from .truth import LIDAR_ERROR, PIXEL_ERROR, TRUE_ERROR, TRULY_BEST, TRULY_BEST_DEFINITIONS
 
     pool = list(dict.fromkeys(table.ranked + [spec.reference]))
     rows = [r for r in table.rows if (r[0], r[1], spec.reference) in truth]
 
-    def err(row: tuple[str, str], pose: str) -> float | None:
-        return (truth.get((row[0], row[1], pose)) or {}).get(TRUE_ERROR)
+    def column(name: str) -> Callable[[tuple[str, str], str], float | None]:
+        return lambda row, pose: (truth.get((row[0], row[1], pose)) or {}).get(name)
 
-    correlation = {m: _correlation(table, rows, pool, m, info, err) for m, info in proxy.items()}
-    hits, total, metric_hits = _vote_accuracy(doc, table, rows, proxy, err)
+    correlation = {m: _correlation(table, rows, pool, m, info, column(TRUE_ERROR)) for m, info in proxy.items()}
+    by_column = {c: {m: _correlation(table, rows, pool, m, info, column(c)) for m, info in proxy.items()}
+                 for c in (TRUE_ERROR, PIXEL_ERROR, LIDAR_ERROR)}
+    hits, total, metric_hits, by_definition = _vote_accuracy(doc, table, rows, proxy, truth)
     return {"reference": spec.reference, "definition": truth_infos[TRUE_ERROR].description,
+            "truly_best": {"definition": TRULY_BEST, "columns": list(TRULY_BEST_DEFINITIONS[TRULY_BEST])},
             "mode": spec.true_error, "rotation_weight_m_per_deg": spec.rotation_weight_m_per_deg,
-            "pose_sets": pool, "correlation": correlation,
+            "pose_sets": pool, "correlation": correlation, "correlation_by_true_error": by_column,
             "vote_accuracy": {"hits": hits, "total": total, "rate": hits / total if total else None},
-            "metric_accuracy": metric_hits}
+            "vote_accuracy_by_definition": by_definition, "metric_accuracy": metric_hits}
 
 
 def _correlation(table: ScoreTable, rows: Sequence[tuple[str, str]], pool: Sequence[str], metric: str,
@@ -778,31 +782,38 @@ def _correlation(table: ScoreTable, rows: Sequence[tuple[str, str]], pool: Seque
 
 
 def _vote_accuracy(doc: dict[str, Any], table: ScoreTable, rows: Sequence[tuple[str, str]],
-                   proxy: dict[str, MetricInfo], err: Callable[[tuple[str, str], str], float | None]
-                   ) -> tuple[int, int, dict[str, dict[str, int]]]:
-    """(hits, rows with a true error, per-metric hits and totals): how often the vote's winner, and each metric's
-    winners, are the truly best candidate (ties within rounding count for all of them)."""
+                   proxy: dict[str, MetricInfo], truth: dict[tuple[str, str, str], dict[str, float | None]]
+                   ) -> tuple[int, int, dict[str, dict[str, int]], dict[str, dict[str, int]]]:
+    """(hits, rows with a true error, per-metric hits and totals, hits per truly-best definition): how often the
+    selection's winner, and each metric's winners, are a truly best candidate (`drivepose.bench.truth.truly_best`)."""
+    from .truth import TRUE_ERROR, TRULY_BEST, TRULY_BEST_DEFINITIONS, truly_best
+
     candidates = table.ranked
     votes = {(v["scene"], v["subsequence"]): v for v in doc["vote"]}
     hits = total = 0
     metric_hits = {m: {"hits": 0, "total": 0} for m in proxy}
+    by_definition = {d: {"hits": 0, "total": 0} for d in TRULY_BEST_DEFINITIONS}
     for row in rows:
-        errs = {c: err(row, c) for c in candidates}
-        known = {c: e for c, e in errs.items() if e is not None}
-        if not known:
+        errors = {c: truth[(row[0], row[1], c)] for c in candidates if (row[0], row[1], c) in truth}
+        best_by = {d: truly_best(errors, d) for d in TRULY_BEST_DEFINITIONS}
+        best = best_by[TRULY_BEST]
+        if not best:
             continue
-        low = min(known.values())
-        best = [c for c, e in known.items() if abs(e - low) <= 1e-12 + 1e-9 * abs(low)]
         v = votes[row]
         v["truly_best"] = "/".join(best)
-        v["true_error_of_winner"] = errs.get(v["winner"])
+        v["truly_best_by"] = {d: "/".join(b) for d, b in best_by.items()}
+        v["true_error_of_winner"] = errors.get(v["winner"], {}).get(TRUE_ERROR)
+        v["true_errors_of_winner"] = errors.get(v["winner"], {})
         total += 1
         hits += v["winner"] in best
+        for d, b in best_by.items():
+            by_definition[d]["total"] += bool(b)
+            by_definition[d]["hits"] += v["winner"] in b
         for m in proxy:
             if m in v["metric_winners"]:
                 metric_hits[m]["total"] += 1
                 metric_hits[m]["hits"] += any(w in best for w in v["metric_winners"][m])
-    return hits, total, metric_hits
+    return hits, total, metric_hits, by_definition
 
 
 def _write_outputs(doc: dict[str, Any], spec: BenchSpec, plans: Sequence[_ScenePlan], progress: Progress) -> None:

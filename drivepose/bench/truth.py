@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -244,6 +244,38 @@ def _camera_displacements(camera: Any, points_world: np.ndarray, T_world_from_ca
     return np.linalg.norm(uv_est[counted] - uv_ref[counted], axis=1)
 
 
+# The truly best candidate (what a selection rule is checked against), per definition: the lowest value of the
+# first column, candidates within `TIE_BAND` (relative) of it tied, the tie broken by the next column. "pixel" is
+# the bench's: the displacement the image metrics see, the LiDAR displacement deciding between near-equal ones.
+TRULY_BEST_DEFINITIONS = {"pixel": (PIXEL_ERROR, LIDAR_ERROR), "lidar": (LIDAR_ERROR, PIXEL_ERROR),
+                          "true_error": (TRUE_ERROR,)}
+TRULY_BEST = "pixel"
+TIE_BAND = 0.01
+
+
+def truly_best(errors: Mapping[str, Mapping[str, float | None]], definition: str = TRULY_BEST) -> list[str]:
+    """The truly best of `errors[candidate][column]` by `definition` (several where they tie exactly); a definition
+    whose first column no candidate has falls back to the next definition in `TRULY_BEST_DEFINITIONS` order."""
+    names = list(TRULY_BEST_DEFINITIONS)
+    for name in names[names.index(definition):] + names[:names.index(definition)]:
+        first, *rest = TRULY_BEST_DEFINITIONS[name]
+        known = {c: e[first] for c, e in errors.items() if e.get(first) is not None}
+        if not known:
+            continue
+        low = min(known.values())
+        band = [c for c, v in known.items() if v <= low + TIE_BAND * abs(low) + 1e-12]
+        for column in rest:
+            values = {c: errors[c].get(column) for c in band}
+            if len(band) > 1 and all(v is not None for v in values.values()):
+                low = min(values.values())
+                band = [c for c in band if values[c] <= low + 1e-12 + 1e-9 * abs(low)]
+        if len(band) > 1:  # within the band and no tie-break column: only the exact ties share the title
+            low = min(known[c] for c in band)
+            band = [c for c in band if known[c] <= low + 1e-12 + 1e-9 * abs(low)]
+        return band
+    return []
+
+
 def spearman(x: Sequence[float], y: Sequence[float]) -> dict[str, Any]:
     """Spearman rank correlation (scipy.stats.spearmanr) with n; rho None (and a reason) when undefined."""
     n = len(x)
@@ -259,4 +291,5 @@ def spearman(x: Sequence[float], y: Sequence[float]) -> dict[str, Any]:
             "reason": None}
 
 
-__all__ = ["TRUE_ERROR", "PIXEL_ERROR", "LIDAR_ERROR", "true_metrics", "true_errors", "spearman"]
+__all__ = ["TRUE_ERROR", "PIXEL_ERROR", "LIDAR_ERROR", "TRULY_BEST", "TRULY_BEST_DEFINITIONS", "true_metrics",
+           "true_errors", "truly_best", "spearman"]

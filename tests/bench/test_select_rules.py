@@ -79,3 +79,20 @@ def test_no_tolerance_never_calls_too_close_and_ties_stay_with_original():
 def test_unknown_rule_is_refused():
     with pytest.raises(ValueError, match="unknown selection rule"):
         select_winner(BROAD, METRICS, ["original", "a"], "best-guess")
+
+
+def test_truly_best_is_the_lowest_pixel_error_with_the_lidar_error_deciding_near_ties():
+    from drivepose.bench.truth import truly_best
+
+    errors = {"a": {"true_pixel_px": 1.000, "true_lidar_m": 0.05, "true_error": 0.10},
+              "b": {"true_pixel_px": 1.005, "true_lidar_m": 0.02, "true_error": 0.20},  # within 1 % of a's pixels
+              "c": {"true_pixel_px": 1.500, "true_lidar_m": 0.01, "true_error": 0.05}}
+    assert truly_best(errors) == ["b"]
+    assert truly_best(errors, "lidar") == ["c"] and truly_best(errors, "true_error") == ["c"]
+    far = {**errors, "b": {**errors["b"], "true_pixel_px": 1.2}}
+    assert truly_best(far) == ["a"]
+    # no pixel error (a scene without cameras): the LiDAR error decides
+    no_pixels = {c: {**e, "true_pixel_px": None} for c, e in errors.items()}
+    assert truly_best(no_pixels) == ["c"]
+    assert truly_best({"a": {"true_pixel_px": 1.0}, "b": {"true_pixel_px": 1.0}}) == ["a", "b"]
+    assert truly_best({}) == []
