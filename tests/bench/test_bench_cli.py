@@ -117,3 +117,16 @@ def test_bench_file_with_adapter_dataset_and_cli_overrides(bench_plugins, small_
     assert main(["bench", str(bench_file)]) == 1
     assert "unknown config key 'metricz'" in capsys.readouterr().err
     assert main(["bench", str(bench_file), str(small_scene)]) == 2
+
+
+def test_select_rule_and_close_tolerance_options(bench_plugins, small_scene, tmp_path, capsys):
+    args = ["bench", str(small_scene), "--poses", "original,near,far", "--metrics", "gt_distance,closeness",
+            "--no-plots", "--no-select", "--out", str(tmp_path / "o"), "--select-rule", "spread",
+            "--close-tolerance", "0", "--json"]
+    assert main(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["spec"]["select_rule"] == "spread" and doc["spec"]["close_tolerance"] == 0
+    for v in doc["datasets"][0]["vote"]:
+        assert v["rule"] == "spread" and v["winner"] == "near" and v["too_close"] == []
+    assert main(args[:-1] + ["--select-rule", "best"]) == 2  # a usage error names the choices
+    assert "'best' is not one of 'majority', 'borda', 'spread', 'family'" in capsys.readouterr().err

@@ -72,6 +72,8 @@ def test_file_is_resolved_relative_to_itself(tmp_path):
     ("scenes: [a]\noptimizers:\n  - {method: m, name: original}\n", "cannot write pose set 'original'"),
     ("scenes: [a]\nmetrics: 3\n", "metrics must be"),
     ("scenes: [a]\ntrue_error: relative\n", "true_error"),
+    ("scenes: [a]\nselect_rule: best\n", "select_rule must be one of majority, borda, spread, family"),
+    ("scenes: [a]\nclose_tolerance: 2\n", "close_tolerance must be in [0, 1)"),
 ])
 def test_invalid_files_name_the_problem(tmp_path, text, message):
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]").replace(".", r"\.")
