@@ -4,10 +4,13 @@
 vehicle_pose and lidar_box, with the v2 column names and Arrow types (`fixed_size_list<double>[16]` row-major
 transforms, `list<float>` range images with a `fixed_size_list<int32>[3]` shape, int8 enum keys).
 
-Known truth: the vehicle moves linearly and turns about a fixed axis at a constant rate, so interpolating between
-frame poses is exact. Camera extrinsics are in Waymo's camera axes (x forward, y left, z up). The range images are
-built from pixels and ranges chosen here, through each pixel's own vehicle pose (the TOP LiDAR's rolling scan:
-column c is measured at frame start + (c + 0.5) / W * 100 ms), so the adapter must give back these world points.
+Known truth: by default the vehicle moves linearly and turns about a fixed axis at a constant rate, so interpolating
+between frame poses is exact (`Motion` adds an acceleration, or stops the vehicle). Each vehicle_pose is taken
+`pose_offset_ns` (37 ms by default, the truth the adapter estimates) after its frame key; each camera image's own
+vehicle pose is exact at its pose_timestamp, CAMERA_DELAY_NS after the key. Camera extrinsics are in Waymo's camera
+axes (x forward, y left, z up). The range images are built from pixels and ranges chosen here, through each pixel's
+own vehicle pose (the TOP LiDAR's rolling scan: column c is measured at frame start + (c + 0.5) / W * 100 ms), so the
+adapter must give back these world points.
 Stored float32 values (ranges, per-pixel poses) are rounded first and the truth uses the rounded values.
 """
 from __future__ import annotations
@@ -22,7 +25,7 @@ from scipy.spatial.transform import Rotation
 CONTEXT = "10023947602400723454_1120_000_1140_000"
 F0_US = 1_553_640_000_000_000 + 123_456  # first frame's key.frame_timestamp_micros
 FRAME_US = 100_000
-POSE_OFFSET_NS = 50_000_000  # vehicle_pose is mid-frame
+POSE_OFFSET_NS = 37_000_000  # vehicle_pose after the frame key: the truth of the adapter's estimate
 VELOCITY = np.array([7.0, 1.5, 0.05])
 YAW_RATE = 0.15
 ORIGIN = np.array([12.0, -3.0, 0.4])  # the Waymo world frame starts near the vehicle
@@ -53,9 +56,23 @@ def rz(a: float) -> np.ndarray:
     return Rotation.from_euler("z", a).as_matrix()
 
 
-def T_world_from_vehicle(t_ns: int) -> np.ndarray:
+@dataclass(frozen=True)
+class Motion:
+    """The vehicle's motion: velocity (m/s, world) plus acceleration (m/s², world) and a constant yaw rate."""
+
+    velocity: tuple[float, float, float] = tuple(VELOCITY)
+    yaw_rate: float = YAW_RATE
+    acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+LINEAR = Motion()
+STOPPED = Motion((0.0, 0.0, 0.0), 0.0)
+
+
+def T_world_from_vehicle(t_ns: int, motion: Motion = LINEAR) -> np.ndarray:
     s = (int(t_ns) - F0_US * 1000) * 1e-9
-    return make(rz(0.4 + YAW_RATE * s) @ R_TILT, ORIGIN + VELOCITY * s)
+    t = ORIGIN + np.asarray(motion.velocity) * s + 0.5 * np.asarray(motion.acceleration) * s * s
+    return make(rz(0.4 + motion.yaw_rate * s) @ R_TILT, t)
 
 
 def camera_extrinsic_waymo(name: str) -> np.ndarray:
@@ -117,8 +134,10 @@ class WaymoTruth:
     root: Path
     component_dir: Path
     frames_us: np.ndarray
-    pose_ns: np.ndarray  # vehicle_pose time of each frame (key + 50 ms)
+    pose_ns: np.ndarray  # vehicle_pose time of each frame (key + pose_offset_ns)
     camera_ns: dict[str, np.ndarray]
+    pose_offset_ns: int = POSE_OFFSET_NS
+    motion: Motion = LINEAR
     top: list[LidarTruth] = field(default_factory=list)
     top_return2: list[LidarTruth] = field(default_factory=list)
     front: list[LidarTruth] = field(default_factory=list)
@@ -127,7 +146,10 @@ class WaymoTruth:
 
     def T_world_from_camera(self, name: str, i: int) -> np.ndarray:
         """The camera (OpenCV axes) in the world at its image's pose_timestamp."""
-        return T_world_from_vehicle(self.camera_ns[name][i]) @ camera_extrinsic_waymo(name) @ T_WAYMO_FROM_OPENCV
+        return self.T_world_from_vehicle(self.camera_ns[name][i]) @ camera_extrinsic_waymo(name) @ T_WAYMO_FROM_OPENCV
+
+    def T_world_from_vehicle(self, t_ns: int) -> np.ndarray:
+        return T_world_from_vehicle(t_ns, self.motion)
 
     def boxes(self):
         from drivepose.model import Boxes
@@ -156,16 +178,17 @@ def _seconds(ns: int) -> float:
     return float(f"{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}")
 
 
-def make_waymo(root: Path, frames: int = 3, seed: int = 0, split: str = "training") -> WaymoTruth:
+def make_waymo(root: Path, frames: int = 3, seed: int = 0, split: str = "training",
+               pose_offset_ns: int = POSE_OFFSET_NS, motion: Motion = LINEAR) -> WaymoTruth:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     rng = np.random.default_rng(seed)
     cdir = Path(root) / split
     frames_us = np.array([F0_US + i * FRAME_US for i in range(frames)], np.int64)
-    pose_ns = frames_us * 1000 + POSE_OFFSET_NS
+    pose_ns = frames_us * 1000 + pose_offset_ns
     camera_ns = {c: frames_us * 1000 + CAMERA_DELAY_NS[c] for c in CAMERAS}
-    truth = WaymoTruth(Path(root), cdir, frames_us, pose_ns, camera_ns)
+    truth = WaymoTruth(Path(root), cdir, frames_us, pose_ns, camera_ns, pose_offset_ns, motion)
     T16 = pa.list_(pa.float64(), 16)
     ctx = lambda n: pa.array([CONTEXT] * n, pa.string())  # noqa: E731
 
@@ -176,7 +199,7 @@ def make_waymo(root: Path, frames: int = 3, seed: int = 0, split: str = "trainin
     def transforms(Ts) -> pa.Array:
         return pa.array([np.asarray(T, np.float64).reshape(-1).tolist() for T in Ts], T16)
 
-    V = [T_world_from_vehicle(t) for t in pose_ns]
+    V = [truth.T_world_from_vehicle(t) for t in pose_ns]
     write("vehicle_pose", {"key.segment_context_name": ctx(frames),
                            "key.frame_timestamp_micros": pa.array(frames_us, pa.int64()),
                            "[VehiclePoseComponent].world_from_vehicle.transform": transforms(V)})
@@ -204,7 +227,7 @@ def make_waymo(root: Path, frames: int = 3, seed: int = 0, split: str = "trainin
         "key.frame_timestamp_micros": pa.array([frames_us[i] for i, _ in rows], pa.int64()),
         "key.camera_name": pa.array([CAMERAS[c] for _, c in rows], pa.int8()),
         f"{CI}.image": pa.array([_jpeg(rng, WIDTH, HEIGHT) for _ in rows], pa.binary()),
-        f"{CI}.pose.transform": transforms([T_world_from_vehicle(t) for t in pose_t]),
+        f"{CI}.pose.transform": transforms([truth.T_world_from_vehicle(t) for t in pose_t]),
         f"{CI}.velocity.linear_velocity.x": pa.array([VELOCITY[0]] * len(rows), pa.float32()),
         f"{CI}.velocity.linear_velocity.y": pa.array([VELOCITY[1]] * len(rows), pa.float32()),
         f"{CI}.velocity.linear_velocity.z": pa.array([VELOCITY[2]] * len(rows), pa.float32()),
@@ -245,7 +268,7 @@ def make_waymo(root: Path, frames: int = 3, seed: int = 0, split: str = "trainin
         pose_img = np.zeros((H, W, 6), np.float32)
         P = np.zeros((W, 4, 4))
         for col in range(W):
-            T = T_world_from_vehicle(top_pixel_time_ns(int(f_us), col))
+            T = truth.T_world_from_vehicle(top_pixel_time_ns(int(f_us), col))
             yaw, pitch, roll = Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")
             params = _f32([roll, pitch, yaw, *T[:3, 3]])
             pose_img[:, col] = params

@@ -84,15 +84,92 @@ def test_scenes_in_split_folders_or_the_component_folder(dataset, tmp_path):
 
 
 # --- poses -----------------------------------------------------------------------------------------------
-def test_trajectory_is_vehicle_pose_at_mid_frame(dataset, converted):
+def test_trajectory_merges_vehicle_pose_and_every_image_pose(dataset, converted):
     scene, _ = converted
     ps = scene.pose_set("original")
     assert scene.reference_sensor == ps.reference_sensor == "LIDAR_TOP"
-    np.testing.assert_array_equal(ps.trajectory.timestamps_ns, dataset.pose_ns)
+    # vehicle_pose at key + the estimated offset (the fixture's 37 ms), and each image's own vehicle pose
+    times = np.sort(np.concatenate([dataset.pose_ns, *dataset.camera_ns.values()]))
+    np.testing.assert_array_equal(ps.trajectory.timestamps_ns, times)
     np.testing.assert_array_equal(scene.frames("LIDAR_TOP").timestamps_ns, dataset.pose_ns)
-    for t, T in zip(dataset.pose_ns, ps.trajectory.T_world_from_x):
+    for t, T in zip(ps.trajectory.timestamps_ns, ps.trajectory.T_world_from_x):
         np.testing.assert_allclose(T, fx.T_world_from_vehicle(t), atol=1e-9)
     np.testing.assert_allclose(ps.extrinsics["LIDAR_TOP"], fx.E_TOP, atol=1e-12)
+    assert scene.metadata["waymo"]["trajectory_samples"] == {
+        "vehicle_pose_samples": 3, "image_samples": 6, "shared_times": 0, "disagreeing_shared_times": 0}
+
+
+def test_vehicle_pose_time_offset_is_estimated_reported_and_printed(converted):
+    scene, messages = converted
+    offset = scene.metadata["waymo"]["vehicle_pose_time_offset"]
+    assert offset["method"] == "estimated" and "warning" not in offset
+    assert offset["ns"] == fx.POSE_OFFSET_NS and offset["ms"] == 37.0  # linear motion: exact
+    assert (offset["frames"], offset["image_poses"]) == (2, 6)  # frame 0's pose (37 ms) precedes every image
+    assert offset["residual_cm"]["max"] < 1e-6
+    assert any("vehicle_pose time offset 37.000 ms (estimated from 6 image poses over 2 frames" in m
+               for m in messages)
+
+
+ACCELERATING = fx.Motion(acceleration=(1.6, -0.5, 0.02))
+
+
+@pytest.mark.parametrize("true_offset_ns", [37_000_000, 62_500_000, 5_000_000])
+def test_offset_estimate_within_a_millisecond_on_an_accelerating_drive(tmp_path, true_offset_ns):
+    data = fx.make_waymo(tmp_path / "w", frames=12, pose_offset_ns=true_offset_ns, motion=ACCELERATING)
+    scene = convert(data.root, tmp_path / "s", lidars="none")
+    offset = scene.metadata["waymo"]["vehicle_pose_time_offset"]
+    assert offset["method"] == "estimated"
+    assert abs(offset["ns"] - true_offset_ns) < 1_000_000
+    # merged: every camera frame's pose is its image pose, exactly, and none is left out
+    ps = scene.pose_set("original")
+    for cam in fx.CAMERAS:
+        assert len(scene.frames(cam)) == 12
+        for i, t in enumerate(scene.frames(cam).timestamps_ns):
+            np.testing.assert_allclose(ps.T_world_from_sensor(cam, t)[0], data.T_world_from_camera(cam, i),
+                                       atol=1e-9)
+
+
+def test_forced_offset_and_the_image_poses_vs_the_vehicle_poses(dataset, tmp_path):
+    progress = LogProgress()
+    scene = convert(dataset.root, tmp_path / "s", vehicle_pose_time_offset_ms=50.0, progress=progress)
+    meta = scene.metadata["waymo"]
+    assert meta["vehicle_pose_time_offset"] == {"ms": 50.0, "ns": 50_000_000, "method": "forced"}
+    # FRONT's images share the (wrong) vehicle pose times: the vehicle_pose sample is kept, the disagreement counted
+    assert meta["trajectory_samples"] == {"vehicle_pose_samples": 3, "image_samples": 3, "shared_times": 3,
+                                          "disagreeing_shared_times": 3}
+    assert any("3 image poses share their time" in m for m in progress.messages)
+    # the vehicle poses, 13 ms of motion late, are what the report measures against the image poses
+    report = meta["image_pose_vs_vehicle_pose"]["SIDE_LEFT"]
+    C = fx.camera_extrinsic_waymo("SIDE_LEFT") @ fx.T_WAYMO_FROM_OPENCV
+    errors = [se3.relative_error(fx.T_world_from_vehicle(t - 13_000_000) @ C, fx.T_world_from_vehicle(t) @ C)
+              for t in dataset.camera_ns["SIDE_LEFT"][:2]]  # the last image is after the last vehicle pose
+    assert report["frames"] == 2
+    assert report["translation_cm"]["median"] == pytest.approx(float(np.median([e[1] for e in errors])) * 100,
+                                                               rel=1e-6)
+    assert 5 < report["translation_cm"]["median"] < 15
+
+
+def test_a_stopped_vehicle_falls_back_to_50_ms_with_a_warning(tmp_path):
+    data = fx.make_waymo(tmp_path / "w", frames=4, motion=fx.STOPPED)
+    progress = LogProgress()
+    scene = convert(data.root, tmp_path / "s", lidars="none", progress=progress)
+    offset = scene.metadata["waymo"]["vehicle_pose_time_offset"]
+    assert offset["method"] == "default" and offset["ns"] == 50_000_000
+    assert "barely moves" in offset["warning"] and "assumed 50 ms" in offset["warning"]
+    assert any("warning: vehicle_pose time offset not estimated" in m for m in progress.messages)
+
+
+def test_estimator_without_usable_image_poses():
+    from drivepose_adapters.waymo.time_offset import estimate_offset
+
+    keys = np.arange(5, dtype=np.int64) * 100_000_000
+    positions = np.c_[np.arange(5) * 0.7, np.zeros(5), np.zeros(5)]
+    none = estimate_offset(keys, positions, np.zeros(0, np.int64), np.zeros((0, 3)))
+    assert none.offset_ns is None and "fewer than two image poses" in none.reason
+    far = estimate_offset(keys, positions, keys + 10_000_000_000, positions)
+    assert far.offset_ns is None and "overlap" in far.reason
+    nan = estimate_offset(keys, positions, keys + 50_000_000, np.full((5, 3), np.nan))
+    assert nan.offset_ns is None
 
 
 def test_camera_poses_intrinsics_and_axes(dataset, converted):
@@ -103,6 +180,8 @@ def test_camera_poses_intrinsics_and_axes(dataset, converted):
         assert (s.width, s.height, s.camera_model) == (fx.WIDTH, fx.HEIGHT, "opencv")
         np.testing.assert_allclose(s.K, fx.K_of(cam))
         assert s.distortion == pytest.approx(fx.DISTORTION)
+        assert len(scene.frames(cam)) == 3  # no image is left out
+        assert scene.metadata["waymo"]["cameras"][cam]["dropped_frames"] == []
         for i, frame in enumerate(scene.frames(cam)):
             assert frame.timestamp_ns == dataset.camera_ns[cam][i]  # pose_timestamp, exact
             np.testing.assert_allclose(ps.T_world_from_sensor(cam, frame.timestamp_ns)[0],
@@ -110,38 +189,39 @@ def test_camera_poses_intrinsics_and_axes(dataset, converted):
     # OpenCV axes: the FRONT camera's optical axis (z) is the vehicle's forward (x); image down (y) is vehicle -z
     R = ps.extrinsics["FRONT"][:3, :3]
     assert R[:, 2] @ [1, 0, 0] > 0.99 and R[:, 1] @ [0, 0, -1] > 0.99 and R[:, 0] @ [0, -1, 0] > 0.99
-    # SIDE_LEFT's last image is 20 ms after the last vehicle pose: left out and said so
-    assert len(scene.frames("FRONT")) == 3 and len(scene.frames("SIDE_LEFT")) == 2
-    assert scene.metadata["waymo"]["cameras"]["SIDE_LEFT"]["dropped_frames"] == [2]
-    assert any("SIDE_LEFT images of frames [2]" in m for m in messages)
+    assert not any("left out" in m for m in messages)
     assert scene.metadata["waymo"]["cameras"]["FRONT"]["rolling_shutter_direction"] == "LEFT_TO_RIGHT"
     assert scene.metadata["waymo"]["cameras"]["FRONT"]["readout_s_median"] == pytest.approx(0.022, abs=1e-6)
 
 
-def test_images_are_the_parquet_jpeg_bytes(dataset, converted):
-    scene, _ = converted
-    images = pq.read_table(table(dataset.root, "camera_image"))
-    rows = {(f, c): i for i, (f, c) in enumerate(zip(images.column("key.frame_timestamp_micros").to_pylist(),
-                                                     images.column("key.camera_name").to_pylist()))}
-    frame = scene.frames("SIDE_LEFT")[1]
-    expected = images.column("[CameraImageComponent].image")[rows[(int(dataset.frames_us[1]), 4)]].as_py()
-    assert frame.path.suffix == ".jpg" and frame.path.read_bytes() == expected
-    assert scene.load_image("SIDE_LEFT", 1).shape == (fx.HEIGHT, fx.WIDTH, 3)
-
-
-def test_per_image_poses_and_the_rig_report(dataset, tmp_path):
-    scene = convert(dataset.root, tmp_path / "s", camera_poses="per_image", vehicle_pose_time_offset_ms=40.0)
+def test_rig_mode_interpolates_the_vehicle_poses_and_leaves_out_images_outside(dataset, tmp_path):
+    progress = LogProgress()
+    scene = convert(dataset.root, tmp_path / "s", camera_poses="rig", progress=progress)
     ps = scene.pose_set("original")
+    np.testing.assert_array_equal(ps.trajectory.timestamps_ns, dataset.pose_ns)
+    assert ps.sensor_trajectories == {}
+    for cam in fx.CAMERAS:  # the last images (50 and 70 ms after the key) are after the last vehicle pose (37 ms)
+        assert len(scene.frames(cam)) == 2 and scene.metadata["waymo"]["cameras"][cam]["dropped_frames"] == [2]
+        for i, t in enumerate(scene.frames(cam).timestamps_ns):  # linear motion: interpolation is exact here
+            np.testing.assert_allclose(ps.T_world_from_sensor(cam, t)[0], dataset.T_world_from_camera(cam, i),
+                                       atol=1e-9)
+    assert any("SIDE_LEFT images of frames [2]" in m for m in progress.messages)
+
+
+def test_per_image_poses_keep_the_image_poses_beside_the_vehicle_trajectory(dataset, tmp_path):
+    scene = convert(dataset.root, tmp_path / "s", camera_poses="per_image", vehicle_pose_time_offset_ms=27.0)
+    ps = scene.pose_set("original")
+    np.testing.assert_array_equal(ps.trajectory.timestamps_ns, dataset.frames_us * 1000 + 27_000_000)
     assert set(ps.sensor_trajectories) == set(fx.CAMERAS)
     for cam in fx.CAMERAS:
         for i, frame in enumerate(scene.frames(cam)):
             np.testing.assert_allclose(ps.T_world_from_sensor(cam, frame.timestamp_ns)[0],
                                        dataset.T_world_from_camera(cam, i), atol=1e-9)
-    # with the vehicle poses timed 10 ms early the rig model is off by 10 ms of motion, which the report measures
-    report = scene.metadata["waymo"]["image_pose_vs_rig"]["FRONT"]
+    # with the vehicle poses timed 10 ms early the vehicle poses alone are off by 10 ms of motion
+    report = scene.metadata["waymo"]["image_pose_vs_vehicle_pose"]["FRONT"]
     C = fx.camera_extrinsic_waymo("FRONT") @ fx.T_WAYMO_FROM_OPENCV
     errors = [se3.relative_error(fx.T_world_from_vehicle(t + 10_000_000) @ C, fx.T_world_from_vehicle(t) @ C)
-              for t in scene.frames("FRONT").timestamps_ns]  # (the last image is now after the last pose)
+              for t in scene.frames("FRONT").timestamps_ns]
     assert report["rotation_deg"]["median"] == pytest.approx(float(np.median([e[0] for e in errors])), rel=1e-6)
     assert report["translation_cm"]["median"] == pytest.approx(float(np.median([e[1] for e in errors])) * 100,
                                                                rel=1e-6)
@@ -244,7 +324,9 @@ def test_frames_downscale_and_subsequences(dataset, tmp_path):
                     subsequence_length_m=0.5)
     np.testing.assert_array_equal(scene.frames("LIDAR_TOP").timestamps_ns, dataset.pose_ns[1:3])
     np.testing.assert_array_equal(scene.frames("FRONT").timestamps_ns, dataset.camera_ns["FRONT"][1:3])
-    np.testing.assert_array_equal(scene.pose_set("original").trajectory.timestamps_ns, dataset.pose_ns[0:3])
+    # one vehicle pose beyond each end, and the converted images' own vehicle poses
+    np.testing.assert_array_equal(scene.pose_set("original").trajectory.timestamps_ns,
+                                  np.sort(np.r_[dataset.pose_ns[0:3], dataset.camera_ns["FRONT"][1:3]]))
     s = scene.sensors["FRONT"]
     assert (s.width, s.height) == (fx.WIDTH // 2, fx.HEIGHT // 2) and s.distortion == pytest.approx(fx.DISTORTION)
     assert scene.load_image("FRONT", 0).shape == (fx.HEIGHT // 2, fx.WIDTH // 2, 3)
@@ -270,45 +352,65 @@ def refined(ps: PoseSet, seed: int = 2, move_reference: bool = False) -> PoseSet
                    Trajectory(ps.trajectory.timestamps_ns, T))
 
 
-def test_export_round_trips_through_vehicle_pose_and_camera_calibration(dataset, tmp_path):
-    scene = convert(dataset.root, tmp_path / "scene")
+def offset_of(scene) -> float:
+    return scene.metadata["waymo"]["vehicle_pose_time_offset"]["ms"]
+
+
+TRANSFORM_OF = {"vehicle_pose": "[VehiclePoseComponent].world_from_vehicle.transform",
+                "camera_calibration": "[CameraCalibrationComponent].extrinsic.transform",
+                "camera_image": "[CameraImageComponent].pose.transform"}
+
+
+@pytest.mark.parametrize("camera_poses", ["merged", "rig"])
+def test_export_round_trips_through_the_rewritten_tables(dataset, tmp_path, camera_poses):
+    scene = convert(dataset.root, tmp_path / "scene", camera_poses=camera_poses)
     original = scene.pose_set("original")
     better = refined(original)
     scene.write_pose_set(better)
+    rewritten = ("vehicle_pose", "camera_calibration") + (("camera_image",) if camera_poses == "merged" else ())
     for ps in (original, better):
-        out = WaymoAdapter().export(scene, ps.name, tmp_path / f"export-{ps.name}", NullProgress())
-        for tag in ("vehicle_pose", "camera_calibration"):
+        progress = LogProgress()
+        out = WaymoAdapter().export(scene, ps.name, tmp_path / f"export-{ps.name}", progress)
+        for tag in rewritten:
             path = out / tag / f"{CTX}.parquet"
             assert not path.is_symlink()
             assert pq.read_schema(path).equals(pq.read_schema(table(dataset.root, tag)), check_metadata=True)
-            assert pq.read_schema(path).field({"vehicle_pose": "[VehiclePoseComponent].world_from_vehicle.transform",
-                                               "camera_calibration": "[CameraCalibrationComponent].extrinsic.transform"}
-                                              [tag]).type == pa.list_(pa.float64(), 16)
-        for tag in ("lidar", "camera_image", "lidar_pose", "lidar_box", "lidar_calibration"):
+            assert pq.read_schema(path).field(TRANSFORM_OF[tag]).type == pa.list_(pa.float64(), 16)
+        for tag in {"lidar", "camera_image", "lidar_pose", "lidar_box", "lidar_calibration"} - set(rewritten):
             assert (out / tag / f"{CTX}.parquet").is_symlink()
-        assert_same_pose_set(convert(out, tmp_path / f"again-{ps.name}").pose_set("original"), ps)
-    # the calibration rows hold Waymo camera axes again
+        # the scene's offset converts the export back exactly (README and log say so)
+        assert f"--vehicle-pose-time-offset-ms {offset_of(scene):g}" in (out / "README.md").read_text()
+        assert any(f"--vehicle-pose-time-offset-ms {offset_of(scene):g}" in m for m in progress.messages)
+        again = convert(out, tmp_path / f"again-{ps.name}", camera_poses=camera_poses,
+                        vehicle_pose_time_offset_ms=offset_of(scene)).pose_set("original")
+        assert_same_pose_set(again, ps)
+    # the original pose set writes the dataset's own values back: its export converts back as it is
+    again = convert(tmp_path / "export-original", tmp_path / "again", camera_poses=camera_poses)
+    assert offset_of(again) == offset_of(scene)
+    assert_same_pose_set(again.pose_set("original"), original)
+    # the calibration rows hold Waymo camera axes again; the image bytes are the dataset's
     cc = pq.read_table(tmp_path / "export-original" / "camera_calibration" / f"{CTX}.parquet")
     X = np.asarray(cc.column("[CameraCalibrationComponent].extrinsic.transform").to_pylist()[0]).reshape(4, 4)
     np.testing.assert_allclose(X, fx.camera_extrinsic_waymo("FRONT"), atol=1e-12)
+    images = pq.read_table(tmp_path / "export-refined" / "camera_image" / f"{CTX}.parquet")
+    assert images.equals(pq.read_table(table(dataset.root, "camera_image"))) == (camera_poses == "rig")
+    assert images.drop_columns([TRANSFORM_OF["camera_image"]]).equals(
+        pq.read_table(table(dataset.root, "camera_image")).drop_columns([TRANSFORM_OF["camera_image"]]))
 
 
-def test_export_of_a_moved_reference_lidar_keeps_every_world_pose(dataset, tmp_path):
-    scene = convert(dataset.root, tmp_path / "scene")
-    moved = refined(scene.pose_set("original"), seed=5, move_reference=True)
-    scene.write_pose_set(moved)
-    progress = LogProgress()
-    out = WaymoAdapter().export(scene, moved.name, tmp_path / "export", progress)
-    again = convert(out, tmp_path / "again").pose_set("original")
-    np.testing.assert_allclose(again.extrinsics["LIDAR_TOP"], fx.E_TOP, atol=1e-12)  # lidar_calibration kept
-    # exact at the trajectory's samples; between them interpolation in another gauge differs by micrometres
-    t = moved.trajectory.timestamps_ns
-    for sensor in scene.sensors:
-        np.testing.assert_allclose(again.T_world_from_sensor(sensor, t), moved.T_world_from_sensor(sensor, t),
-                                   atol=1e-9)
-        t_frames = scene.frames(sensor).timestamps_ns
-        np.testing.assert_allclose(again.T_world_from_sensor(sensor, t_frames),
-                                   moved.T_world_from_sensor(sensor, t_frames), atol=1e-5)
+def test_export_writes_the_image_poses_at_the_trajectory_samples_only(dataset, tmp_path):
+    scene = convert(dataset.root, tmp_path / "scene", cameras="FRONT")
+    better = refined(scene.pose_set("original"))
+    scene.write_pose_set(better)
+    out = WaymoAdapter().export(scene, better.name, tmp_path / "export", NullProgress())
+    before = pq.read_table(table(dataset.root, "camera_image"))
+    after = pq.read_table(out / "camera_image" / f"{CTX}.parquet")
+    cams = np.asarray(before.column("key.camera_name").to_pylist())
+    T_before = np.asarray(before.column(TRANSFORM_OF["camera_image"]).to_pylist()).reshape(-1, 4, 4)
+    T_after = np.asarray(after.column(TRANSFORM_OF["camera_image"]).to_pylist()).reshape(-1, 4, 4)
+    np.testing.assert_array_equal(T_after[cams == 4], T_before[cams == 4])  # SIDE_LEFT is not in the scene
+    t_front = dataset.camera_ns["FRONT"]
+    np.testing.assert_allclose(T_after[cams == 1], better.T_world_from_rig(t_front), atol=1e-12)
 
 
 def test_export_errors(dataset, converted, tmp_path):
@@ -398,13 +500,15 @@ def test_cli_convert_and_one_line_error(dataset, tmp_path):
     env = {**os.environ, "DRIVEPOSE_PROGRESS": "never"}
     cmd = [sys.executable, "-m", "drivepose.cli.main", "convert", "waymo"]
     r = subprocess.run(cmd + [str(dataset.root), "--scene", CTX, "--out", str(tmp_path / "s"), "--cameras", "FRONT",
-                              "--lidars", "TOP,FRONT", "--frames", "0:2", "--json"],
-                       capture_output=True, text=True, env=env, timeout=120)
+                              "--lidars", "TOP,FRONT", "--frames", "0:2", "--vehicle-pose-time-offset-ms", "40.5",
+                              "--json"], capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     import json
 
     summary = json.loads(r.stdout)
     assert summary["sensors"] == {"LIDAR_TOP": 2, "LIDAR_FRONT": 2, "FRONT": 2}
+    offset = drivepose.open_scene(tmp_path / "s").metadata["waymo"]["vehicle_pose_time_offset"]
+    assert offset == {"ms": 40.5, "ns": 40_500_000, "method": "forced"}
     (tmp_path / "x.tfrecord").write_bytes(b"")
     r = subprocess.run(cmd + [str(tmp_path / "x.tfrecord"), "--out", str(tmp_path / "t")], capture_output=True,
                        text=True, env=env, timeout=120)

@@ -294,20 +294,23 @@ def test_pandaset_export_copies_nothing_and_converts_with_its_readme(tmp_path):
     assert snapshot(truth.root) == before
 
 
-def test_waymo_export_copies_nothing_and_converts_with_its_readme(tmp_path):
+def test_waymo_export_writes_the_changed_tables_and_converts_with_its_readme(tmp_path):
     pytest.importorskip("pyarrow")
     import fixtures_waymo as fx
 
     from drivepose_adapters.waymo import Config, WaymoAdapter
 
     truth = fx.make_waymo(tmp_path / "waymo")
-    adapter = WaymoAdapter(Config())
-    scene = open_scene(adapter.convert(truth.root, fx.CONTEXT, tmp_path / "scene", NullProgress()))
+    scene = open_scene(WaymoAdapter(Config()).convert(truth.root, fx.CONTEXT, tmp_path / "scene", NullProgress()))
     scene.write_pose_set(perturbed(scene.pose_set("original"), "refined", seed=7, keep_reference=True))
     before = snapshot(truth.root)
-    changed = {f"{tag}/{fx.CONTEXT}.parquet" for tag in ("vehicle_pose", "camera_calibration")}
+    # the trajectory holds the images' own vehicle poses: camera_image is rewritten too
+    changed = {f"{tag}/{fx.CONTEXT}.parquet" for tag in ("vehicle_pose", "camera_calibration", "camera_image")}
     export_scene(scene, "refined", "waymo", tmp_path / "linked", NullProgress())
     assert regular_files(tmp_path / "linked") == changed | {README} and links(tmp_path / "linked")
+    offset_ms = scene.metadata["waymo"]["vehicle_pose_time_offset"]["ms"]
+    assert f"--vehicle-pose-time-offset-ms {offset_ms:g}" in (tmp_path / "linked" / README).read_text()
+    adapter = WaymoAdapter(Config(vehicle_pose_time_offset_ms=offset_ms))
     again = open_scene(adapter.convert(tmp_path / "linked", fx.CONTEXT, tmp_path / "again", NullProgress()))
     assert_same_poses(again.pose_set("original"), scene.pose_set("refined"), scene.cameras())
     options = ExportOptions(adapter_overrides=["export_link_unchanged=false"])

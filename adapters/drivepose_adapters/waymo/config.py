@@ -1,8 +1,8 @@
 """Options of the Waymo Open Dataset (v2 parquet) adapter: the common adapter options plus the Waymo ones.
 
 `drivepose convert waymo ROOT --scene CONTEXT --out DIR [--cameras FRONT,SIDE_LEFT] [--frames 0:100]
-[--lidars TOP,FRONT] [--camera-poses per_image] ...`. No `from __future__ import annotations` here: the CLI's
-`--option value` coercion reads the real field types.
+[--lidars TOP,FRONT] [--camera-poses rig] [--vehicle-pose-time-offset-ms 50] ...`. No `from __future__ import
+annotations` here: the CLI's `--option value` coercion reads the real field types.
 """
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal
@@ -26,12 +26,15 @@ class Config(CommonOptions):
         "LiDARs to convert (TOP, FRONT, SIDE_LEFT, SIDE_RIGHT, REAR), comma-separated; 'all' or unset = every "
         "calibrated one"))
     second_return: bool = field(default=False, metadata=_help("also convert the second return of each range image"))
-    camera_poses: Literal["rig", "per_image"] = field(default="rig", metadata=_help(
-        "'rig': cameras follow the rig (vehicle_pose trajectory @ camera_calibration extrinsic); 'per_image': the "
-        "original pose set also keeps each image's own pose (camera_image pose.transform at pose_timestamp)"))
-    vehicle_pose_time_offset_ms: float = field(default=50.0, metadata=_help(
-        "time of a frame's vehicle_pose after key.frame_timestamp_micros (the start of the TOP sweep): the Frame "
-        "pose is 'roughly mid-frame', i.e. about half of the 100 ms sweep"))
+    camera_poses: Literal["merged", "rig", "per_image"] = field(default="merged", metadata=_help(
+        "'merged': each image's own vehicle pose (camera_image pose.transform at pose_timestamp) is a rig trajectory "
+        "sample beside the vehicle_pose ones, so every camera frame's pose is its image pose @ extrinsic; 'rig': the "
+        "vehicle_pose samples alone, cameras interpolated (images outside their time range are left out); "
+        "'per_image': as 'rig', and the original pose set also keeps each image pose @ extrinsic as per-frame "
+        "camera poses"))
+    vehicle_pose_time_offset_ms: float | None = field(default=None, metadata=_help(
+        "time of a frame's vehicle_pose after key.frame_timestamp_micros (the start of the TOP sweep); default: "
+        "estimated from the images' own vehicle poses (50 ms, half the 100 ms sweep, when they cannot tell)"))
     moving_speed_mps: float = field(default=1.0, metadata=_help(
         "an object is moving (masked, its points removed) if its box's horizontal speed exceeds this in any "
         "frame of the scene"))
@@ -48,10 +51,10 @@ class Config(CommonOptions):
 
         from drivepose.errors import ConfigError
 
-        if self.camera_poses not in ("rig", "per_image"):
-            raise ConfigError(f"camera_poses must be 'rig' or 'per_image', got {self.camera_poses!r}",
-                              "waymo config: camera_poses", "use --camera-poses rig or --camera-poses per_image")
-        if not math.isfinite(self.vehicle_pose_time_offset_ms):
+        if self.camera_poses not in ("merged", "rig", "per_image"):
+            raise ConfigError(f"camera_poses must be 'merged', 'rig' or 'per_image', got {self.camera_poses!r}",
+                              "waymo config: camera_poses", "use --camera-poses merged, rig or per_image")
+        if self.vehicle_pose_time_offset_ms is not None and not math.isfinite(self.vehicle_pose_time_offset_ms):
             raise ConfigError("vehicle_pose_time_offset_ms must be finite", "waymo config: vehicle_pose_time_offset_ms",
                               "give a number of milliseconds, e.g. 50")
         if not (math.isfinite(self.moving_speed_mps) and self.moving_speed_mps >= 0):

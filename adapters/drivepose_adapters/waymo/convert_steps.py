@@ -55,22 +55,52 @@ def laser_name(laser_id: int) -> str:
 
 @dataclass
 class Frames:
-    """The context's frames in time order, the selected ones, and the rig trajectory (vehicle_pose)."""
+    """The context's frames in time order, the selected ones, and the vehicle_pose samples around them."""
 
     path: Path  # the vehicle_pose table
     frames_us: np.ndarray  # key.frame_timestamp_micros of every frame
     V: np.ndarray  # T_world_from_vehicle of every frame
-    frame_ns: np.ndarray  # time of every frame's vehicle pose
+    offset_ns: int  # time of a frame's vehicle pose after its key
     start: int
     end: int
     selected: np.ndarray  # frame numbers start..end-1
     traj_idx: np.ndarray  # frames of the trajectory: the selection and one beyond each end
-    trajectory: Trajectory
+
+    @property
+    def frame_ns(self) -> np.ndarray:
+        """Time of every frame's vehicle pose: key + offset."""
+        return self.frames_us * 1000 + self.offset_ns
 
     @property
     def selected_ns(self) -> np.ndarray:
         """Vehicle pose times of the selected frames (the LiDAR scan times)."""
         return self.frame_ns[self.selected]
+
+    @property
+    def vehicle_trajectory(self) -> Trajectory:
+        """The vehicle_pose samples of the trajectory's frames, at their vehicle pose times."""
+        return Trajectory(self.frame_ns[self.traj_idx], self.V[self.traj_idx],
+                          where=f"{self.path}: {tb.VEHICLE_TRANSFORM}")
+
+
+@dataclass
+class ImageRows:
+    """camera_image of the context without the image bytes: each row's frame key, camera id, own vehicle pose,
+    pose_timestamp (seconds, as stored) and readout time."""
+
+    path: Path
+    frame_us: np.ndarray
+    camera: np.ndarray
+    pose: np.ndarray  # T_world_from_vehicle at pose_timestamp
+    pose_time_s: list
+    readout_s: np.ndarray
+
+    def timed_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ns, T_world_from_vehicle) of the rows with a finite pose_timestamp and pose (for the offset estimate)."""
+        ok = [r for r, t in enumerate(self.pose_time_s) if isinstance(t, (int, float)) and np.isfinite(t)
+              and np.isfinite(self.pose[r]).all()]
+        ns = np.array([seconds_to_ns(self.pose_time_s[r], str(self.path)) for r in ok], dtype=np.int64)
+        return ns, self.pose[ok].reshape(-1, 4, 4)
 
 
 @dataclass
@@ -95,13 +125,6 @@ class Lidars:
     pose_reader: tb.RowReader | None
 
 
-def _stats(x: np.ndarray) -> dict[str, float]:
-    x = np.atleast_1d(np.asarray(x, dtype=np.float64))
-    if len(x) == 0:
-        return {"median": 0.0, "max": 0.0}
-    return {"median": float(np.median(x)), "max": float(np.max(x))}
-
-
 def decode_image(data: Any, size: tuple[int, int], where: str):
     """The decoded image (PIL RGB) of encoded bytes; one error naming the row if truncated, corrupt or mis-sized."""
     from PIL import Image, UnidentifiedImageError
@@ -121,8 +144,8 @@ def decode_image(data: Any, size: tuple[int, int], where: str):
 
 
 # --- reading -------------------------------------------------------------------------------------------------
-def read_frames(c: Config, path: Path, ctx: str) -> Frames:
-    """vehicle_pose: the frames in time order, the selection of `frames`, and the trajectory around it."""
+def read_vehicle_poses(path: Path, ctx: str) -> tuple[np.ndarray, np.ndarray]:
+    """vehicle_pose: every frame's key (µs) and T_world_from_vehicle, in time order."""
     vp = tb.filter_context(tb.read_table(path, [tb.K_FRAME, tb.VEHICLE_TRANSFORM]), ctx)
     frames_us = tb.ints(vp, tb.K_FRAME, str(path))
     V = tb.transforms(vp, tb.VEHICLE_TRANSFORM, str(path))
@@ -133,24 +156,37 @@ def read_frames(c: Config, path: Path, ctx: str) -> Frames:
     if (np.diff(frames_us) == 0).any():
         dup = int(frames_us[np.flatnonzero(np.diff(frames_us) == 0)[0]])
         raise DriveposeError(f"frame {dup} appears twice", str(path), "re-download vehicle_pose")
+    return frames_us, V
+
+
+def select_frames(c: Config, path: Path, frames_us: np.ndarray, V: np.ndarray, offset_ns: int) -> Frames:
+    """The selection of `frames` and the trajectory's frames around it, vehicle poses timed at key + offset."""
     n = len(frames_us)
     start, end = c.frame_range()
     end = n if end is None else min(end, n)
     if start >= end:
         raise DriveposeError(f"frames {c.frames!r} selects none of the context's {n} frames",
                              f"{WHERE}: frames", f"use frame numbers in 0..{n - 1}")
-    offset_ns = int(round(c.vehicle_pose_time_offset_ms * 1e6))
-    frame_ns = frames_us * 1000 + offset_ns
     # one frame beyond each end of the selection, so that the selected images lie inside the trajectory
     traj_idx = np.arange(max(start - 1, 0), min(end, n - 1) + 1)
-    trajectory = Trajectory(frame_ns[traj_idx], V[traj_idx], where=f"{path}: {tb.VEHICLE_TRANSFORM}")
-    return Frames(path, frames_us, V, frame_ns, start, end, np.arange(start, end), traj_idx, trajectory)
+    return Frames(path, frames_us, V, int(offset_ns), start, end, np.arange(start, end), traj_idx)
 
 
-def read_cameras(c: Config, paths: dict[str, Path], ctx: str, frames: Frames) -> Cameras:
+def read_image_rows(path: Path, ctx: str) -> ImageRows:
+    """The keys, own vehicle poses, pose times and readout times of the context's camera_image rows."""
+    ci = tb.filter_context(tb.read_table(path, [tb.K_FRAME, tb.K_CAMERA, IMAGE_POSE, IMAGE_POSE_TIME],
+                                         optional=READOUT_COLUMNS), ctx)
+    readout = (tb.floats(ci, READOUT_COLUMNS[1]) - tb.floats(ci, READOUT_COLUMNS[0])) if all(
+        col in ci.column_names for col in READOUT_COLUMNS) else np.full(ci.num_rows, np.nan)
+    return ImageRows(path, tb.ints(ci, tb.K_FRAME, str(path)), tb.ints(ci, tb.K_CAMERA, str(path), tb.CAMERA_NAMES),
+                     tb.transforms(ci, IMAGE_POSE, str(path)).reshape(-1, 4, 4), tb.column(ci, IMAGE_POSE_TIME),
+                     readout)
+
+
+def read_cameras(c: Config, paths: dict[str, Path], ctx: str, frames: Frames, rows: ImageRows) -> Cameras:
     """The selected cameras' calibration and the poses of their images of the selected frames."""
     calib, names = read_camera_calibration(c, paths["camera_calibration"], ctx)
-    images, dropped = read_image_poses(paths["camera_image"], ctx, calib, names, frames)
+    images, dropped = image_poses(rows, calib, names, frames, drop_outside=c.camera_poses != "merged")
     return Cameras(paths["camera_image"], names, calib, images, dropped)
 
 
@@ -185,44 +221,41 @@ def read_camera_calibration(c: Config, path: Path, ctx: str) -> tuple[dict[str, 
     return calib, names
 
 
-def read_image_poses(path: Path, ctx: str, calib: dict[str, dict[str, Any]], names: list[str],
-                     frames: Frames) -> tuple[dict[str, dict[str, Any]], dict[str, list[int]]]:
-    """camera_image rows of the selected frames (no image bytes yet): each image's time, own pose and readout.
+def image_poses(rows: ImageRows, calib: dict[str, dict[str, Any]], names: list[str], frames: Frames,
+                drop_outside: bool) -> tuple[dict[str, dict[str, Any]], dict[str, list[int]]]:
+    """The selected cameras' images of the selected frames: each image's time, own pose and readout.
 
-    Images outside the trajectory's time range are left out and listed per camera (frame numbers)."""
-    ci = tb.filter_context(tb.read_table(path, [tb.K_FRAME, tb.K_CAMERA, IMAGE_POSE, IMAGE_POSE_TIME],
-                                         optional=READOUT_COLUMNS), ctx)
-    ci_frame = tb.ints(ci, tb.K_FRAME, str(path))
-    ci_cam = tb.ints(ci, tb.K_CAMERA, str(path), tb.CAMERA_NAMES)
-    ci_pose = tb.transforms(ci, IMAGE_POSE, str(path))
-    ci_t = tb.column(ci, IMAGE_POSE_TIME)
-    readout = (tb.floats(ci, READOUT_COLUMNS[1]) - tb.floats(ci, READOUT_COLUMNS[0])) if all(
-        col in ci.column_names for col in READOUT_COLUMNS) else np.full(len(ci_frame), np.nan)
+    With `drop_outside`, images outside the vehicle_pose samples' time range are left out and listed per camera
+    (frame numbers)."""
+    path = rows.path
     wanted = set(frames.frames_us[frames.selected].tolist())
-    t_lo, t_hi = frames.trajectory.start_ns, frames.trajectory.end_ns
+    vehicle = frames.vehicle_trajectory
     images, dropped = {}, {}
     frame_index = {int(f): i for i, f in enumerate(frames.frames_us)}
     for name in names:
-        rows = [r for r in np.flatnonzero(ci_cam == calib[name]["id"]) if int(ci_frame[r]) in wanted]
-        rows.sort(key=lambda r: int(ci_frame[r]))
-        missing = sorted(wanted - {int(ci_frame[r]) for r in rows})
+        picked = [r for r in np.flatnonzero(rows.camera == calib[name]["id"]) if int(rows.frame_us[r]) in wanted]
+        picked.sort(key=lambda r: int(rows.frame_us[r]))
+        missing = sorted(wanted - {int(rows.frame_us[r]) for r in picked})
         if missing:
             raise DriveposeError(f"camera {name} has no image of frame {missing[0]}", str(path),
                                  "re-download camera_image or select other frames (--frames)")
-        ns = np.array([seconds_to_ns(ci_t[r], f"{path}: frame {int(ci_frame[r])}, camera {name}: "
-                                     "pose_timestamp") for r in rows], dtype=np.int64)
+        ns = np.array([seconds_to_ns(rows.pose_time_s[r], f"{path}: frame {int(rows.frame_us[r])}, camera {name}: "
+                                     "pose_timestamp") for r in picked], dtype=np.int64)
         if len(ns) > 1 and not (np.diff(ns) > 0).all():
             k = int(np.argmax(np.diff(ns) <= 0)) + 1
             raise DriveposeError(f"camera {name}: pose_timestamp does not increase at frame "
-                                 f"{int(ci_frame[rows[k]])}", str(path), "re-download camera_image")
-        inside = (ns >= t_lo) & (ns <= t_hi)
-        dropped[name] = [frame_index[int(ci_frame[r])] for r, ok in zip(rows, inside) if not ok]
-        rows = [r for r, ok in zip(rows, inside) if ok]
-        if not rows:
+                                 f"{int(rows.frame_us[picked[k]])}", str(path), "re-download camera_image")
+        inside = (ns >= vehicle.start_ns) & (ns <= vehicle.end_ns) if drop_outside else np.ones(len(ns), bool)
+        dropped[name] = [frame_index[int(rows.frame_us[r])] for r, ok in zip(picked, inside) if not ok]
+        picked = [r for r, ok in zip(picked, inside) if ok]
+        if not picked:
             raise DriveposeError(f"no selected image of camera {name} lies inside the vehicle_pose time "
-                                 "range", str(path), "select more frames (--frames)")
-        images[name] = dict(rows=rows, frames_us=ci_frame[rows], ns=ns[inside], pose=ci_pose[rows],
-                            readout_s=readout[rows])
+                                 "range", str(path), "select more frames (--frames), or use --camera-poses merged")
+        if not np.isfinite(rows.pose[picked]).all():
+            raise DriveposeError(f"camera {name}: an image's pose.transform is not finite", str(path),
+                                 "re-download camera_image")
+        images[name] = dict(rows=picked, frames_us=rows.frame_us[picked], ns=ns[inside], pose=rows.pose[picked],
+                            readout_s=rows.readout_s[picked])
     return images, dropped
 
 
@@ -352,39 +385,6 @@ def read_boxes(cdir: Path, ctx: str, frames: Frames, moving_speed_mps: float) ->
                    "object_ids": uniq if len(uniq) <= 200 else None}
 
 
-# --- the original pose set -------------------------------------------------------------------------------------
-def original_pose_set(c: Config, ctx: str, frames: Frames, cameras: Cameras,
-                      lidars: Lidars) -> tuple[PoseSet, dict[str, Trajectory]]:
-    """The dataset's poses (vehicle_pose trajectory, calibration extrinsics) and each camera's own image poses."""
-    extrinsics = {name: cameras.calib[name]["T_vehicle_from_camera"] @ T_WAYMO_FROM_OPENCV for name in cameras.names}
-    for laser in lidars.names:
-        extrinsics[lidar_sensor_name(laser)] = lidars.lasers[laser]["E"]
-    reference = lidar_sensor_name(lidars.names[0]) if lidars.names else cameras.names[0]
-    per_image = {name: Trajectory(cameras.images[name]["ns"], cameras.images[name]["pose"] @ extrinsics[name],
-                                  where=f"{cameras.path}: {IMAGE_POSE}") for name in cameras.names}
-    original = PoseSet(
-        "original", reference, extrinsics, frames.trajectory,
-        per_image if c.camera_poses == "per_image" else {},
-        metadata={"source": f"Waymo v2 {ctx}: vehicle_pose at frame time + {c.vehicle_pose_time_offset_ms} ms; "
-                            "extrinsics from camera_calibration (OpenCV axes) and lidar_calibration"
-                            + ("; per-image camera poses from camera_image" if c.camera_poses == "per_image"
-                               else "")})
-    return original, per_image
-
-
-def image_poses_vs_rig(original: PoseSet, per_image: dict[str, Trajectory],
-                       cameras: Cameras) -> dict[str, dict[str, Any]]:
-    """Per camera, how far the rig model's camera poses are from the images' own poses (median and max)."""
-    vs_rig = {}
-    for name in cameras.names:
-        ns = cameras.images[name]["ns"]
-        rot, trans = se3.relative_error(original.trajectory.at(ns) @ original.extrinsics[name],
-                                        per_image[name].T_world_from_x)
-        vs_rig[name] = {"frames": int(len(ns)), "rotation_deg": _stats(rot),
-                        "translation_cm": _stats(np.asarray(trans) * 100.0)}
-    return vs_rig
-
-
 # --- writing -------------------------------------------------------------------------------------------------
 def write_lidar_frames(w: SceneWriter, c: Config, path: Path, frames: Frames, lidars: Lidars, original: PoseSet,
                        dynamic: DynamicObjects, progress: Progress) -> dict[str, dict[str, int]]:
@@ -498,21 +498,29 @@ def source_record(c: Config, source: Path, cdir: Path, ctx: str) -> dict[str, An
 
 
 def scene_metadata(c: Config, source: Path, cdir: Path, ctx: str, frames: Frames, cameras: Cameras,
-                   lidars: Lidars, vs_rig: dict[str, Any], lidar_stats: dict[str, Any],
+                   lidars: Lidars, poses: dict[str, Any], lidar_stats: dict[str, Any],
                    camera_stats: dict[str, Any], box_info: dict[str, Any], sub_info: Any) -> dict[str, Any]:
-    """The scene's `waymo` metadata: frames, conventions, per-sensor facts and the conversion's statistics."""
+    """The scene's `waymo` metadata: frames, conventions, poses (`poses`: the offset, the trajectory's make-up and
+    the image poses vs the vehicle_pose samples), per-sensor facts and the conversion's statistics."""
     calib, images = cameras.calib, cameras.images
+    offset = poses["offset"]
+    trajectory = f"vehicle_pose (world_from_vehicle) at key.frame_timestamp_micros + {offset['ms']:g} ms"
+    if c.camera_poses == "merged":
+        trajectory += ", merged with each converted image's own vehicle pose (pose.transform) at its pose_timestamp"
     return {
         "context": ctx,
         "split": cdir.name if cdir != Path(source) else None,
         "rig_frame": "vehicle (Waymo vehicle frame: x forward, y left, z up, origin at the rear axle)",
-        "trajectory": f"vehicle_pose (world_from_vehicle) at key.frame_timestamp_micros + "
-                      f"{c.vehicle_pose_time_offset_ms} ms",
+        "trajectory": trajectory,
+        "trajectory_samples": poses["trajectory"],
+        "vehicle_pose_time_offset": offset,
         "camera_poses": c.camera_poses,
         "camera_timestamps": "camera_image pose_timestamp",
-        "image_pose_vs_rig": vs_rig,
-        "image_pose_vs_rig_note": "rig-model camera pose (trajectory at pose_timestamp @ extrinsic) vs the "
-                                  "image's own pose.transform @ extrinsic: rotation deg, translation cm",
+        "image_pose_vs_vehicle_pose": poses["vs_vehicle_pose"],
+        "image_pose_vs_vehicle_pose_note": "camera pose of the vehicle_pose samples alone (interpolated at the "
+                                           "pose_timestamp) @ extrinsic vs the image's own pose.transform @ "
+                                           "extrinsic, over the images inside their time range: rotation deg, "
+                                           "translation cm; 'merged' removes this difference",
         "cameras": {name: {"id": calib[name]["id"], "rolling_shutter_direction": calib[name]["rolling_shutter"],
                            "readout_s_median": float(np.nanmedian(images[name]["readout_s"]))
                            if np.isfinite(images[name]["readout_s"]).any() else None,
@@ -531,15 +539,33 @@ def scene_metadata(c: Config, source: Path, cdir: Path, ctx: str, frames: Frames
     }
 
 
+def describe_offset(offset: dict[str, Any]) -> str:
+    """The offset as the convert printout says it."""
+    text = f"vehicle_pose time offset {offset['ms']:.3f} ms ({offset['method']}"
+    if offset["method"] == "estimated":
+        text += (f" from {offset['image_poses']} image poses over {offset['frames']} frames, residual rms "
+                 f"{offset['residual_cm']['rms']:.2f} cm")
+    return text + ")"
+
+
 def log_summary(progress: Progress, ctx: str, frames: Frames, cameras: Cameras, lidars: Lidars,
-                vs_rig: dict[str, Any], seconds: float) -> None:
-    """One line on what was converted and how far the image poses are from the rig; one per camera that lost
-    images outside the trajectory."""
+                poses: dict[str, Any], seconds: float) -> None:
+    """What was converted, the vehicle_pose time offset, how far the image poses are from the vehicle_pose samples;
+    a warning when the offset was assumed; one line per camera that lost images outside the trajectory."""
+    samples = poses["trajectory"]
     progress.log(f"waymo {ctx}: {len(frames.selected)} frames, {len(cameras.names)} cameras, {len(lidars.names)} "
-                 f"LiDARs in {seconds:.1f} s; image poses vs the rig model (median (max)): "
-                 + ", ".join(f"{name} {v['rotation_deg']['median']:.3f}° / {v['translation_cm']['median']:.2f} cm "
-                             f"({v['rotation_deg']['max']:.3f}° / {v['translation_cm']['max']:.2f} cm)"
-                             for name, v in vs_rig.items()))
+                 f"LiDARs in {seconds:.1f} s; {describe_offset(poses['offset'])}; trajectory: "
+                 f"{samples['vehicle_pose_samples']} vehicle_pose + {samples['image_samples']} image samples")
+    if cameras.names:
+        progress.log(f"waymo {ctx}: image poses vs the vehicle_pose samples alone (median (max)): "
+                     + ", ".join(f"{name} {v['rotation_deg']['median']:.3f}° / {v['translation_cm']['median']:.2f} "
+                                 f"cm ({v['rotation_deg']['max']:.3f}° / {v['translation_cm']['max']:.2f} cm)"
+                                 for name, v in poses["vs_vehicle_pose"].items()))
+    if "warning" in poses["offset"]:
+        progress.log(f"waymo {ctx}: warning: vehicle_pose time offset {poses['offset']['warning']}")
+    if samples.get("disagreeing_shared_times"):
+        progress.log(f"waymo {ctx}: {samples['disagreeing_shared_times']} image poses share their time with a "
+                     "vehicle_pose sample (or another image) but disagree; the vehicle_pose sample was kept")
     for name, dropped in cameras.dropped.items():
         if dropped:
             progress.log(f"waymo {ctx}: {name} images of frames {dropped} lie outside the vehicle_pose time range "

@@ -1,5 +1,6 @@
 """The steps of `WaymoAdapter.export`: find the original context, move the reference LiDAR's change into the
-poses, rewrite vehicle_pose and camera_calibration, write the export folder.
+poses, rewrite vehicle_pose, camera_calibration and (for a trajectory holding the image poses) camera_image, write
+the export folder.
 
 Imported only from the adapter's methods (it imports pyarrow through `tables`).
 """
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pyarrow as pa
@@ -15,19 +16,20 @@ import pyarrow.parquet as pq
 
 from drivepose.atomic import atomic_directory
 from drivepose.errors import DriveposeError
+from drivepose.export.overlay import add_readme_note
 from drivepose.geometry import se3
 from drivepose.model import PoseSet
 from drivepose.progress import Progress
 
+from ..common import seconds_to_ns
 from . import tables as tb
 from .config import Config
-from .convert_steps import T_WAYMO_FROM_OPENCV, camera_name, laser_name, lidar_sensor_name
-
-REWRITTEN = ("vehicle_pose", "camera_calibration")
+from .convert_steps import IMAGE_POSE, IMAGE_POSE_TIME, T_WAYMO_FROM_OPENCV, camera_name, laser_name, lidar_sensor_name
 
 
-def original_context(scene: Any, config: Config) -> tuple[Path, str, int]:
-    """The component folder and context the scene was converted from, and its vehicle pose time offset (ns)."""
+def original_context(scene: Any, config: Config) -> tuple[Path, str, int, str]:
+    """The component folder and context the scene was converted from, its vehicle pose time offset (ns) and its
+    `camera_poses` ('merged': the trajectory holds the images' own vehicle poses)."""
     src = scene.meta.get("source") or {}
     if src.get("adapter") != "waymo":
         raise DriveposeError(f"scene was converted by {src.get('adapter')!r}, not waymo", str(scene.path),
@@ -40,9 +42,13 @@ def original_context(scene: Any, config: Config) -> tuple[Path, str, int]:
         if not cdir.is_dir():
             raise DriveposeError("the original Waymo folder is not there", str(cdir),
                                  "pass it with --set export_source=/path/to/waymo_v2")
+    meta = scene.metadata.get("waymo") or {}
     conversion = src.get("config") or {}
-    offset_ns = int(round(float(conversion.get("vehicle_pose_time_offset_ms", 50.0)) * 1e6))
-    return cdir, ctx, offset_ns
+    if "vehicle_pose_time_offset" in meta:
+        offset_ns = int(meta["vehicle_pose_time_offset"]["ns"])
+    else:  # converted with a fixed offset
+        offset_ns = int(round(float(conversion.get("vehicle_pose_time_offset_ms") or 50.0) * 1e6))
+    return cdir, ctx, offset_ns, str(meta.get("camera_poses", conversion.get("camera_poses", "rig")))
 
 
 def reference_gauge(lc_path: Path, ctx: str, ps: PoseSet, progress: Progress) -> np.ndarray:
@@ -107,16 +113,78 @@ def rewrite_camera_calibration(path: Path, ctx: str, ps: PoseSet, G: np.ndarray)
     return cc.set_column(i, cc.schema.field(i), tb.transforms_array(X, cc.schema.field(i))), cameras_written
 
 
-def write_export(out: Path, ctx: str, tables: dict[str, pa.Table], link_from: Path | None) -> None:
-    """Write the rewritten tables under `out` atomically; symlink the context's other component files of
-    `link_from` beside them (a complete v2 folder) unless it is None."""
+def rewrite_camera_image(path: Path, ctx: str, ps: PoseSet, G: np.ndarray, dest: Path) -> int:
+    """camera_image with the pose set's rig pose at every image whose pose_timestamp is a sample time of its
+    trajectory (the other rows and every other column kept), streamed one row group at a time to `dest`; the
+    number of images replaced."""
+    tb.check_columns(path, [tb.K_FRAME, IMAGE_POSE, IMAGE_POSE_TIME])
+    samples = ps.trajectory.timestamps_ns
+    replaced = 0
+    try:
+        source = pq.ParquetFile(path)
+        schema = source.schema_arrow
+        i = schema.get_field_index(IMAGE_POSE)
+        with pq.ParquetWriter(dest, schema) as writer:
+            for g in range(source.metadata.num_row_groups):
+                group = source.read_row_group(g)
+                times = group.column(IMAGE_POSE_TIME).to_pylist()
+                ns = np.array([seconds_to_ns(t, f"{path}: pose_timestamp") if t is not None else -1 for t in times],
+                              dtype=np.int64)
+                replace = context_rows(group, ctx) & np.isin(ns, samples)
+                if replace.any():
+                    T = tb.transforms(group, IMAGE_POSE, str(path))
+                    T[replace] = ps.T_world_from_rig(ns[replace]) @ G
+                    group = group.set_column(i, schema.field(i), tb.transforms_array(T, schema.field(i)))
+                    replaced += int(replace.sum())
+                writer.write_table(group)
+    except (pa.ArrowException, OSError) as e:
+        raise DriveposeError(f"could not rewrite camera_image ({type(e).__name__}: {e})", str(path),
+                             "check the file and the free space of the export folder") from None
+    return replaced
+
+
+def offset_ms_text(offset_ns: int) -> str:
+    """The offset in ms, as exact decimal text (whole ns: at most six decimals)."""
+    return f"{offset_ns / 1e6:.6f}".rstrip("0").rstrip(".")
+
+
+def convert_back_options(offset_ns: int, camera_poses: str) -> str:
+    """The convert options that read an export of the scene back as the pose set it wrote."""
+    return f"--vehicle-pose-time-offset-ms {offset_ms_text(offset_ns)}" + (
+        "" if camera_poses == "merged" else f" --camera-poses {camera_poses}")
+
+
+def readme_note(offset_ns: int, camera_poses: str) -> str:
+    """The export README's note: what camera_image holds, and the options that convert the export back exactly."""
+    ms = offset_ms_text(offset_ns)
+    merged = camera_poses == "merged"
+    options = convert_back_options(offset_ns, camera_poses)
+    return (("**camera_image** is a copy of the dataset's table (image bytes included) with the pose set's vehicle "
+             "pose at every image whose pose_timestamp is a sample of its trajectory (the scene's images). "
+             if merged else "")
+            + f"vehicle_pose is timed at key.frame_timestamp_micros + {ms} ms, the scene's offset. Convert this "
+            f"folder with `{options}` to get the pose set back exactly: the offset estimated from the written poses "
+            "can differ from it.")
+
+
+def write_export(out: Path, ctx: str, tables: dict[str, pa.Table], link_from: Path | None,
+                 streamed: dict[str, Callable[[Path], Any]] | None = None, note: str | None = None) -> None:
+    """Write the rewritten tables under `out` atomically, and the `streamed` ones through their writer (called with
+    the file to write), and `note` into its README; symlink the context's other component files of `link_from`
+    beside them (a complete v2 folder) unless it is None."""
+    streamed = streamed or {}
     with atomic_directory(out) as tmp:
+        if note:
+            add_readme_note(tmp, note)
         for tag, table in tables.items():
             (tmp / tag).mkdir(parents=True)
             pq.write_table(table, tmp / tag / f"{ctx}.parquet")
+        for tag, write in streamed.items():
+            (tmp / tag).mkdir(parents=True)
+            write(tmp / tag / f"{ctx}.parquet")
         if link_from is not None:
             for folder in sorted(link_from.iterdir()):
                 f = folder / f"{ctx}.parquet"
-                if folder.is_dir() and folder.name not in REWRITTEN and f.is_file():
+                if folder.is_dir() and folder.name not in {*tables, *streamed} and f.is_file():
                     (tmp / folder.name).mkdir()
                     os.symlink(f.resolve(), tmp / folder.name / f.name)
