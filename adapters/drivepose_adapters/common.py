@@ -392,6 +392,24 @@ def seconds_to_ns(value: Any, where: str) -> int:
         raise DriveposeError(f"not a time in seconds: {value!r}", where, REPAIR_FILE) from None
 
 
+def merge_pose_samples(parts: Sequence[tuple[np.ndarray, np.ndarray]],
+                       agree_atol: float = 1e-6) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, int]]:
+    """Pose samples of several sources, `parts` = [(timestamps_ns, T_world_from_x)], as one trajectory's samples:
+    in time order, one per distinct time (on a shared time the earlier part wins). Returns the times, poses, the
+    part of each kept sample, and how many times were shared and, of those, how many poses disagree (by more than
+    `agree_atol` in any matrix entry)."""
+    t = np.concatenate([np.asarray(ns, np.int64) for ns, _ in parts])
+    T = np.concatenate([np.asarray(X, np.float64).reshape(-1, 4, 4) for _, X in parts])
+    part = np.concatenate([np.full(len(ns), k) for k, (ns, _) in enumerate(parts)])
+    order = np.lexsort((part, t))
+    t, T, part = t[order], T[order], part[order]
+    shared = np.r_[False, np.diff(t) == 0]
+    first = np.maximum.accumulate(np.where(shared, 0, np.arange(len(t))))
+    disagree = int((np.abs(T[shared] - T[first[shared]]).max(axis=(1, 2)) > agree_atol).sum()) if shared.any() else 0
+    keep = ~shared
+    return t[keep], T[keep], part[keep], {"shared_times": int(shared.sum()), "disagreeing_shared_times": disagree}
+
+
 def prepare_export_dir(out: Path) -> None:
     """`out` must not exist or be an empty directory (removed here, so that it can be created atomically)."""
     if out.is_symlink() or (out.exists() and not out.is_dir()):

@@ -91,25 +91,65 @@ def test_rig_is_the_lidar_and_its_trajectory_lidar_poses(dataset, converted):
     np.testing.assert_array_equal(ps.extrinsics["lidar"], np.eye(4))
     # float seconds in timestamps.json -> exact int64 ns
     np.testing.assert_array_equal(scene.frames("lidar").timestamps_ns, dataset.lidar_ns)
-    np.testing.assert_array_equal(ps.trajectory.timestamps_ns, dataset.lidar_ns)
+    # the LiDAR poses, and one sample for left_camera's last image, 45 ms after the last sweep
+    left_last = dataset.camera_ns["left_camera"][3]
+    np.testing.assert_array_equal(ps.trajectory.timestamps_ns, np.r_[dataset.lidar_ns, left_last])
     for t, T in zip(dataset.lidar_ns, ps.trajectory.T_world_from_x):
         np.testing.assert_allclose(T, fx.T_world_from_lidar(t), atol=1e-9)
+    assert scene.metadata["pandaset"]["trajectory_samples"] == {
+        "lidar_samples": 4, "camera_samples": 1, "shared_times": 0, "disagreeing_shared_times": 0}
 
 
-def test_camera_poses_follow_the_known_rig_at_each_camera_timestamp(dataset, converted):
+def image_poses(dataset: fx.PandaSetTruth, cam: str) -> np.ndarray:
+    """The camera's poses as the dataset's poses.json holds them (read as the adapter reads them)."""
+    from drivepose_adapters.pandaset import reader
+
+    return reader.read_poses(dataset.seq_dir / "camera" / cam / "poses.json")
+
+
+def test_every_camera_frame_is_kept_with_its_image_pose_exactly(dataset, converted):
     scene, messages = converted
     ps = scene.pose_set("original")
+    assert set(ps.sensor_trajectories) == set(dataset.cameras)
+    for cam in dataset.cameras:
+        frames = scene.frames(cam)
+        assert len(frames) == 4  # none left out
+        np.testing.assert_array_equal(frames.timestamps_ns, dataset.camera_ns[cam])
+        T = ps.T_world_from_sensor(cam, frames.timestamps_ns)
+        np.testing.assert_array_equal(T, image_poses(dataset, cam))
+        for i in range(4):
+            np.testing.assert_allclose(T[i], dataset.T_world_from_camera(cam, i), atol=1e-9)  # left: with its jitter
+        # the rig stays the robust average, and the rig model covers every frame: the known rig inside the LiDAR
+        # poses, the image pose (left_camera's jitter included) beyond them
+        np.testing.assert_allclose(ps.extrinsics[cam], fx.T_lidar_from_camera(cam), atol=1e-9)
+        rig_model = ps.T_world_from_rig(frames.timestamps_ns) @ ps.extrinsics[cam]
+        beyond = frames.timestamps_ns > dataset.lidar_ns[-1]
+        np.testing.assert_allclose(rig_model[~beyond], [fx.T_world_from_lidar(t) @ fx.T_lidar_from_camera(cam)
+                                                        for t in frames.timestamps_ns[~beyond]], atol=1e-9)
+        np.testing.assert_allclose(rig_model[beyond], T[beyond], atol=1e-9)
+    meta = scene.metadata["pandaset"]
+    assert meta["camera_poses"] == "per_frame" and meta["dropped_camera_frames"] == {}
+    assert meta["camera_frames_beyond_lidar"] == {"left_camera": [3]}
+    assert any("beyond the LiDAR poses" in m and "left_camera [3]" in m for m in messages)
+    assert not any("left out" in m for m in messages)
+
+
+def test_rig_mode_follows_the_rig_and_leaves_out_frames_beyond_the_lidar(dataset, tmp_path):
+    progress = LogProgress()
+    scene = convert(dataset.root, tmp_path / "s", camera_poses="rig", progress=progress)
+    ps = scene.pose_set("original")
+    assert ps.sensor_trajectories == {}
+    np.testing.assert_array_equal(ps.trajectory.timestamps_ns, dataset.lidar_ns)
     for cam in dataset.cameras:
         np.testing.assert_allclose(ps.extrinsics[cam], fx.T_lidar_from_camera(cam), atol=1e-9)
-        frames = scene.frames(cam)
-        for i, frame in enumerate(frames):
+        for i, frame in enumerate(scene.frames(cam)):
             assert frame.timestamp_ns == dataset.camera_ns[cam][i]
             expected = fx.T_world_from_lidar(frame.timestamp_ns) @ fx.T_lidar_from_camera(cam)
             np.testing.assert_allclose(ps.T_world_from_sensor(cam, frame.timestamp_ns)[0], expected, atol=1e-9)
     # left_camera's last image is 45 ms after the last sweep: outside the trajectory, left out and said so
     assert len(scene.frames("front_camera")) == 4 and len(scene.frames("left_camera")) == 3
     assert scene.metadata["pandaset"]["dropped_camera_frames"] == {"left_camera": [3]}
-    assert any("left_camera frames [3]" in m for m in messages)
+    assert any("left_camera frames [3]" in m for m in progress.messages)
 
 
 def test_rigidity_report_in_metadata_and_printed(converted):
@@ -124,17 +164,6 @@ def test_rigidity_report_in_metadata_and_printed(converted):
     assert left["translation_cm"]["median"] == pytest.approx(1.0, abs=1e-9)
     line = next(m for m in messages if "rig rigidity" in m)
     assert "left_camera 0.200° / 1.00 cm" in line and "front_camera 0.000° / 0.00 cm" in line
-
-
-def test_per_frame_camera_poses_keep_the_datasets_own(dataset, tmp_path):
-    scene = convert(dataset.root, tmp_path / "s", camera_poses="per_frame")
-    ps = scene.pose_set("original")
-    assert set(ps.sensor_trajectories) == set(dataset.cameras)
-    for cam in dataset.cameras:
-        np.testing.assert_allclose(ps.extrinsics[cam], fx.T_lidar_from_camera(cam), atol=1e-9)
-        for i, frame in enumerate(scene.frames(cam)):
-            np.testing.assert_allclose(ps.T_world_from_sensor(cam, frame.timestamp_ns)[0],
-                                       dataset.T_world_from_camera(cam, i), atol=1e-9)
 
 
 def test_robust_rig_average_leaves_an_outlier_out():
@@ -225,7 +254,7 @@ def test_dynamic_masks_match_the_known_moving_car(dataset, converted):
     for cam in dataset.cameras:
         camera = scene.sensors[cam].camera
         for i, frame in enumerate(scene.frames(cam)):
-            T = fx.T_world_from_lidar(frame.timestamp_ns) @ fx.T_lidar_from_camera(cam)
+            T = dataset.T_world_from_camera(cam, i)  # the image's own pose
             expected = dynamic.camera_mask(camera, T, dynamic.boxes_at(truth, frame.timestamp_ns), 0.5)
             np.testing.assert_array_equal(scene.load_mask(cam, i), expected)
             any_masked |= bool(expected.any())
@@ -287,37 +316,71 @@ def test_export_writes_pandaset_poses_json(dataset, converted, tmp_path):
         T = se3.from_quat_wxyz(np.array([entry["heading"][k] for k in "wxyz"]),
                                np.array([entry["position"][k] for k in "xyz"]))
         np.testing.assert_allclose(T, ps.T_world_from_sensor("lidar", t)[0], atol=1e-12)
-    # left_camera's frame 3 is not in the scene: its entry keeps the dataset's value
-    left_out = json.loads((out / "001" / "camera" / "left_camera" / "poses.json").read_text())
-    left_in = json.loads((dataset.seq_dir / "camera" / "left_camera" / "poses.json").read_text())
-    assert left_out[3] == left_in[3] and left_out[0] != left_in[0]
+    # every camera frame is in the scene: each entry is its pose, the dataset's own
+    from drivepose_adapters.pandaset import reader
+
+    for cam in dataset.cameras:
+        written = reader.read_poses(out / "001" / "camera" / cam / "poses.json")
+        np.testing.assert_allclose(written, image_poses(dataset, cam), atol=1e-12)
     # everything else is linked from the dataset
     assert (out / "001" / "lidar" / "00.pkl.gz").is_symlink() and (out / "001" / "annotations").is_symlink()
     assert not (out / "001" / "lidar" / "poses.json").is_symlink()
+
+
+def test_export_keeps_the_entries_of_frames_not_in_the_scene(dataset, tmp_path):
+    scene = convert(dataset.root, tmp_path / "s", camera_poses="rig")
+    out = PandaSetAdapter().export(scene, "original", tmp_path / "export", NullProgress())
+    # left_camera's frame 3 is not in a rig-mode scene: its entry keeps the dataset's text
+    left_out = json.loads((out / "001" / "camera" / "left_camera" / "poses.json").read_text())
+    left_in = json.loads((dataset.seq_dir / "camera" / "left_camera" / "poses.json").read_text())
+    assert left_out[3] == left_in[3] and left_out[0] != left_in[0]
+
+
+def rig_only(ps: PoseSet, seed: int = 3) -> PoseSet:
+    """A pose set as the rendering optimizers write it: the rig model only, at the init's sample times."""
+    moved = refined(ps, seed)
+    return PoseSet("rig_only", ps.reference_sensor, moved.extrinsics, moved.trajectory)
 
 
 @pytest.mark.parametrize("camera_poses", ["rig", "per_frame"])
 def test_export_then_convert_round_trips(dataset, tmp_path, camera_poses):
     scene = convert(dataset.root, tmp_path / "scene", camera_poses=camera_poses)
     original = scene.pose_set("original")
-    better = refined(original)
+    better, rig_model = refined(original), rig_only(original)
     scene.write_pose_set(better)
-    for ps in (original, better):
+    scene.write_pose_set(rig_model)
+    for ps in (original, better, rig_model):
         exported = PandaSetAdapter().export(scene, ps.name, tmp_path / f"export-{ps.name}", NullProgress())
         again = convert(exported, tmp_path / f"again-{ps.name}", camera_poses=camera_poses).pose_set("original")
         if camera_poses == "rig" or ps is original:
             assert_same_pose_set(again, ps)
+        elif ps is rig_model:
+            # the exported camera poses are the rig model's: the extrinsics and trajectory come back exactly
+            assert_same_pose_set(again, _with_sensor_trajectories(ps, again))
         else:
-            # PandaSet stores per-frame poses only: they round trip, the extrinsic is their average again
-            assert_same_pose_set(again, _with_extrinsics(ps, again))
+            # PandaSet stores per-frame poses only: they round trip, the extrinsic is their average again, and the
+            # rig sample of a frame beyond the LiDAR poses is that frame's pose through it
+            assert_same_pose_set(again, _with_extrinsics(ps, again, dataset.lidar_ns))
         for cam in scene.cameras():
             t = scene.frames(cam).timestamps_ns
             np.testing.assert_allclose(again.T_world_from_sensor(cam, t), ps.T_world_from_sensor(cam, t), atol=1e-9)
 
 
-def _with_extrinsics(ps: PoseSet, other: PoseSet) -> PoseSet:
+def _with_extrinsics(ps: PoseSet, other: PoseSet, lidar_ns: np.ndarray) -> PoseSet:
+    """`ps` with `other`'s extrinsics of its per-frame sensors, and its rig samples beyond the LiDAR poses
+    (`lidar_ns`) re-derived from its per-frame poses through them."""
     out = ps.copy()
     out.extrinsics.update({s: T.copy() for s, T in other.extrinsics.items() if s in ps.sensor_trajectories})
+    t, T = out.trajectory.timestamps_ns, out.trajectory.T_world_from_x
+    for cam, tr in ps.sensor_trajectories.items():
+        beyond = np.isin(t, tr.timestamps_ns) & ((t < lidar_ns[0]) | (t > lidar_ns[-1]))
+        T[beyond] = tr.at(t[beyond]) @ se3.inverse(out.extrinsics[cam])
+    return out
+
+
+def _with_sensor_trajectories(ps: PoseSet, other: PoseSet) -> PoseSet:
+    out = ps.copy()
+    out.sensor_trajectories.update({s: other.sensor_trajectories[s] for s in other.sensor_trajectories})
     return out
 
 

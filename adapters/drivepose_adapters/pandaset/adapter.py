@@ -6,6 +6,11 @@ frame is therefore the LiDAR's frame (T_rig_from_lidar = I, the LiDAR is the ref
 average over frames of inv(T_world_from_lidar(t_camera)) @ T_world_from_camera, with the LiDAR pose interpolated at
 the camera's own timestamp. How rigid the rig really is (the spread of those per-frame extrinsics) is stored in the
 scene metadata (`pandaset.rig`) and printed.
+
+With `camera_poses=per_frame` (default) every camera frame keeps its image's own pose (camera/<cam>/poses.json) as a
+per-frame camera pose, and camera frames beyond the LiDAR poses (at the ends of a sequence) are kept: each adds a rig
+sample, its image pose through the fixed extrinsic, so that the rig model covers them too. With `rig` the cameras
+follow the rig and those frames are left out.
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ from ..common import (
     DynamicObjects,
     check_output,
     make_subsequences,
+    merge_pose_samples,
     open_image,
     prepare_export_dir,
     select_cameras,
@@ -111,6 +117,7 @@ class PandaSetAdapter:
                                    where=f"{WHERE}: cameras; camera folders in {seq_dir / 'camera'}")
             rig = _CameraRig(c, seq_dir, names, selected, trajectory)
             boxes, box_info = _read_boxes(seq_dir, lidar, traj_idx)
+        trajectory, samples = _rig_trajectory(trajectory, rig)
         original = _original_pose_set(c, seq, trajectory, rig)
         dynamic = DynamicObjects(boxes, c.dynamic_mask_margin_m) if boxes is not None else None
         source_info = {"adapter": "pandaset", "root": str(seq_dir.parent.resolve()), "sequence": seq,
@@ -134,8 +141,8 @@ class PandaSetAdapter:
                     original.T_world_from_sensor(name, times), c, dynamic, progress)
             subs, sub_info = _subsequences(c, original, lidar_sel_ns, T_world_from_lidar, progress)
             w.set_subsequences(subs)
-            w.metadata["pandaset"] = _scene_metadata(c, seq, selected, rig, box_info, lidar_stats, camera_stats,
-                                                     sub_info)
+            w.metadata["pandaset"] = _scene_metadata(c, seq, selected, rig, samples, box_info, lidar_stats,
+                                                     camera_stats, sub_info)
         seconds = time.perf_counter() - started
         progress.log(f"pandaset {seq}: {len(selected)} LiDAR frames, {len(names)} cameras in {seconds:.1f} s; "
                      "rig rigidity (per-frame T_lidar_from_camera around the fixed rig, median (max)): "
@@ -144,6 +151,11 @@ class PandaSetAdapter:
             if frames:
                 progress.log(f"pandaset {seq}: {name} frames {frames} lie outside the LiDAR's time range and were "
                              "left out")
+        beyond = {name: frames for name, frames in rig.beyond.items() if frames}
+        if beyond:
+            progress.log(f"pandaset {seq}: camera frames beyond the LiDAR poses, kept with their image poses (each a "
+                         "rig sample through the fixed extrinsic): "
+                         + ", ".join(f"{name} {frames}" for name, frames in beyond.items()))
         return out
 
     # --- export --------------------------------------------------------------------------------------------
@@ -231,32 +243,49 @@ def _select_frames(c: Config, lidar: _Lidar) -> tuple[np.ndarray, np.ndarray, Tr
 
 
 class _CameraRig:
-    """The selected cameras on the LiDAR rig: each one's frames inside the trajectory, sensor model, extrinsic
-    (robust average of the per-frame T_lidar_from_camera), its spread, and the per-frame poses."""
+    """The selected cameras on the LiDAR rig: each one's frames, sensor model, extrinsic (robust average of the
+    per-frame T_lidar_from_camera over the frames inside the LiDAR trajectory), its spread, and the per-frame poses.
+
+    Frames outside the LiDAR trajectory's time range are kept (`beyond`) with `camera_poses=per_frame` and left out
+    (`dropped`) with `rig`."""
 
     def __init__(self, c: Config, seq_dir: Path, names: list[str], selected: np.ndarray, trajectory: Trajectory):
         t_lo, t_hi = trajectory.start_ns, trajectory.end_ns
-        self.cameras, self.kept, self.dropped, self.sensors = {}, {}, {}, {}
+        self.cameras, self.kept, self.dropped, self.beyond, self.sensors = {}, {}, {}, {}, {}
         self.extrinsics, self.spread, self.per_frame = {}, {}, {}
         for name in names:
             cam = self.cameras[name] = _Camera(seq_dir, name)
             idx = selected[selected < len(cam.timestamps_ns)]
             t_all = cam.timestamps_ns[idx]
-            inside = idx[(t_all >= t_lo) & (t_all <= t_hi)]
-            self.dropped[name] = [int(i) for i in idx if i not in set(inside.tolist())]
+            is_inside = (t_all >= t_lo) & (t_all <= t_hi)
+            inside, outside = idx[is_inside], [int(i) for i in idx[~is_inside]]
             if len(inside) == 0:
                 raise DriveposeError(f"no selected frame of camera {name} lies inside the LiDAR's time range",
                                      str(cam.folder / "timestamps.json"), "select more frames (--frames)")
-            self.kept[name] = inside
+            per_frame = c.camera_poses == "per_frame"
+            self.kept[name] = idx if per_frame else inside
+            self.beyond[name], self.dropped[name] = (outside, []) if per_frame else ([], outside)
             first = open_image(cam.images[inside[0]])
             self.sensors[name] = Sensor(name, "camera", first.width, first.height, cam.K, "pinhole")
-            t = cam.timestamps_ns[inside]
-            T_wc = cam.T_world_from_camera[inside]
-            T_lc = se3.inverse(trajectory.at(t)) @ T_wc
+            T_lc = se3.inverse(trajectory.at(cam.timestamps_ns[inside])) @ cam.T_world_from_camera[inside]
             self.extrinsics[name], inliers = robust_mean_transform(T_lc, c.rig_outlier_sigma)
             self.spread[name] = {"frames": int(len(T_lc)), "outliers": int((~inliers).sum()),
                                  **spread(T_lc, self.extrinsics[name])}
-            self.per_frame[name] = Trajectory(t, T_wc, where=str(cam.folder / "poses.json"))
+            kept = self.kept[name]
+            self.per_frame[name] = Trajectory(cam.timestamps_ns[kept], cam.T_world_from_camera[kept],
+                                              where=str(cam.folder / "poses.json"))
+
+
+def _rig_trajectory(lidar_trajectory: Trajectory, rig: _CameraRig) -> tuple[Trajectory, dict[str, Any]]:
+    """The LiDAR poses and, for every camera frame beyond them, a rig sample T_world_from_camera @
+    inv(T_lidar_from_camera); and its make-up (a LiDAR pose wins a shared time, then the cameras in order)."""
+    parts = [(lidar_trajectory.timestamps_ns, lidar_trajectory.T_world_from_x)]
+    for name, frames in rig.beyond.items():
+        cam = rig.cameras[name]
+        parts.append((cam.timestamps_ns[frames], cam.T_world_from_camera[frames] @ se3.inverse(rig.extrinsics[name])))
+    t, T, part, shared = merge_pose_samples(parts)
+    info = {"lidar_samples": int((part == 0).sum()), "camera_samples": int((part > 0).sum()), **shared}
+    return Trajectory(t, T, where=f"{lidar_trajectory.where} and camera/*/poses.json"), info
 
 
 def _read_boxes(seq_dir: Path, lidar: _Lidar, traj_idx: np.ndarray) -> tuple[Any, dict[str, Any]]:
@@ -271,14 +300,15 @@ def _read_boxes(seq_dir: Path, lidar: _Lidar, traj_idx: np.ndarray) -> tuple[Any
 
 
 def _original_pose_set(c: Config, seq: str, trajectory: Trajectory, rig: _CameraRig) -> PoseSet:
-    """The dataset's poses: the LiDAR trajectory, the averaged camera extrinsics (and per-frame camera poses)."""
+    """The dataset's poses: the rig trajectory, the averaged camera extrinsics (and per-frame camera poses)."""
+    per_frame = c.camera_poses == "per_frame"
     return PoseSet(
         "original", reader.LIDAR, {reader.LIDAR: np.eye(4), **rig.extrinsics}, trajectory,
-        rig.per_frame if c.camera_poses == "per_frame" else {},
+        rig.per_frame if per_frame else {},
         metadata={"source": f"PandaSet {seq}: lidar/poses.json (rig = LiDAR frame); camera extrinsics = robust "
                             "average of the per-frame T_lidar_from_camera"
-                            + ("; per-frame camera poses from camera/*/poses.json"
-                               if c.camera_poses == "per_frame" else "")})
+                            + ("; per-frame camera poses from camera/*/poses.json, which also give the rig samples "
+                               "of camera frames beyond the LiDAR poses" if per_frame else "")})
 
 
 def _scan_reader(c: Config, lidar: _Lidar, selected: np.ndarray,
@@ -310,8 +340,9 @@ def _subsequences(c: Config, original: PoseSet, lidar_sel_ns: np.ndarray, T_worl
     return make_subsequences(c, "pandaset", original, lidar_sel_ns, progress, **overrides)
 
 
-def _scene_metadata(c: Config, seq: str, selected: np.ndarray, rig: _CameraRig, box_info: dict[str, Any],
-                    lidar_stats: Any, camera_stats: dict[str, Any], sub_info: Any) -> dict[str, Any]:
+def _scene_metadata(c: Config, seq: str, selected: np.ndarray, rig: _CameraRig, samples: dict[str, Any],
+                    box_info: dict[str, Any], lidar_stats: Any, camera_stats: dict[str, Any],
+                    sub_info: Any) -> dict[str, Any]:
     """The scene's `pandaset` metadata: frames, the rig and its rigidity, LiDAR columns, dynamic objects."""
     return {
         "sequence": seq,
@@ -320,9 +351,12 @@ def _scene_metadata(c: Config, seq: str, selected: np.ndarray, rig: _CameraRig, 
                      "= I) and the rig trajectory is lidar/poses.json",
         "rig": rig.spread,
         "rig_note": "spread of the per-frame T_lidar_from_camera (LiDAR pose interpolated at each camera "
-                    "timestamp) around the fixed extrinsic: rotation deg, translation cm",
+                    "timestamp) around the fixed extrinsic, over the frames inside the LiDAR poses: rotation deg, "
+                    "translation cm",
         "camera_poses": c.camera_poses,
+        "trajectory_samples": samples,
         "frames": {"lidar": selected.tolist(), **{name: rig.kept[name].tolist() for name in rig.cameras}},
+        "camera_frames_beyond_lidar": {k: v for k, v in rig.beyond.items() if v},
         "dropped_camera_frames": {k: v for k, v in rig.dropped.items() if v},
         "lidar_device": c.lidar_device,
         "lidar_point_columns": {"intensity": "i (0-255)", "time_offset_s": "t - frame timestamp (s)",

@@ -1,7 +1,7 @@
 """Options of the PandaSet adapter: the common adapter options plus the PandaSet ones.
 
 `drivepose convert pandaset ROOT --scene 001 --out DIR [--cameras front_camera,left_camera] [--frames 0:40]
-[--downscale 2] [--camera-poses per_frame] ...`. No `from __future__ import annotations` here: the CLI's
+[--downscale 2] [--camera-poses rig] ...`. No `from __future__ import annotations` here: the CLI's
 `--option value` coercion reads the real field types.
 """
 from dataclasses import dataclass, field
@@ -21,9 +21,10 @@ class Config(CommonOptions):
 
     adapter_name: ClassVar[str] = "pandaset"
 
-    camera_poses: Literal["rig", "per_frame"] = field(default="rig", metadata=_help(
-        "'rig': cameras follow the fixed rig (extrinsic averaged over frames); 'per_frame': the original pose set "
-        "also keeps every image's own pose from camera/<cam>/poses.json"))
+    camera_poses: Literal["per_frame", "rig"] = field(default="per_frame", metadata=_help(
+        "'per_frame': every camera frame keeps its image's own pose (camera/<cam>/poses.json) as a per-frame pose "
+        "beside the fixed rig (extrinsic averaged over frames), and frames beyond the LiDAR poses are kept; 'rig': "
+        "cameras follow the fixed rig and frames beyond the LiDAR poses are left out"))
     lidar_device: int | None = field(default=None, metadata=_help(
         "keep the points of one LiDAR only: 0 = Pandar64 (mechanical 360°), 1 = PandarGT (front-facing); "
         "default both"))
@@ -39,9 +40,9 @@ class Config(CommonOptions):
         super().__post_init__()
         from drivepose.errors import ConfigError
 
-        if self.camera_poses not in ("rig", "per_frame"):
-            raise ConfigError(f"camera_poses must be 'rig' or 'per_frame', got {self.camera_poses!r}",
-                              "pandaset config: camera_poses", "use --camera-poses rig or --camera-poses per_frame")
+        if self.camera_poses not in ("per_frame", "rig"):
+            raise ConfigError(f"camera_poses must be 'per_frame' or 'rig', got {self.camera_poses!r}",
+                              "pandaset config: camera_poses", "use --camera-poses per_frame or --camera-poses rig")
         if self.lidar_device not in (None, 0, 1):
             raise ConfigError(f"lidar_device must be 0 (Pandar64), 1 (PandarGT) or unset, got {self.lidar_device!r}",
                               "pandaset config: lidar_device", "use --lidar-device 0 or 1, or leave it out")

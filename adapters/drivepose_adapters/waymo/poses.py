@@ -17,12 +17,12 @@ import numpy as np
 from drivepose.geometry import se3
 from drivepose.model import PoseSet, Trajectory
 
+from ..common import merge_pose_samples
 from . import time_offset
 from .config import Config
 from .convert_steps import IMAGE_POSE, T_WAYMO_FROM_OPENCV, Cameras, Frames, ImageRows, Lidars, lidar_sensor_name
 
 DEFAULT_OFFSET_MS = 50.0
-AGREE_ATOL = 1e-6  # two poses at one time that differ by more (any matrix entry) count as disagreeing
 
 
 def _stats(x: np.ndarray) -> dict[str, float]:
@@ -57,18 +57,9 @@ def rig_trajectory(c: Config, frames: Frames, cameras: Cameras) -> tuple[Traject
         return vehicle, {"vehicle_pose_samples": len(vehicle), "image_samples": 0}
     parts = [(vehicle.timestamps_ns, vehicle.T_world_from_x)]
     parts += [(cameras.images[n]["ns"], cameras.images[n]["pose"]) for n in cameras.names]
-    t = np.concatenate([p[0] for p in parts])
-    T = np.concatenate([p[1] for p in parts])
-    rank = np.concatenate([np.full(len(p[0]), k) for k, p in enumerate(parts)])
-    order = np.lexsort((rank, t))  # by time; on a shared time vehicle_pose first, then the cameras in order
-    t, T, rank = t[order], T[order], rank[order]
-    shared = np.r_[False, np.diff(t) == 0]
-    first = np.maximum.accumulate(np.where(shared, 0, np.arange(len(t))))
-    disagree = int((np.abs(T[shared] - T[first[shared]]).max(axis=(1, 2)) > AGREE_ATOL).sum()) if shared.any() else 0
-    keep = ~shared
-    info = {"vehicle_pose_samples": int(((rank == 0) & keep).sum()), "image_samples": int(((rank > 0) & keep).sum()),
-            "shared_times": int(shared.sum()), "disagreeing_shared_times": disagree}
-    return Trajectory(t[keep], T[keep], where=f"{frames.path} and {cameras.path}: vehicle poses"), info
+    t, T, part, shared = merge_pose_samples(parts)  # vehicle_pose first on a shared time, then the cameras in order
+    info = {"vehicle_pose_samples": int((part == 0).sum()), "image_samples": int((part > 0).sum()), **shared}
+    return Trajectory(t, T, where=f"{frames.path} and {cameras.path}: vehicle poses"), info
 
 
 def original_pose_set(c: Config, ctx: str, frames: Frames, cameras: Cameras, lidars: Lidars,
