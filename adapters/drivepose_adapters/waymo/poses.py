@@ -54,7 +54,8 @@ def rig_trajectory(c: Config, frames: Frames, cameras: Cameras) -> tuple[Traject
     two shared and, of those, how many disagree."""
     vehicle = frames.vehicle_trajectory
     if c.camera_poses != "merged":
-        return vehicle, {"vehicle_pose_samples": len(vehicle), "image_samples": 0}
+        return vehicle, {"vehicle_pose_samples": len(vehicle), "image_samples": 0, "shared_times": 0,
+                         "disagreeing_shared_times": 0}
     parts = [(vehicle.timestamps_ns, vehicle.T_world_from_x)]
     parts += [(cameras.images[n]["ns"], cameras.images[n]["pose"]) for n in cameras.names]
     t, T, part, shared = merge_pose_samples(parts)  # vehicle_pose first on a shared time, then the cameras in order
