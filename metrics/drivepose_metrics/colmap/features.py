@@ -176,7 +176,11 @@ def _extract(db_path: Path, image_root: Path, images: list[ImageEntry], scene: A
         by_cam.setdefault(im.sensor, []).append(im)
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.sift.max_num_features = int(config.max_features)
-    extraction.num_threads = int(config.num_threads)
+    # One thread: COLMAP numbers the images in the order their extraction finishes, and the image ids orient each
+    # pair for RANSAC verification. With several threads two fresh runs verified 0.4-2.4 % of the pairs differently
+    # on the default scene, which moved P->M by up to 0.9 %; single-threaded extraction makes every metric value
+    # bitwise reproducible (matching and triangulation keep `num_threads`). docs/metrics.md, "Reproducibility".
+    extraction.num_threads = 1
     extraction.use_gpu = False
     with progress.task("SIFT features", total=len(images)) as task:
         for cam, lst in by_cam.items():
