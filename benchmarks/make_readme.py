@@ -397,28 +397,33 @@ def mixtures_section(results: Path) -> list[str]:
         c, n = e["config"], e["numbers"]
         benches = [b for b in entries if not b["config"].get("summary") and b["config"]["preset"] in c["presets"]
                    and b["config"]["seed"] in c["seeds"] and b["config"]["metrics"] == c["metrics"]]
-        out += [f"### {n['benches']} benches on {', '.join(c['presets'])}, seeds "
-                f"{', '.join(map(str, c['seeds']))}: {n['rows']} (bench, subsequence) choices", "",
+        out += [f"### {n['all']['benches']} benches on {', '.join(c['presets'])}, seeds "
+                f"{', '.join(map(str, c['seeds']))}: {n['all']['rows']} (bench, subsequence) choices", "",
                 "```", f"{PY}mixtures.py --presets {' '.join(c['presets'])} --seeds {' '.join(map(str, c['seeds']))}"
                 + (f" --mixtures {c['mixtures']}" if c["mixtures"] != 6 else ""), "```",
                 provenance(benches + [e]), "", f"Metrics: {c['metrics']}.", ""]
+        parts = [("all", n["all"]), *n["presets"].items()]
         rows = []
-        for rule, r in n["rules"].items():
-            by = r["accuracy_by_definition"]
-            rows.append([rule, num(r["accuracy"]), num(r["regret_mean"], 3), num(r["regret_max"]),
-                         f"{num(r['close_accuracy'])} ({r['close_rows']})", num(r["too_close_rate"]),
-                         num(r["clear_accuracy"]), " / ".join(num(by[d]) for d in ("pixel", "lidar", "true_error"))])
-        out += table(["rule", "accuracy", "mean regret", "worst regret",
-                      f"accuracy where the two best differ < {n['close_gap'] * 100:.0f} % (rows)",
+        for name, part in parts:
+            for rule, r in part["rules"].items():
+                by = r["accuracy_by_definition"]
+                rows.append([name, str(part["rows"]), rule, num(r["accuracy"]), num(r["regret_mean"], 3),
+                             num(r["regret_max"]), f"{num(r['close_accuracy'])} ({r['close_rows']})",
+                             num(r["too_close_rate"]), num(r["clear_accuracy"]),
+                             " / ".join(num(by[d]) for d in ("pixel", "lidar", "true_error"))])
+        gap = n["all"]["close_gap"]
+        out += table(["scenes", "choices", "rule", "accuracy", "mean regret", "worst regret",
+                      f"accuracy where the two best differ < {gap * 100:.0f} % (choices)",
                       "too close to call", "accuracy of the clear calls",
                       "accuracy, truly best by pixel / lidar / true_error"], rows) + [""]
         rows = []
-        for m, r in n["metrics"].items():
-            rho, within = r["spearman_pooled"], r["spearman_within_mean"]
-            rows.append([m, num(r["best_is_truly_best"]),
-                         *(f"{signed(rho.get(t))} ({signed(within.get(t))})"
-                           for t in ("true_pixel_px", "true_lidar_m", "true_error"))])
-        out += table(["metric", "its best = truly best", "ρ with true_pixel_px (within)",
+        for name, part in parts:
+            for m, r in part["metrics"].items():
+                rho, within = r["spearman_pooled"], r["spearman_within_mean"]
+                rows.append([name, m, num(r["best_is_truly_best"]),
+                             *(f"{signed(rho.get(t))} ({signed(within.get(t))})"
+                               for t in ("true_pixel_px", "true_lidar_m", "true_error"))])
+        out += table(["scenes", "metric", "its best = truly best", "ρ with true_pixel_px (within)",
                       "ρ with true_lidar_m (within)", "ρ with true_error (within)"], rows) + [""]
         out += ["Accuracy: the rule chose a truly best candidate (lowest pixel error; the LiDAR error decides within "
                 "1 %). Regret: pixel error of the chosen over that of the truly best. ρ: Spearman, pooled over every "

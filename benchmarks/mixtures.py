@@ -14,13 +14,14 @@ Per synthetic scene (`--presets` x `--seeds`, the scenes of `accuracy.py`: extri
 2. `--mixtures` benches: each draws `--candidates` pose sets from the pool and runs `drivepose bench` on them and
    `original` (`--metrics`, no plots, no `selected`); one results entry per bench, with every candidate's metric
    values and true errors per subsequence.
-3. The summary, over every (bench, subsequence): for each selection rule of `drivepose.bench.vote` (applied to the
-   benches' values with the bench's own function): accuracy (a truly best candidate chosen; truly best by the
-   bench's definition, `drivepose.bench.truth.truly_best`: the pixel error, the LiDAR error deciding near-ties),
-   mean and worst regret (pixel error of the chosen / of the truly best), the accuracy where the two best differ by
-   less than 20 % in pixel error, how often the call is "too close", the accuracy of the clear calls, and the
-   accuracy under each truly-best definition; for each metric: Spearman rho with each true-error column, pooled and
-   mean within a subsequence, and how often its best value is the truly best.
+3. The summary, over every (bench, subsequence) of all presets and of each preset: for each selection rule of
+   `drivepose.bench.vote` (applied to the benches' values with the bench's own function): accuracy (a truly best
+   candidate chosen; truly best by the bench's definition, `drivepose.bench.truth.truly_best`: the pixel error,
+   the LiDAR error deciding near-ties), mean and worst regret (pixel error of the chosen / of the truly best), the
+   accuracy where the two best differ by less than 20 % in pixel error, how often the call is "too close", the
+   accuracy of the clear calls, and the accuracy under each truly-best definition; for each metric: Spearman rho
+   with each true-error column, pooled and mean within a subsequence, and how often its best value is the truly
+   best.
 Resumable: a bench stored in `--out` is not rerun (`--rerun` reruns); metric results are cached in the scenes.
 """
 from __future__ import annotations
@@ -238,11 +239,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{preset} seed {seed} mixture {k}: " + ", ".join(
                     f"{s}: {r['bench']['winner']} (truly best {r['bench']['truly_best']})"
                     for s, r in entry["numbers"]["rows"].items()), file=sys.stderr)
-    summary = evaluate(benches)
+    summary = {"all": evaluate(benches),
+               "presets": {p: evaluate([b for b in benches if b["config"]["preset"] == p]) for p in args.presets}}
     results.put({"summary": True, "presets": args.presets, "seeds": args.seeds, "metrics": args.metrics,
                  "metric_overrides": args.metric_overrides, "mixtures": args.mixtures,
                  "candidates": args.candidates, "pool": args.pool}, summary)
-    print_summary(summary)
+    for name, part in [("all", summary["all"]), *summary["presets"].items()]:
+        print(f"== {name}")
+        print_summary(part)
     return 0
 
 

@@ -93,7 +93,7 @@ def test_demo_quick_end_to_end(tiny_scene_master, tmp_path, monkeypatch, capsys)
     # resumable: the rerun reuses the scene, every pose set and every metric result; the summary says where
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "True errors" in text and "majority vote" in text and "0 metric results computed" in text
+    assert "True errors" in text and "selection (spread rule" in text and "0 metric results computed" in text
     assert f"leaderboard: {out / 'leaderboard.md'}" in text and "skipped optimizer broken" in text
 
 

@@ -84,7 +84,7 @@ class BenchFile:
     rotation_weight_m_per_deg: float = 0.1  # true error = translation m + weight x rotation deg
     plots: bool = True  # write PNG plots (needs matplotlib)
     select: bool = True  # write the `selected` pose set per scene from the vote
-    select_rule: str = "majority"  # majority | borda | spread | family (drivepose.bench.vote)
+    select_rule: str = "spread"  # spread | majority | borda | family (drivepose.bench.vote)
     close_tolerance: float = 0.01  # relative metric change within which candidates are too close to call
 
 
@@ -139,7 +139,7 @@ class BenchSpec:
     rotation_weight_m_per_deg: float = 0.1
     plots: bool = True
     select: bool = True
-    select_rule: str = "majority"
+    select_rule: str = "spread"
     close_tolerance: float = 0.01
     force: bool = False  # recompute stored metric results
     source_file: Path | None = None

@@ -1,7 +1,7 @@
-"""Selection of the best pose set per subsequence (majority vote and three other rules), and the `selected` pose
-set built from it.
+"""Selection of the best pose set per subsequence (four rules; `spread` by default), and the `selected` pose set
+built from it.
 
-The majority vote (the paper's rule, the default; docs/bench.md):
+The majority vote (the paper's rule; docs/bench.md):
 1. Candidates: the benchmark's pose sets except the reference (`ground_truth`), which never votes nor wins.
 2. Each ground-truth-free metric with a value for at least one candidate in the subsequence casts one vote for the
    candidate with its best value (lower or higher, as the metric says); a tie for the best value splits the vote
@@ -15,8 +15,9 @@ The majority vote (the paper's rule, the default; docs/bench.md):
 The other rules (`select_winner(rule=...)`), over the same voting metrics, ties broken as above (votes, normalised
 ranks, `original`, order):
 - `borda`: the lowest sum of normalised ranks (a rank-sum rule);
-- `spread`: the lowest sum over the metrics of (distance from the best value) / (best-to-worst spread among the
-  candidates), so a metric whose values are nearly equal weighs little;
+- `spread` (the default: it picked the truly best candidate most often over 72 mixed-candidate choices,
+  benchmarks/mixtures.py): the lowest sum over the metrics of (distance from the best value) / (best-to-worst
+  spread among the candidates), so a metric whose values are nearly equal weighs little;
 - `family`: each metric family (triangulation, geometry, NVS) casts one vote, for its own majority-vote winner.
 
 Too close to call: a candidate that would win if each of its metric values were better, and the winner's worse, by
@@ -44,7 +45,7 @@ BENCH_METHOD = "bench-vote"
 
 
 SELECT_RULES = ("majority", "borda", "spread", "family")
-DEFAULT_RULE = "majority"
+DEFAULT_RULE = "spread"  # measured best over mixed candidates (docs/bench.md, "How good the selection is")
 # Relative change of a metric value within which two candidates count as indistinguishable: fresh runs of the same
 # metric on the same scene differ by up to 0.9 % (benchmarks/README.md, the executors' table).
 CLOSE_TOLERANCE = 0.01

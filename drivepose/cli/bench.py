@@ -1,13 +1,13 @@
 """`drivepose bench SCENE... [--poses original,kiss-icp,...] [--metrics all|a,b] [--subsequences all|ID,...]
 [--config FILE] [--set metric.key=v] [--optimizer-set NAME.key=v] [--reference ground_truth] [--include-reference]
 [--true-error absolute|aligned] [--out DIR] [--cache-dir DIR] [--no-plots] [--no-select]
-[--select-rule majority|borda|spread|family] [--close-tolerance R] [--force]
+[--select-rule spread|majority|borda|family] [--close-tolerance R] [--force]
 [--executor process|sequential|ray] [--workers N] [--address RAY_ADDRESS] [--json]`
 or `drivepose bench BENCH.yaml [same options, which override the file]`.
 
 Runs the optimizers named in `--poses` whose pose set the scene lacks (`NAME=METHOD` writes pose set NAME with
 optimizer METHOD), scores every pose set on every subsequence with the metrics (cached: a rerun computes only what
-changed), prints the leaderboard, selects the best pose set per subsequence (majority vote, or `--select-rule`; flagged
+changed), prints the leaderboard, selects the best pose set per subsequence (`--select-rule`, default `spread`; flagged
 "too close to call" where a metric change within `--close-tolerance` would change the choice) and writes pose set
 `selected`, the tables (Markdown, CSV, JSON) and plots into `--out` (default SCENE/bench/). With `--cache-dir DIR`
 (or `DRIVEPOSE_CACHE_DIR`) the metric caches and results, and the default `--out`, go to `DIR/<scene name>-<id>/`
@@ -74,8 +74,9 @@ def _optimizer_entries(poses: str | None, optimizer_sets: tuple[str, ...]):
 @cache_dir_option
 @click.option("--plots/--no-plots", default=None, help="Write PNG plots [default: on].")
 @click.option("--select/--no-select", default=None, help="Write pose set `selected` from the vote [default: on].")
-@click.option("--select-rule", type=click.Choice(["majority", "borda", "spread", "family"]), default=None,
-              help="How the metrics choose the best pose set per subsequence (docs/bench.md) [default: majority].")
+@click.option("--select-rule", type=click.Choice(["spread", "majority", "borda", "family"]), default=None,
+              help="How the metrics choose the best pose set per subsequence; majority is the paper's vote "
+                   "(docs/bench.md) [default: spread].")
 @click.option("--close-tolerance", type=click.FloatRange(0, 1, max_open=True), default=None,
               help="Relative metric change within which candidates are too close to call [default: 0.01].")
 @click.option("--force", is_flag=True, help="Recompute stored metric results.")
@@ -88,7 +89,7 @@ def _optimizer_entries(poses: str | None, optimizer_sets: tuple[str, ...]):
 def bench(inputs, poses, metric_spec, subsequences, metric_config, metric_overrides, optimizer_sets, reference,
           include_reference, true_error, out, cache_dir, plots, select, select_rule, close_tolerance, force, executor,
           workers, address, as_json):
-    """Optimize, score and rank pose sets of SCENE(s) or of a benchmark file; select the best (majority vote)."""
+    """Optimize, score and rank pose sets of SCENE(s) or of a benchmark file; select the best per subsequence."""
     from drivepose.bench.runner import run_bench
     from drivepose.bench.spec import from_cli, load_bench_file, split_names
 

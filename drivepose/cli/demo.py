@@ -4,7 +4,7 @@
 The README's quickstart in one command: generate the synthetic scene (`default`, or `tiny` with `--quick`), run
 every optimizer plugin that is installed (discovered through `drivepose.plugins`, so optimizers added later join
 by themselves; one whose optional dependency is missing, or that fails, is skipped with a note) with a short demo
-config, then `drivepose bench` with every available metric: leaderboard, majority vote, `selected`, plots, and the
+config, then `drivepose bench` with every available metric: leaderboard, selection, `selected`, plots, and the
 true errors against the synthetic ground truth, all under `--out` (default `demo/`, `demo-quick/` with `--quick`).
 Rerunning resumes: the scene, finished pose sets (optimizer checkpoints otherwise) and metric results are reused.
 `--cache-dir DIR` (or `DRIVEPOSE_CACHE_DIR`) keeps the metric caches and results in `DIR/<scene name>-<id>/` instead
@@ -256,7 +256,8 @@ def print_summary(doc: dict[str, Any]) -> None:
     demo = doc["demo"]
     for label, sel in d["selection"].items():
         picks = ", ".join(f"{sub}: {w}" for sub, w in sel["subsequences"].items())
-        plain.print(f"majority vote ({label}): {picks}; extrinsics from {sel['extrinsics_from']}", highlight=False)
+        plain.print(f"selection ({sel.get('rule', 'spread')} rule, {label}): {picks}; extrinsics from "
+                    f"{sel['extrinsics_from']}", highlight=False)
     gt = d.get("ground_truth") or {}
     acc = gt.get("vote_accuracy") or {}
     if acc.get("total"):

@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "optimize": ("drivepose.cli.optimize", "optimize", "Refine a scene's poses with an optimizer plugin."),
     "evaluate": ("drivepose.cli.evaluate", "evaluate", "Score pose sets with metric plugins (no ground truth needed)."),
     "bench": ("drivepose.cli.bench", "bench",
-              "Optimize, score and rank pose sets; select the best per subsequence by majority vote."),
+              "Optimize, score and rank pose sets; select the best per subsequence."),
     "demo": ("drivepose.cli.demo", "demo",
              "The quickstart in one command: synthetic scene, every optimizer, bench, leaderboard and plots."),
     "export": ("drivepose.cli.export", "export",

@@ -129,4 +129,4 @@ def test_select_rule_and_close_tolerance_options(bench_plugins, small_scene, tmp
     for v in doc["datasets"][0]["vote"]:
         assert v["rule"] == "spread" and v["winner"] == "near" and v["too_close"] == []
     assert main(args[:-1] + ["--select-rule", "best"]) == 2  # a usage error names the choices
-    assert "'best' is not one of 'majority', 'borda', 'spread', 'family'" in capsys.readouterr().err
+    assert "'best' is not one of 'spread', 'majority', 'borda', 'family'" in capsys.readouterr().err
