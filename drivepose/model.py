@@ -27,7 +27,7 @@ class Sensor:
     width: int | None = None
     height: int | None = None
     K: np.ndarray | None = None
-    camera_model: str | None = None  # 'pinhole' | 'opencv' for cameras
+    camera_model: str | None = None  # 'pinhole' | 'opencv' | 'mei' for cameras (geometry/camera.py)
     distortion: dict[str, float] | None = None
     point_columns: tuple[str, ...] = ("x", "y", "z")  # LiDAR: meaning of each column of a scan
 
@@ -48,6 +48,10 @@ class Sensor:
             object.__setattr__(self, "K", K.reshape(3, 3))
             if self.camera_model is None:
                 object.__setattr__(self, "camera_model", "opencv" if self.distortion else "pinhole")
+            try:
+                _ = self.camera  # checks the model and its distortion keys
+            except DriveposeError as e:
+                raise DriveposeError(e.what, where, e.fix) from None
 
     @property
     def camera(self) -> CameraModel:

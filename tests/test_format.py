@@ -434,3 +434,18 @@ def test_trajectory_helper_is_valid():
     tr = rig_trajectory(10)
     assert se3.is_rigid(tr.T_world_from_x).all()
     assert tr.travelled_distance()[-1] == pytest.approx(9.0, rel=1e-6)
+
+
+def test_mei_camera_round_trips_and_bad_models_are_refused(scene_dir):
+    meta = json.loads((scene_dir / "scene.json").read_text())
+    mei = {"xi": 2.2, "k1": 0.02, "k2": 1.6, "p1": 4e-4, "p2": 4e-4}
+    meta["sensors"]["cam_0"].update(camera_model="mei", distortion=mei)
+    (scene_dir / "scene.json").write_text(json.dumps(meta))
+    camera = open_scene(scene_dir).sensors["cam_0"].camera
+    assert camera.model == "mei" and camera.xi == 2.2 and camera.distortion == mei
+    meta["sensors"]["cam_0"]["distortion"] = {"k1": 0.02}  # no xi
+    (scene_dir / "scene.json").write_text(json.dumps(meta))
+    open_fails(scene_dir, "model mei needs a finite mirror parameter xi", scene_dir / "scene.json", "sensors.cam_0")
+    meta["sensors"]["cam_0"]["camera_model"] = "kannala_brandt"
+    (scene_dir / "scene.json").write_text(json.dumps(meta))
+    open_fails(scene_dir, "unknown camera model", scene_dir / "scene.json", "sensors.cam_0")

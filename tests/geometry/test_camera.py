@@ -109,3 +109,82 @@ def test_undistort_converges_at_corners_of_a_strong_lens():
     uv2, ok = cam.project(cam.unproject(uv) * 10.0)
     assert ok.all()
     np.testing.assert_allclose(uv2, uv, atol=1e-8)
+
+
+# KITTI-360 image_02.yaml-like MEI parameters (xi > 1: the field of view passes 180°)
+MEI = {"xi": 2.2134047507854890, "k1": 0.01676361, "k2": 1.6548785, "p1": 4.2059e-4, "p2": 4.2323e-4}
+K_MEI = np.array([[1336.3220825849971, 0.0, 716.9], [0.0, 1335.8, 705.8], [0.0, 0.0, 1.0]])
+
+
+def fisheye():
+    return CameraModel(1400, 1400, K_MEI, "mei", MEI)
+
+
+def mei_by_formula(p, xi, k1, k2, p1, p2, K):
+    """Mei & Rives: unit sphere, plane from (0, 0, -xi), radial-tangential, K (written out independently)."""
+    s = p / np.linalg.norm(p, axis=1, keepdims=True)
+    x, y = s[:, 0] / (s[:, 2] + xi), s[:, 1] / (s[:, 2] + xi)
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 * r2
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.c_[K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]]
+
+
+def test_mei_matches_the_unified_model_formula():
+    cam = fisheye()
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(500, 3)) * rng.uniform(0.5, 40, (500, 1))
+    uv, ok = cam.project(p)
+    assert ok.any() and not ok.all()  # some directions are past the fold at z_s = -1 / xi
+    np.testing.assert_allclose(uv[ok], mei_by_formula(p[ok], K=K_MEI, **MEI), rtol=1e-12)
+    s_z = p[:, 2] / np.linalg.norm(p, axis=1)
+    np.testing.assert_array_equal(ok, s_z > -1 / MEI["xi"])
+
+
+def test_mei_round_trip_over_the_whole_image():
+    """Every pixel (and the image corners) that has a ray projects back onto itself to 0.01 px; the pixels without
+    one lie outside the image circle of the model, and include the side edges' centres of no real lens."""
+    cam = fisheye()
+    uv = np.r_[cam.pixel_centers(stride=3), [[-0.5, -0.5], [1399.5, 1399.5], [-0.5, 700.0], [700.0, 1399.5]]]
+    rays = cam.unproject(uv)
+    has_ray = np.isfinite(rays).all(axis=1)
+    np.testing.assert_allclose(np.linalg.norm(rays[has_ray], axis=1), 1.0)
+    assert (rays[has_ray, 2] < 0).any()  # sees behind the camera plane
+    uv2, ok = cam.project(rays[has_ray] * np.linspace(0.3, 90.0, has_ray.sum())[:, None])
+    assert ok.all()
+    err = np.linalg.norm(uv2 - uv[has_ray], axis=1)
+    assert err.max() < 0.01
+    # the circle inscribed in the image has a ray everywhere; the corners do not
+    inscribed = np.hypot(uv[:, 0] - K_MEI[0, 2], uv[:, 1] - K_MEI[1, 2]) < 680
+    assert has_ray[inscribed].all() and not has_ray[-4:-2].any()
+
+
+def test_mei_project_unproject_round_trip():
+    cam = fisheye()
+    rng = np.random.default_rng(2)
+    d = rng.normal(size=(1000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    uv, ok = cam.project(d * 7.0)
+    np.testing.assert_allclose(cam.unproject(uv[ok]), d[ok], atol=1e-9)
+
+
+def test_mei_scaling_keeps_the_model_and_xi_zero_is_a_pinhole():
+    cam = fisheye()
+    for small in (cam.scaled(0.5), cam.downscaled(4)):
+        assert small.model == "mei" and small.distortion == MEI and small.is_distorted
+    p = np.array([[0.4, -0.3, 3.0], [2.0, 0.1, -0.5]])
+    uv, _ = cam.project(p)
+    np.testing.assert_allclose(cam.scaled(0.5).project(p)[0], (uv + 0.5) * 0.5 - 0.5, atol=1e-9)
+    np.testing.assert_allclose(cam.downscaled(4).project(p)[0], (uv + 0.5) / 4 - 0.5, atol=1e-9)
+    pinhole = CameraModel(640, 480, K, "mei", {"xi": 0.0})
+    q = np.array([[0.4, -0.3, 3.0], [0.0, 0.0, -1.0]])
+    np.testing.assert_allclose(pinhole.project(q)[0][0], CameraModel(640, 480, K).project(q)[0][0], atol=1e-9)
+    assert pinhole.project(q)[1].tolist() == [True, False]
+
+
+def test_mei_needs_xi_and_known_keys():
+    with pytest.raises(DriveposeError, match="xi"):
+        CameraModel(1400, 1400, K_MEI, "mei", {"k1": 0.1})
+    with pytest.raises(DriveposeError, match="unknown distortion keys.*mei"):
+        CameraModel(1400, 1400, K_MEI, "mei", {**MEI, "k3": 0.1})
