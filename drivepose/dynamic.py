@@ -120,7 +120,7 @@ _RAYS_CACHE: OrderedDict[tuple, _Rays] = OrderedDict()
 
 def _camera_rays(camera: CameraModel) -> _Rays:
     """The camera's pixel rays, cached per camera (unprojecting a distorted 1920x1280 image takes seconds)."""
-    key = (camera.width, camera.height, camera.K.tobytes(), camera.model, camera.coeffs)
+    key = (camera.width, camera.height, camera.K.tobytes(), camera.model, camera.coeffs, camera.xi)
     rays = _RAYS_CACHE.get(key)
     if rays is None:
         rays = _RAYS_CACHE[key] = _Rays(camera)
@@ -151,16 +151,17 @@ def _clipped_vertices(corners_camera: np.ndarray, near: float) -> np.ndarray:
 
 
 def _slab_hits(origin: np.ndarray, R_box_from_camera: np.ndarray, x: np.ndarray, y: np.ndarray, half: np.ndarray,
-               t_min: float) -> np.ndarray:
-    """Which rays `t * (x, y, 1)` (camera frame) meet the box [-half, half] (box frame) at some t >= t_min.
+               t_min: float, z: np.ndarray | float = 1.0) -> np.ndarray:
+    """Which rays `t * (x, y, z)` (camera frame) meet the box [-half, half] (box frame) at some t >= t_min.
 
-    `origin` is the camera centre in the box frame; works on arrays of any shape, one axis at a time.
+    `origin` is the camera centre in the box frame; works on arrays of any shape, one axis at a time. NaN rays
+    meet nothing.
     """
     t_near = np.full(x.shape, t_min)
     t_far = np.full(x.shape, np.inf)
     for k in range(3):
         a, b, c = R_box_from_camera[k]
-        d = a * x + b * y + c  # ray direction along box axis k
+        d = a * x + b * y + c * z  # ray direction along box axis k
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = 1.0 / d
             t1 = (-half[k] - origin[k]) * inv
@@ -182,12 +183,15 @@ def camera_mask(camera: CameraModel, T_world_from_camera: np.ndarray, boxes: Box
     Uses every row of `boxes` (pass `boxes_at(...)` for one frame). Exact for any box placement, counting the
     part of each box at depth z >= `NEAR_M` (5 cm) in the camera frame: boxes behind the camera are not masked,
     boxes straddling the camera plane mask what they cover in front, and a camera inside an enlarged box masks
-    the whole image. Rays come from the camera model, so lens distortion is respected.
+    the whole image. Rays come from the camera model, so lens distortion is respected. For cameras whose rays
+    are not unit-z (`mei` fisheyes) the part of a box at distance >= `NEAR_M` counts, in every direction.
     """
     _check_boxes(boxes)
     mask = np.zeros((camera.height, camera.width), bool)
     if len(boxes) == 0:
         return mask
+    if not camera.has_unit_z_rays:
+        return _omnidirectional_mask(camera, T_world_from_camera, boxes, margin_m, mask)
     rays = _camera_rays(camera)  # (x, y, 1): t along a ray is the depth z
     T_world_from_camera = np.asarray(T_world_from_camera, dtype=np.float64)
     T_camera_from_world = se3.inverse(T_world_from_camera)
@@ -217,6 +221,43 @@ def camera_mask(camera: CameraModel, T_world_from_camera: np.ndarray, boxes: Box
             in_rect = (xs >= lo[0]) & (xs <= hi[0]) & (ys >= lo[1]) & (ys <= hi[1])
             sub[rows] |= in_rect & _slab_hits(origin, R_bc, xs, ys, half, NEAR_M)
     return mask
+
+
+def _omnidirectional_mask(camera: CameraModel, T_world_from_camera: np.ndarray, boxes: Boxes, margin_m: float,
+                          mask: np.ndarray) -> np.ndarray:
+    """`camera_mask` for unit-length rays: each box is tested on the pixels inside the cone of its bounding sphere."""
+    rays = _omni_rays(camera)
+    T_camera_from_world = se3.inverse(np.asarray(T_world_from_camera, dtype=np.float64))
+    flat = mask.reshape(-1)
+    for T_world_from_box, size in zip(np.asarray(boxes.T_world_from_box, np.float64),
+                                      np.asarray(boxes.size_lwh, np.float64)):
+        half = np.abs(size) / 2.0 + margin_m
+        if (half <= 0).any():
+            continue
+        T_camera_from_box = T_camera_from_world @ T_world_from_box
+        centre, radius = T_camera_from_box[:3, 3], float(np.linalg.norm(half))
+        distance = float(np.linalg.norm(centre))
+        if distance > radius:  # outside the sphere: only rays within its cone can meet the box
+            with np.errstate(invalid="ignore"):
+                near = np.flatnonzero(rays @ (centre / distance) >= np.sqrt(1.0 - (radius / distance) ** 2) - 1e-9)
+        else:
+            near = np.arange(len(rays))
+        T_box_from_camera = se3.inverse(T_camera_from_box)
+        r = rays[near]
+        hits = _slab_hits(T_box_from_camera[:3, 3], T_box_from_camera[:3, :3], r[:, 0], r[:, 1], half, NEAR_M, r[:, 2])
+        flat[near[hits]] = True
+    return mask
+
+
+def _omni_rays(camera: CameraModel) -> np.ndarray:
+    """(H*W, 3) unit rays of a camera (NaN where a pixel has none), cached like `_camera_rays`."""
+    key = ("omni", camera.width, camera.height, camera.K.tobytes(), camera.model, camera.coeffs, camera.xi)
+    rays = _RAYS_CACHE.get(key)
+    if rays is None:
+        rays = _RAYS_CACHE[key] = camera.unproject(camera.pixel_centers())
+        while len(_RAYS_CACHE) > 8:
+            _RAYS_CACHE.popitem(last=False)
+    return rays
 
 
 # --- points ----------------------------------------------------------------------------------------------------

@@ -202,3 +202,32 @@ def test_boxes_at_exact_annotation_and_duplicates():
                 np.concatenate([tr.category, ["car"]]))
     np.testing.assert_allclose(boxes_at(dup, 500_000_000, 0).T_world_from_box,
                                boxes_at(tr, 500_000_000, 0).T_world_from_box)
+
+
+FISHEYE = CameraModel(140, 140, np.array([[133.6, 0, 69.5], [0, 133.6, 69.5], [0, 0, 1.0]]), "mei",
+                      {"xi": 2.2134, "k1": 0.0168, "k2": 1.6549, "p1": 4e-4, "p2": 4e-4})
+
+
+def test_fisheye_mask_matches_the_hull_in_front_and_sees_past_90_degrees():
+    T_world_from_box = se3.make(Rotation.from_euler("y", 30, degrees=True).as_matrix(), [2.0, 1.0, 6.0])
+    size = np.array([3.0, 2.0, 1.0])
+    mask = camera_mask(FISHEYE, np.eye(4), boxes(T_world_from_box, size), margin_m=0.0)
+    rays = FISHEYE.unproject(FISHEYE.pixel_centers()).reshape(140, 140, 3)
+    c = se3.transform_points(T_world_from_box, np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
+                                                         for sz in (-1, 1)]) * size / 2)
+    hull = ConvexHull(c[:, :2] / c[:, 2:])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xy = rays[..., :2] / rays[..., 2:]
+        signed = (xy @ hull.equations[:, :2].T + hull.equations[:, 2]).max(axis=-1)
+        front = rays[..., 2] > 0
+    expected = front & (signed <= 0)
+    certain = ~front | (np.abs(signed) > 1e-9)
+    assert expected.sum() > 50
+    np.testing.assert_array_equal(mask[certain], expected[certain])
+    # a box beside and slightly behind the camera plane is seen, one straight behind is not
+    beside = se3.make(np.eye(3), [8.0, 0.0, -1.0])
+    uv, ok = FISHEYE.project(np.array([[8.0, 0.0, -1.0]]))
+    side_mask = camera_mask(FISHEYE, np.eye(4), boxes(beside, [1.0, 1.0, 1.0]), margin_m=0.0)
+    assert ok[0] and FISHEYE.in_image(uv)[0] and side_mask[int(round(uv[0, 1])), int(round(uv[0, 0]))]
+    behind = boxes(se3.make(np.eye(3), [0.0, 0.0, -10.0]), [2.0, 2.0, 2.0])
+    assert not camera_mask(FISHEYE, np.eye(4), behind, margin_m=0.0).any()

@@ -85,7 +85,11 @@ def pinhole(sensor: Sensor, what: str) -> tuple[float, float, float, float]:
 
 
 def distortion(sensor: Sensor) -> dict[str, float]:
-    """k1, k2, p1, p2, k3 (zeros for a pinhole camera)."""
+    """k1, k2, p1, p2, k3 (zeros for a pinhole camera); a `mei` camera has no counterpart in COLMAP or
+    nerfstudio and is refused."""
+    if sensor.camera_model not in ("pinhole", "opencv"):
+        raise DriveposeError(f"camera {sensor.name} uses the {sensor.camera_model} model, which the export format "
+                             "has no model for", f"sensor {sensor.name}", "export the other cameras (--cameras)")
     d = (sensor.distortion or {}) if sensor.camera_model == "opencv" else {}
     return {k: float(d.get(k, 0.0)) for k in ("k1", "k2", "p1", "p2", "k3")}
 

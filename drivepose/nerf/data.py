@@ -120,6 +120,8 @@ class SubsequenceData:
         for ci, cam in enumerate(self.cameras):
             model = self.camera_models[ci]
             dirs = model.unproject(model.pixel_centers())
+            has_ray = np.isfinite(dirs).all(axis=1).reshape(model.height, model.width)  # `mei`: the image circle
+            dirs = np.where(has_ray.reshape(-1, 1), dirs, [0.0, 0.0, 1.0])
             dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
             self.camera_dirs.append(torch.as_tensor(dirs, dtype=torch.float32, device=device))
             self.camera_size.append((model.height, model.width))
@@ -131,6 +133,7 @@ class SubsequenceData:
                 valid = np.ones(rgb.shape[:2], bool) if mask is None else ~mask
                 if f > 1:  # as each image is read: only the downscaled copy is kept
                     rgb, valid = downscale_rgb(rgb, f), downscale_valid(valid, f)
+                valid = valid & has_ray[: valid.shape[0], : valid.shape[1]]  # no ray, no colour to fit
                 images.append(torch.from_numpy(np.array(rgb)))
                 masks_valid.append(valid)
                 sensor_of.append(ci)

@@ -99,10 +99,16 @@ class PhotometricSettings:
                 "view_margin_px": p.view_margin_px}
 
 
-def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None) -> torch.Tensor:
-    """Camera-frame points (N, 3) -> pixels (N, 2), OpenCV pinhole + radial-tangential (k1, k2, p1, p2, k3)."""
-    z = points_camera[:, 2:3].clamp(min=1e-6)
-    xy = points_camera[:, :2] / z
+def project(points_camera: torch.Tensor, K: torch.Tensor, coeffs: torch.Tensor | None,
+            xi: float | None = None) -> torch.Tensor:
+    """Camera-frame points (N, 3) -> pixels (N, 2), OpenCV pinhole + radial-tangential (k1, k2, p1, p2, k3); with
+    `xi`, the `mei` model (`CameraModel`): the plane point is (x, y) / (z + xi |X|). Differentiable; the caller
+    keeps points in front (z > 0), where both are one to one."""
+    if xi is None:
+        xy = points_camera[:, :2] / points_camera[:, 2:3].clamp(min=1e-6)
+    else:
+        denom = points_camera[:, 2:3] + xi * points_camera.norm(dim=1, keepdim=True)
+        xy = points_camera[:, :2] / denom.clamp(min=1e-6)
     if coeffs is not None:
         k1, k2, p1, p2, k3 = coeffs
         x, y = xy[:, 0], xy[:, 1]
@@ -163,8 +169,9 @@ class PhotometricProblem:
         self.image_time_s = torch.as_tensor((data.image_timestamps_ns - data.t0_ns) * 1e-9, dtype=torch.float32,
                                             device=dev)
         self.K = [torch.as_tensor(m.K, dtype=torch.float32, device=dev) for m in data.camera_models]
-        self.coeffs = [torch.as_tensor(m.coeffs, dtype=torch.float32, device=dev) if m.is_distorted else None
+        self.coeffs = [torch.as_tensor(m.coeffs, dtype=torch.float32, device=dev) if any(m.coeffs) else None
                        for m in data.camera_models]
+        self.xi = [m.xi if m.model == "mei" else None for m in data.camera_models]
         # One atlas per pyramid level: every image stacked vertically, so one grid_sample call reads any pixel of any
         # image (bilinear, differentiable in the pixel position). Projections never come near an image's border.
         n, H, W = data.n_images, data.H, data.W
@@ -212,7 +219,7 @@ class PhotometricProblem:
         for ci in range(len(d.cameras)):
             m = sensor == ci
             if bool(m.any()):
-                uv_c = project(p[m], self.K[ci], self.coeffs[ci])
+                uv_c = project(p[m], self.K[ci], self.coeffs[ci], self.xi[ci])
                 uv = uv.index_put((m.nonzero(as_tuple=True)[0],), uv_c)
                 h, w = d.camera_size[ci]
                 inside[m] = (uv_c[:, 0] >= b) & (uv_c[:, 0] <= w - 1 - b) & (uv_c[:, 1] >= b) & \

@@ -22,7 +22,8 @@ FOV_MARGIN = 0.02  # widening of the field-of-view box, in normalised image coor
 @dataclass(frozen=True)
 class Projection:
     """Points seen in an image: pixel `uv` (OpenCV convention: pixel centres at integers), camera `depth_m`
-    (z), and `index` into the points given; ordered far to near, so that drawing in order puts near points on top."""
+    (z; the distance for `mei` cameras, which see past 90°), and `index` into the points given; ordered far to
+    near, so that drawing in order puts near points on top."""
 
     uv: np.ndarray  # (N, 2) float64
     depth_m: np.ndarray  # (N,) float64
@@ -52,14 +53,20 @@ def project_points(camera: CameraModel, T_world_from_camera: np.ndarray, points_
     """The world points (N, 3) seen by `camera` at pose `T_world_from_camera`; `mask` (H, W) bool, True =
     dynamic, drops the points that land on a dynamic pixel."""
     p = se3.transform_points(se3.inverse(T_world_from_camera), np.asarray(points_world, dtype=np.float64)[:, :3])
-    z = p[:, 2]
-    keep = z > min_depth_m
-    if max_depth_m is not None:
-        keep &= z <= max_depth_m
-    x_min, x_max, y_min, y_max, r_max = field_of_view(camera)
-    xy = p[:, :2] / np.where(keep, z, 1.0)[:, None]
-    keep &= (xy[:, 0] >= x_min) & (xy[:, 0] <= x_max) & (xy[:, 1] >= y_min) & (xy[:, 1] <= y_max)
-    keep &= np.hypot(xy[:, 0], xy[:, 1]) <= r_max
+    if camera.has_unit_z_rays:
+        z = p[:, 2]
+        keep = z > min_depth_m
+        if max_depth_m is not None:
+            keep &= z <= max_depth_m
+        x_min, x_max, y_min, y_max, r_max = field_of_view(camera)
+        xy = p[:, :2] / np.where(keep, z, 1.0)[:, None]
+        keep &= (xy[:, 0] >= x_min) & (xy[:, 0] <= x_max) & (xy[:, 1] >= y_min) & (xy[:, 1] <= y_max)
+        keep &= np.hypot(xy[:, 0], xy[:, 1]) <= r_max
+    else:  # `mei`: distances instead of depths, the model's own domain instead of a calibrated box
+        z = np.linalg.norm(p, axis=1)
+        keep = (z > min_depth_m) & camera.project(p)[1]
+        if max_depth_m is not None:
+            keep &= z <= max_depth_m
     index = np.flatnonzero(keep)
     uv, _ = camera.project(p[index])
     inside = camera.in_image(uv)

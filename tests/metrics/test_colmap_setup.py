@@ -9,7 +9,7 @@ import pytest
 from drivepose.errors import MetricUnavailableError
 from drivepose.model import Sensor
 from drivepose_metrics._config import TriangulationConfig
-from drivepose_metrics.colmap.features import ImageEntry, colmap_camera, image_pairs
+from drivepose_metrics.colmap.features import ImageEntry, cameras_left_out, colmap_camera, image_pairs, scene_images
 
 K = np.array([[100.0, 0, 63.5], [0, 101.0, 47.5], [0, 0, 1]])
 
@@ -33,6 +33,28 @@ def test_colmap_camera_models_for_distortion():
     skewed[0, 1] = 0.5
     with pytest.raises(MetricUnavailableError, match="skew"):
         colmap_camera(scene_with(Sensor("c", "camera", 128, 96, skewed)), "c")
+
+
+MEI = {"xi": 2.2, "k1": 0.02, "k2": 1.6, "p1": 4e-4, "p2": 4e-4}
+
+
+def test_fisheye_cameras_are_left_out_of_colmap_with_their_reason():
+    """COLMAP has no MEI model: unconfigured cameras skip the fisheye, a configured fisheye is unavailable."""
+    fisheye = Sensor("image_02", "camera", 140, 140, K, "mei", MEI)
+    with pytest.raises(MetricUnavailableError, match="camera image_02 uses the mei model"):
+        colmap_camera(scene_with(fisheye), "image_02")
+    frame = SimpleNamespace(path="/s/sensors/x/data/0.png", index=0, timestamp_ns=1, mask_path=None)
+    pinhole = Sensor("image_00", "camera", 128, 96, K)
+    scene = SimpleNamespace(path="/s", sensors={"image_00": pinhole, "image_02": fisheye},
+                            cameras=lambda: ["image_00", "image_02"], frames=lambda cam: [frame])
+    assert cameras_left_out(scene, TriangulationConfig()) == {
+        "image_02": "camera image_02 uses the mei model, which COLMAP does not have"}
+    assert {im.sensor for im in scene_images(scene, TriangulationConfig())} == {"image_00"}
+    assert cameras_left_out(scene, TriangulationConfig(cameras=("image_00",))) == {}
+    only_fisheye = SimpleNamespace(path="/s", sensors={"image_02": fisheye}, cameras=lambda: ["image_02"],
+                                   frames=lambda cam: [frame])
+    with pytest.raises(MetricUnavailableError, match="no camera COLMAP can model.*mei"):
+        scene_images(only_fisheye, TriangulationConfig())
 
 
 def entries(camera: str, n: int, offset_ns: int = 0):

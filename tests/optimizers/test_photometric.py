@@ -48,6 +48,19 @@ def test_projection_matches_the_camera_model(distortion):
     assert np.allclose(uv, uv_ref, atol=1e-9)
 
 
+def test_mei_projection_matches_the_camera_model_and_is_differentiable():
+    K = np.array([[1336.3, 0.0, 716.9], [0.0, 1335.8, 705.8], [0.0, 0.0, 1.0]])
+    model = CameraModel(1400, 1400, K, "mei", {"xi": 2.2134, "k1": 0.0168, "k2": 1.6549, "p1": 4e-4, "p2": 4e-4})
+    p = np.random.default_rng(0).uniform([-9, -6, 0.2], [9, 6, 9], (50, 3))
+    uv_ref, ok = model.project(p)
+    assert ok.all()
+    pt = torch.as_tensor(p).requires_grad_(True)
+    uv = project(pt, torch.as_tensor(K), torch.tensor(model.coeffs, dtype=torch.float64), model.xi)
+    assert np.allclose(uv.detach().numpy(), uv_ref, atol=1e-9)
+    assert torch.autograd.gradcheck(lambda q: project(q, torch.as_tensor(K), torch.tensor(model.coeffs,
+                                    dtype=torch.float64), model.xi), (pt[:5].detach().requires_grad_(True),))
+
+
 def _errors(scene, pose_set):
     gt = scene.pose_set("ground_truth")
     return np.array([se3.relative_error(pose_set.extrinsics[c], gt.extrinsics[c]) for c in scene.cameras()])

@@ -25,6 +25,17 @@ def _triangulation(metric: Any, scene: Any, poses: Any, subsequence: Any, workdi
     return tri
 
 
+def _details(metric: Any, scene: Any, tri: Any) -> dict[str, Any]:
+    """The triangulation's details, with the cameras COLMAP cannot model and why (`mei` fisheyes)."""
+    from .features import cameras_left_out
+
+    d = tri.details()
+    left_out = cameras_left_out(scene, metric.config)
+    if left_out:
+        d["cameras_left_out"] = left_out
+    return d
+
+
 class ReprojectionError:
     """Mean reprojection error (px) of the points COLMAP triangulates from SIFT matches with the poses held fixed
     (point-only bundle adjustment, COLMAP's 4 px / 1.5 deg filters). Lower is better."""
@@ -41,7 +52,7 @@ class ReprojectionError:
 
     def evaluate(self, scene: Any, poses: Any, subsequence: Any, workdir: Path, progress: Any) -> MetricValue:
         tri = _triangulation(self, scene, poses, subsequence, workdir, progress)
-        return MetricValue(tri.summary["mean_reprojection_error_px"], self.unit, tri.details())
+        return MetricValue(tri.summary["mean_reprojection_error_px"], self.unit, _details(self, scene, tri))
 
 
 class TrackLength:
@@ -60,7 +71,7 @@ class TrackLength:
 
     def evaluate(self, scene: Any, poses: Any, subsequence: Any, workdir: Path, progress: Any) -> MetricValue:
         tri = _triangulation(self, scene, poses, subsequence, workdir, progress)
-        return MetricValue(tri.summary["mean_track_length"], self.unit, tri.details())
+        return MetricValue(tri.summary["mean_track_length"], self.unit, _details(self, scene, tri))
 
 
 __all__ = ["ReprojectionError", "TrackLength"]

@@ -11,7 +11,10 @@ Image names in the database are paths relative to `SCENE/sensors/` (`cam_front/d
 folder handed to COLMAP is `SCENE/sensors`. Cameras: one COLMAP camera per sensor, `PINHOLE` for pinhole sensors
 and `FULL_OPENCV` (k1 k2 p1 p2 k3, k4 = k5 = k6 = 0) for OpenCV-distorted ones (`OPENCV` when k3 = 0), with
 cx, cy shifted by +0.5: drivepose intrinsics use OpenCV's pixel centres, COLMAP puts pixel (0, 0)'s centre at
-(0.5, 0.5).
+(0.5, 0.5). COLMAP has no MEI (unified omnidirectional) model: `mei` cameras (KITTI-360's fisheyes) are left out
+of the triangulation when the cameras are not configured (their reason is in the metric's `details` under
+`cameras_left_out`), and a configured `mei` camera makes the metric unavailable. Resampling the fisheye images to
+a pinhole view is not done: it would score interpolated pixels over a fraction of the field of view.
 """
 from __future__ import annotations
 
@@ -86,6 +89,9 @@ def colmap_camera(scene: Any, sensor: str) -> tuple[str, list[float]]:
     if abs(K[0, 1]) > 1e-9:
         raise MetricUnavailableError(f"camera {sensor} has a skewed K (K[0,1] = {K[0, 1]:g}); COLMAP has no skew",
                                      f"sensor {sensor}", "resample the images to a skew-free camera")
+    if cam.model not in ("pinhole", "opencv"):
+        raise MetricUnavailableError(f"camera {sensor} uses the {cam.model} model, which COLMAP does not have",
+                                     f"sensor {sensor}", "leave the camera out of the metric's cameras")
     fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) + 0.5, float(K[1, 2]) + 0.5
     if not cam.is_distorted:
         return "PINHOLE", [fx, fy, cx, cy]
@@ -95,13 +101,30 @@ def colmap_camera(scene: Any, sensor: str) -> tuple[str, list[float]]:
     return "FULL_OPENCV", [fx, fy, cx, cy, k1, k2, p1, p2, k3, 0.0, 0.0, 0.0]
 
 
+def cameras_left_out(scene: Any, config: TriangulationConfig) -> dict[str, str]:
+    """{camera: why} for the cameras without a COLMAP model, when `config.cameras` is empty (all cameras)."""
+    if config.cameras:
+        return {}
+    out = {}
+    for cam in scene.cameras():
+        try:
+            colmap_camera(scene, cam)
+        except MetricUnavailableError as e:
+            out[cam] = e.what
+    return out
+
+
 def scene_images(scene: Any, config: TriangulationConfig) -> list[ImageEntry]:
-    """Every frame of the configured cameras (all cameras when `config.cameras` is empty)."""
-    cameras = list(config.cameras) or scene.cameras()
+    """Every frame of the configured cameras (all cameras COLMAP can model when `config.cameras` is empty)."""
+    left_out = cameras_left_out(scene, config)
+    cameras = list(config.cameras) or [c for c in scene.cameras() if c not in left_out]
     unknown = [c for c in cameras if c not in scene.cameras()]
     if unknown:
         raise MetricUnavailableError(f"scene has no camera {unknown[0]!r}", str(scene.path),
                                      f"set cameras to some of {scene.cameras()} (or leave it empty)")
+    if not cameras and left_out:
+        cam, why = next(iter(left_out.items()))
+        raise MetricUnavailableError(f"no camera COLMAP can model ({why})", str(scene.path))
     root = Path(scene.path) / "sensors"
     images = []
     for cam in cameras:

@@ -63,24 +63,33 @@ def _stride_pixels(camera, stride_px: int) -> np.ndarray:
     return camera.pixel_centers(stride=max(1, int(stride_px)))
 
 
+def _unit_rays(camera, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit ray directions (N, 3) of pixels and which pixels have one (a `mei` image has none outside its
+    circle; those get the optical axis)."""
+    dirs = camera.unproject(uv)
+    has_ray = np.isfinite(dirs).all(axis=1)
+    dirs = np.where(has_ray[:, None], dirs, [0.0, 0.0, 1.0])
+    return dirs / np.linalg.norm(dirs, axis=1, keepdims=True), has_ray
+
+
 def depth_maps(occupancy: OccupancyGrid, views: CameraViews, stride_px: int, near_m: float, far_m: float,
                device: torch.device | str) -> tuple[np.ndarray, np.ndarray]:
     """Per image, the distance along every `stride_px`-th pixel's ray to the first occupied voxel (inf: nothing
     hit): (n_images, rows, cols); and those pixels' unit ray directions in the camera frame, (rows * cols, 3)."""
     cam = views.camera
     uv = _stride_pixels(cam, stride_px)
-    dirs = cam.unproject(uv)
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    dirs, has_ray = _unit_rays(cam, uv)
     rows = len(range(0, cam.height, max(1, int(stride_px))))
     cols = len(range(0, cam.width, max(1, int(stride_px))))
     d_cam = torch.as_tensor(dirs, dtype=torch.float32, device=device)
+    has_ray_t = torch.as_tensor(has_ray, device=device)
     out = np.full((len(views.T_local_from_camera), rows, cols), np.inf)
     for i, T in enumerate(views.T_local_from_camera):
         Tt = torch.as_tensor(T, dtype=torch.float32, device=device)
         o = Tt[:3, 3].expand(len(d_cam), 3)
         d = d_cam @ Tt[:3, :3].T
         t_hit, _, hit = occupancy.first_hit(o, d, near_m, far_m)
-        t = torch.where(hit, t_hit, torch.full_like(t_hit, float("inf")))
+        t = torch.where(hit & has_ray_t, t_hit, torch.full_like(t_hit, float("inf")))
         out[i] = t.cpu().numpy().astype(np.float64).reshape(rows, cols)
     return out, dirs
 
@@ -115,9 +124,12 @@ def visibility_grid(occupancy: OccupancyGrid, views: CameraViews, stride_px: int
             p = centres[sel] @ T_camera_from_local[:3, :3].T + T_camera_from_local[:3, 3]
             z = p[:, 2]
             r = np.linalg.norm(p, axis=1)
-            ok = (z > near_m) & (r <= far_m)
-            xy = p[:, :2] / np.where(ok, z, 1.0)[:, None]
-            ok &= (np.abs(xy[:, 0]) <= x_lim) & (np.abs(xy[:, 1]) <= y_lim)
+            if cam.has_unit_z_rays:
+                ok = (z > near_m) & (r <= far_m)
+                xy = p[:, :2] / np.where(ok, z, 1.0)[:, None]
+                ok &= (np.abs(xy[:, 0]) <= x_lim) & (np.abs(xy[:, 1]) <= y_lim)
+            else:  # `mei`: sees past 90°; its own domain replaces the box in normalised coordinates
+                ok = (r > near_m) & (r <= far_m) & cam.project(p)[1]
             if not ok.any():
                 continue
             uv, _ = cam.project(p[ok])
@@ -145,9 +157,8 @@ def camera_view_points(occupancy: OccupancyGrid, views: CameraViews, stride_px: 
                        device: torch.device | str) -> torch.Tensor:
     """Surface points (P, 3) of the `stride_px`-th pixel rays of every image of a camera (rays that hit)."""
     uv = _stride_pixels(views.camera, stride_px)
-    dirs = views.camera.unproject(uv)
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    d_cam = torch.as_tensor(dirs, dtype=torch.float32, device=device)
+    dirs, has_ray = _unit_rays(views.camera, uv)
+    d_cam = torch.as_tensor(dirs[has_ray], dtype=torch.float32, device=device)
     out = []
     for T in views.T_local_from_camera:
         Tt = torch.as_tensor(T, dtype=torch.float32, device=device)
