@@ -42,7 +42,7 @@ class CommonOptions:
     adapter_name: ClassVar[str] = "adapter"  # used in error messages
 
     cameras: list[str] | str | None = field(default=None, metadata=_help(
-        "cameras to convert, comma-separated (e.g. image_00,image_01); default: the adapter's default set"))
+        "cameras to convert, comma-separated (e.g. image_00,image_01), or 'all'; default: the adapter's default set"))
     frames: str | None = field(default=None, metadata=_help(
         "START:END, half-open like a Python slice (either end may be left out); see the adapter for what a frame "
         "number is"))
@@ -127,9 +127,12 @@ def parse_frames(text: str | None, where: str) -> tuple[int, int | None]:
 
 def select_cameras(requested: list[str] | None, available: Sequence[str], default: Sequence[str],
                    unsupported: dict[str, str] | None = None, where: str = "--cameras") -> list[str]:
-    """The cameras to convert: `requested` checked against `available` (and `unsupported`: name -> reason)."""
-    names = list(default) if requested is None else list(requested)
+    """The cameras to convert: `requested` checked against `available` (and `unsupported`: name -> reason);
+    `all` is every supported camera."""
     unsupported = unsupported or {}
+    if requested is not None and list(requested) == ["all"]:
+        requested = [c for c in available if c not in unsupported]
+    names = list(default) if requested is None else list(requested)
     for name in names:
         if name in unsupported:
             raise DriveposeError(f"camera {name!r} is not supported yet: {unsupported[name]}", where,

@@ -29,6 +29,11 @@ SEQ = "2013_05_28_drive_0000_sync"
 FRAMES_ON_DISK = tuple(range(9))
 POSED = (2, 3, 4, 6, 7, 8)
 W, H = 16, 8
+# image_02.yaml's MEI parameters, for a 1400x1400 image shrunk 25 times (56x56; xi and the distortion unchanged)
+FISHEYE_SIZE = 56
+MEI = {"xi": 2.2134047507854890, "k1": 1.6798235660113681e-02, "k2": 1.6548773243373522, "p1": 4.2223943394772046e-04,
+       "p2": 4.2462134260997584e-04, "gamma1": 1336.3220825849971 / 25, "gamma2": 1335.7883350012958 / 25,
+       "u0": (716.94323510126321 + 0.5) / 25 - 0.5, "v0": (705.76498308221585 + 0.5) / 25 - 0.5}
 FX = 10.0
 BASELINE = 0.6
 T0_NS = 1369730762_917633536  # 2013-05-28 08:46:02.917633536 UTC
@@ -204,13 +209,14 @@ def make_kitti360(root: Path, precision: str = "repr", seed: int = 0, sequence: 
                   f"P_rect_{k:02d}: " + _nums(P_rect[cam], precision)]
     (cal / "perspective.txt").write_text("\n".join(lines) + "\n")
     (cal / "calib_sick_to_velo.txt").write_text(_nums(np.eye(4)[:3], "kitti") + "\n")
-    for cam, w in (("image_02", "image_width:1400"), ("image_03", "image_width: 1400")):
+    for cam, w in (("image_02", f"image_width:{FISHEYE_SIZE}"), ("image_03", f"image_width: {FISHEYE_SIZE}")):
+        m = MEI
         (cal / f"{cam}.yaml").write_text(
-            "%YAML:1.0\n---\nmodel_type: MEI\ncamera_name: " + cam + "\n" + w + "\nimage_height: 1400\n"
-            "mirror_parameters:\n   xi: 2.2134047507854890e+00\ndistortion_parameters:\n"
-            "   k1: 1.6798235660113681e-02\n   k2: 1.6548773243373522e+00\n   p1: 4.2223943394772046e-04\n"
-            "   p2: 4.2462134260997584e-04\nprojection_parameters:\n   gamma1: 1.3363220825849971e+03\n"
-            "   gamma2: 1.3357883350012958e+03\n   u0: 7.1694323510126321e+02\n   v0: 7.0576498308221585e+02\n")
+            "%YAML:1.0\n---\nmodel_type: MEI\ncamera_name: " + cam + "\n" + w + f"\nimage_height: {FISHEYE_SIZE}\n"
+            f"mirror_parameters:\n   xi: {m['xi']:.16e}\ndistortion_parameters:\n"
+            f"   k1: {m['k1']:.16e}\n   k2: {m['k2']:.16e}\n   p1: {m['p1']:.16e}\n"
+            f"   p2: {m['p2']:.16e}\nprojection_parameters:\n   gamma1: {m['gamma1']:.16e}\n"
+            f"   gamma2: {m['gamma2']:.16e}\n   u0: {m['u0']:.16e}\n   v0: {m['v0']:.16e}\n")
 
     # --- data_poses/
     poses_dir = root / "data_poses" / sequence
@@ -235,8 +241,12 @@ def make_kitti360(root: Path, precision: str = "repr", seed: int = 0, sequence: 
     for cam in ("image_02", "image_03"):
         d = root / "data_2d_raw" / sequence / cam / "data_rgb"
         d.mkdir(parents=True, exist_ok=True)
-        for f in FRAMES_ON_DISK[:2]:
-            Image.fromarray(np.full((16, 16, 3), 90, np.uint8)).save(d / f"{f:010d}.png")
+        for f in FRAMES_ON_DISK:
+            v, u = np.mgrid[0:FISHEYE_SIZE, 0:FISHEYE_SIZE]
+            img = np.stack([(u * 4 + f * 7) % 256, (v * 4 + 3 * f) % 256,
+                            np.full_like(u, 90 if cam == "image_02" else 200)], -1).astype(np.uint8)
+            truth.images[(cam, f)] = img
+            Image.fromarray(img).save(d / f"{f:010d}.png")
         (d.parent / "timestamps.txt").write_text(
             "".join(format_timestamp(velodyne_ns[f] + 500_000) + "\n" for f in FRAMES_ON_DISK))
 

@@ -81,8 +81,8 @@ def test_intrinsics_from_p_rect_and_s_rect(fixture):
     calib = scene.metadata["kitti360"]["calibration"]
     assert calib["P_rect"]["image_01"][0][3] == pytest.approx(-fx.FX * fx.BASELINE)
     mei = calib["fisheye_mei"]  # %YAML:1.0 files, one with a `key:value` without a space
-    assert mei["image_02"]["image_width"] == 1400 and mei["image_03"]["xi"] == pytest.approx(2.2134047507854890)
-    assert mei["image_02"]["gamma1"] == pytest.approx(1336.3220825849971)
+    assert mei["image_02"]["image_width"] == fx.FISHEYE_SIZE and mei["image_03"]["xi"] == pytest.approx(fx.MEI["xi"])
+    assert mei["image_02"]["gamma1"] == pytest.approx(fx.MEI["gamma1"])
 
 
 def test_lidar_points_in_world_without_the_moving_car(fixture):
@@ -153,13 +153,44 @@ def test_frames_and_cameras_options(fixture, tmp_path):
     assert frame_ids(scene) == [3, 4, 6] and set(scene.sensors) == {"image_01", "velodyne"}
     scene = open_scene(convert(truth.root, tmp_path / "b", frames="6:"))
     assert frame_ids(scene) == [6, 7, 8]
-    with pytest.raises(DriveposeError, match="not supported yet.*MEI"):
-        convert(truth.root, tmp_path / "c", cameras="image_00,image_02")
     with pytest.raises(DriveposeError, match="no camera 'image_09'"):
         convert(truth.root, tmp_path / "d", cameras="image_09")
     with pytest.raises(DriveposeError, match="no posed frame"):
         convert(truth.root, tmp_path / "e", frames="100:200")
     assert not any(p.name in "cde" for p in tmp_path.iterdir())
+
+
+def devkit_fisheye_pixel(p_cam: np.ndarray, m: dict) -> np.ndarray:
+    """kitti360Scripts `CameraFisheye.cam2image`, with the tangential p1, p2 terms it leaves out added back."""
+    x, y, z = p_cam / np.linalg.norm(p_cam)
+    x, y = x / (z + m["xi"]), y / (z + m["xi"])
+    r2 = x * x + y * y
+    radial = 1 + m["k1"] * r2 + m["k2"] * r2 * r2
+    xd = x * radial + 2 * m["p1"] * x * y + m["p2"] * (r2 + 2 * x * x)
+    yd = y * radial + m["p1"] * (r2 + 2 * y * y) + 2 * m["p2"] * x * y
+    return np.array([m["gamma1"] * xd + m["u0"], m["gamma2"] * yd + m["v0"]])
+
+
+def test_fisheyes_convert_with_cameras_all(fixture, tmp_path):
+    truth, _ = fixture
+    scene = open_scene(convert(truth.root, tmp_path / "all", cameras="all"))
+    assert set(scene.sensors) == {"image_00", "image_01", "image_02", "image_03", "velodyne"}
+    cam = scene.sensors["image_02"].camera
+    assert (cam.model, cam.width, cam.height) == ("mei", fx.FISHEYE_SIZE, fx.FISHEYE_SIZE)
+    assert cam.distortion == pytest.approx({k: fx.MEI[k] for k in ("xi", "k1", "k2", "p1", "p2")})
+    np.testing.assert_array_equal(scene.load_image("image_03", 1), truth.images[("image_03", fx.POSED[1])])
+    original = scene.pose_set("original")
+    for name in ("image_02", "image_03"):  # camk_to_world = pose @ camToPose[k], no rectification
+        np.testing.assert_allclose(original.extrinsics[name], truth.cam_to_pose[name], atol=1e-9)
+    # a world point beside the car, through the stored camera and through the devkit's formula
+    f = fx.POSED[2]
+    T_world_from_camera = truth.T_world_from_rig[f] @ truth.cam_to_pose["image_02"]
+    p_cam = np.array([1.5, -0.4, 0.8])  # 62° off the optical axis
+    X = se3.transform_points(T_world_from_camera, p_cam[None])
+    T_scene = original.T_world_from_sensor("image_02", scene.frames("image_02").timestamps_ns[2:3])[0]
+    uv, ok = cam.project(se3.transform_points(se3.inverse(T_scene), X))
+    assert ok[0] and cam.in_image(uv)[0]
+    np.testing.assert_allclose(uv[0], devkit_fisheye_pixel(p_cam, fx.MEI), atol=1e-6)
 
 
 def test_subsequence_preset_from_a_configurable_first_frame(fixture, tmp_path):

@@ -10,8 +10,11 @@
   with the same pose); each sensor's own recorded timestamps are kept in `kitti360/frames.npz`.
 - Boxes: `data_3d_bboxes/*/{seq}.xml`; dynamic = `timestamp != -1` (one box per frame, timed with the Velodyne
   timestamp of that frame), static boxes are valid over their annotation window.
-- Fisheye cameras `image_02` / `image_03` use the MEI model, which drivepose's camera model does not have yet:
-  asking for them is an error; their calibration is kept in the scene metadata.
+- Fisheye cameras `image_02` / `image_03` (`--cameras all`, or by name): camera model `mei` from
+  `calibration/image_0k.yaml` (K = [[gamma1, 0, u0], [0, gamma2, v0], [0, 0, 1]], distortion xi, k1, k2, p1, p2),
+  images `data_2d_raw/{seq}/image_0k/data_rgb/`, `T_rig_from_image_0k = camToPose[k]` (no rectification). The
+  devkit's `CameraFisheye.cam2image` leaves p1, p2 out; the scene keeps them, as calibrated (about 0.5 px at the
+  image edge of the real calibration).
 """
 from __future__ import annotations
 
@@ -41,8 +44,6 @@ from .config import Config
 
 LIDAR = "velodyne"
 SIDECAR = "kitti360/frames.npz"
-MEI_REASON = ("the fisheye cameras use the MEI (unified omnidirectional) model, which drivepose's camera model does "
-              "not support yet")
 
 
 def _boxes(records: list[files.BoxRecord], frame_ids: np.ndarray, frame_ns: np.ndarray,
@@ -86,7 +87,8 @@ def _boxes(records: list[files.BoxRecord], frame_ids: np.ndarray, frame_ns: np.n
 
 
 class Kitti360Adapter:
-    """KITTI-360: the two rectified perspective cameras and the Velodyne, poses from data_poses (IMU/GPS rig)."""
+    """KITTI-360: the rectified perspective cameras (the fisheyes on request) and the Velodyne, poses from
+    data_poses (IMU/GPS rig)."""
 
     name = "kitti360"
     Config = Config
@@ -108,8 +110,7 @@ class Kitti360Adapter:
         sequence = files.resolve_sequence(scene, files.list_sequences(root), root)
         L = files.Layout(root, sequence)
         out = check_output(Path(out), c.overwrite)
-        cameras = select_cameras(c.cameras, files.CAMERAS, files.PERSPECTIVE,
-                                 {cam: MEI_REASON for cam in files.FISHEYE}, "kitti360 --cameras")
+        cameras = select_cameras(c.cameras, files.CAMERAS, files.PERSPECTIVE, None, "kitti360 --cameras")
         with progress.task("reading calibration and poses", total=None):
             calib = _Calibration(L, cameras, progress)
             frames = _Frames(c, L, cameras)
@@ -168,7 +169,7 @@ class Kitti360Adapter:
 # --- the steps of convert ----------------------------------------------------------------------------------------
 class _Calibration:
     """calibration/: camera -> pose, camera 0 -> Velodyne, the rectified perspective cameras and the fisheye
-    (MEI) parameters, which are kept in the metadata only."""
+    (MEI) parameters (required for the converted fisheyes, kept in the metadata for all)."""
 
     def __init__(self, L: files.Layout, cameras: list[str], progress: Progress):
         self.cam_to_pose = files.read_cam_to_pose(L.cam_to_pose)
@@ -177,7 +178,8 @@ class _Calibration:
                 raise DriveposeError(f"no {cam}: line", str(L.cam_to_pose), "restore the calibration file")
         self.T_velo_from_cam0 = files.read_cam_to_velo(L.cam_to_velo)
         perspective = files.read_perspective(L.perspective)
-        self.rect = {cam: files.rectified_camera(perspective, cam, L.perspective) for cam in cameras}
+        self.rect = {cam: files.rectified_camera(perspective, cam, L.perspective) for cam in cameras
+                     if cam in files.PERSPECTIVE}
         self.R_rect_all = {}  # both perspective cameras' R_rect when present, for exports
         for cam in files.PERSPECTIVE:
             try:
@@ -189,9 +191,30 @@ class _Calibration:
             if L.fisheye_yaml(cam).exists():
                 try:
                     self.fisheye[cam] = files.read_fisheye_yaml(L.fisheye_yaml(cam))
-                except DriveposeError as e:  # not converted: report, don't fail
-                    self.fisheye[cam] = {"error": e.one_line()}
+                except DriveposeError as e:
+                    if cam in cameras:
+                        raise
+                    self.fisheye[cam] = {"error": e.one_line()}  # not converted: report, don't fail
                     progress.log(f"warning: {e.one_line()}")
+            elif cam in cameras:
+                raise DriveposeError(f"no fisheye calibration for camera {cam}", str(L.fisheye_yaml(cam)),
+                                     "restore the calibration file, or leave the camera out of --cameras")
+        for cam in cameras:
+            if cam in files.FISHEYE and self.fisheye[cam]["model_type"] != "MEI":
+                raise DriveposeError(f"camera {cam} has model_type {self.fisheye[cam]['model_type']!r}; only MEI "
+                                     "is read", str(L.fisheye_yaml(cam)), "restore the calibration file")
+
+    def sensor(self, cam: str) -> tuple[Sensor, np.ndarray]:
+        """The camera's model and T_rig_from_camera: rectified pinhole, or MEI for a fisheye."""
+        if cam in files.FISHEYE:
+            m = self.fisheye[cam]
+            K = np.array([[m["gamma1"], 0.0, m["u0"]], [0.0, m["gamma2"], m["v0"]], [0.0, 0.0, 1.0]])
+            distortion = {k: m[k] for k in ("xi", "k1", "k2", "p1", "p2")}
+            sensor = Sensor(cam, "camera", m["image_width"], m["image_height"], K, "mei", distortion)
+            return sensor, se3.orthonormalize(self.cam_to_pose[cam])
+        rect = self.rect[cam]
+        sensor = Sensor(cam, "camera", rect.width, rect.height, rect.K, "pinhole")
+        return sensor, se3.orthonormalize(self.cam_to_pose[cam] @ se3.inverse(rect.R_rect))
 
 
 class _Frames:
@@ -228,14 +251,12 @@ def _check_frame_files(L: files.Layout, cameras: list[str], frame_ids: np.ndarra
 
 def _original_pose_set(sequence: str, L: files.Layout, calib: _Calibration, cameras: list[str],
                        frames: _Frames) -> tuple[PoseSet, dict[str, Sensor]]:
-    """The dataset's poses (poses.txt, extrinsics from calibration/) and the cameras' pinhole models."""
+    """The dataset's poses (poses.txt, extrinsics from calibration/) and the cameras' models."""
     T_rig_from_cam0 = calib.cam_to_pose["image_00"]
     extrinsics = {LIDAR: T_rig_from_cam0 @ se3.inverse(calib.T_velo_from_cam0)}
     sensors = {}
     for cam in cameras:
-        rect = calib.rect[cam]
-        extrinsics[cam] = se3.orthonormalize(calib.cam_to_pose[cam] @ se3.inverse(rect.R_rect))
-        sensors[cam] = Sensor(cam, "camera", rect.width, rect.height, rect.K, "pinhole")
+        sensors[cam], extrinsics[cam] = calib.sensor(cam)
     original = PoseSet("original", LIDAR, extrinsics,
                        Trajectory(frames.ns, frames.T_world_from_rig, f"{L.poses}"),
                        metadata={"source": f"KITTI-360 {sequence}: data_poses poses.txt (IMU/GPS -> world) "
@@ -282,7 +303,7 @@ def _scene_metadata(c: Config, sequence: str, cameras: list[str], calib: _Calibr
             "calib_cam_to_pose": {k: v[:3].tolist() for k, v in calib.cam_to_pose.items()},
             "calib_cam_to_velo": calib.T_velo_from_cam0[:3].tolist(),
             "R_rect": calib.R_rect_all,
-            "P_rect": {cam: calib.rect[cam].P.tolist() for cam in cameras},
+            "P_rect": {cam: calib.rect[cam].P.tolist() for cam in cameras if cam in calib.rect},
             "fisheye_mei": calib.fisheye,
         },
         "boxes": box_info,
