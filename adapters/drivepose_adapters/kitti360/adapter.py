@@ -13,8 +13,8 @@
 - Fisheye cameras `image_02` / `image_03` (`--cameras all`, or by name): camera model `mei` from
   `calibration/image_0k.yaml` (K = [[gamma1, 0, u0], [0, gamma2, v0], [0, 0, 1]], distortion xi, k1, k2, p1, p2),
   images `data_2d_raw/{seq}/image_0k/data_rgb/`, `T_rig_from_image_0k = camToPose[k]` (no rectification). The
-  devkit's `CameraFisheye.cam2image` leaves p1, p2 out; the scene keeps them, as calibrated (about 0.5 px at the
-  image edge of the real calibration).
+  devkit's `CameraFisheye.cam2image` leaves p1, p2 out; the scene keeps them, as calibrated (leaving them out
+  moves pixels by up to 0.6 px with the real calibration).
 """
 from __future__ import annotations
 
