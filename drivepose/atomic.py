@@ -7,6 +7,7 @@ file or folder gets the mode a plain `open()` / `mkdir()` would give it under th
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import json
 import os
@@ -105,22 +106,39 @@ def write_npz(target: str | os.PathLike, **arrays: np.ndarray) -> None:
 def atomic_directory(target: str | os.PathLike, overwrite: bool = False) -> Iterator[Path]:
     """Build a whole directory in a temporary sibling and rename it into place when the block succeeds.
 
-    An interrupted build leaves only a `.name.partial-*` folder, which never opens as a valid scene.
+    An interrupted build leaves only a `.name.partial-*` folder, which never opens as a valid scene. Writers of one
+    target at once (two benches writing pose set `selected`) each put a complete folder in place; the last one stays.
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = make_temporary_directory(target.parent, prefix=f".{target.name}.partial-")
     try:
         yield tmp
-        if target.exists():
-            if not overwrite:
-                raise FileExistsError(target)
-            trash = target.with_name(f".{target.name}.old-{os.getpid()}")
-            os.replace(target, trash)
-            os.replace(tmp, target)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(tmp, target)
+        _rename_into_place(tmp, target, overwrite)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _rename_into_place(tmp: Path, target: Path, overwrite: bool, attempts: int = 100) -> None:
+    """`os.replace(tmp, target)`, moving an existing `target` aside first when `overwrite`. Never checks and then
+    acts: another writer may put its folder in place or move it away between any two steps, so a failed rename is
+    retried with a fresh trash name (the temporary folder's own unique suffix)."""
+    if target.exists() and not overwrite:
+        raise FileExistsError(target)
+    trash = target.with_name(tmp.name.replace(".partial-", ".old-", 1))
+    for _ in range(attempts):
+        try:
+            os.replace(tmp, target)  # succeeds where target is absent (or an empty folder)
+            return
+        except OSError as e:
+            if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                raise
+        if not overwrite:
+            raise FileExistsError(target)
+        try:
+            os.replace(target, trash)
+        except FileNotFoundError:  # another writer moved it away meanwhile: try again
+            continue
+        shutil.rmtree(trash, ignore_errors=True)
+    raise OSError(errno.EBUSY, f"could not rename {tmp} into place: other writers kept replacing it", str(target))
