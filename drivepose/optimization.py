@@ -223,14 +223,15 @@ def run_optimizer(scene_path: str | Path, method: str, init: str = "original", s
     provenance = {"method": method, "init": init, "subsequences": [s.id for s in subs],
                   "config_hash": config_hash(config), "run_dir": str(Path("runs") / out_name)}
     out_ps = result.pose_set.copy(name=out_name, **provenance)
-    path = scene.write_pose_set(out_ps, overwrite=overwrite)
 
     record = {"method": method, "scene": str(scene.path), "init": init, "out_poses": out_name,
               "subsequences": [s.id for s in subs], "config_hash": config_hash(config), "config": cfg,
               "wall_time_s": round(seconds, 3), "drivepose_version": __version__, "git_commit": git_commit(),
               "plugin": {"target": info.target, "distribution": info.distribution, "version": info.version},
               "changes": changes, "record": jsonable(result.record)}
+    # The record first: a run killed in between has no pose set, so a plain rerun redoes it and writes both.
     write_text(run_dir / "record.json", json.dumps(record, indent=2, allow_nan=False) + "\n")
+    path = scene.write_pose_set(out_ps, overwrite=overwrite)
     return {"pose_set": out_name, "path": str(path), "method": method, "init": init,
             "subsequences": [s.id for s in subs], "wall_time_s": round(seconds, 3),
             "config": str(run_dir / "config.yaml"), "record": str(run_dir / "record.json"), "changes": changes,

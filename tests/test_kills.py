@@ -197,8 +197,9 @@ def test_optimize_killed_then_rerun_gives_the_same_pose_set(work, converted, opt
     for i, at in enumerate(_moments(optimized[1], seed=2)):
         _killed(args(), at, work / f"optimize-{i}.log")
         s = open_scene(scene)
-        if "kiss-icp" in s.pose_sets():
+        if "kiss-icp" in s.pose_sets():  # the killed run had finished: its record is there too
             _same_pose_set(s.pose_set("kiss-icp"), reference)
+            assert (scene / "runs" / "kiss-icp" / "record.json").is_file()
     _run(args(), work / "optimize-last.log")
     _same_pose_set(open_scene(scene).pose_set("kiss-icp"), reference)
     assert (scene / "runs" / "kiss-icp" / "record.json").is_file()

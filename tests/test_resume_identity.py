@@ -34,3 +34,23 @@ def test_a_changed_value_is_refused_and_overwrite_starts_afresh(tmp_path):
         check_run_dir(run, _identity({"seed": 1}), False, defaults={"seed": 0})
     check_run_dir(run, _identity({"seed": 1}), True)
     assert not run.exists()
+
+
+def test_a_run_killed_while_its_pose_set_is_written_reruns_plainly(tiny_scene, monkeypatch):
+    """The record is written before the pose set: a run stopped in between leaves no pose set, so the same command
+    reruns (before, the pose set came first and a kill before record.json left a result whose record was lost)."""
+    from drivepose import open_scene
+    from drivepose.format.v1 import Scene
+    from drivepose.optimization import run_optimizer
+
+    def killed(self, pose_set, overwrite=False):
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as m:
+        m.setattr(Scene, "write_pose_set", killed)
+        with pytest.raises(KeyboardInterrupt):
+            run_optimizer(tiny_scene, "kiss-icp")
+    assert "kiss-icp" not in open_scene(tiny_scene).pose_sets()
+    assert (tiny_scene / "runs" / "kiss-icp" / "record.json").is_file()
+    summary = run_optimizer(tiny_scene, "kiss-icp")
+    assert summary["pose_set"] == "kiss-icp" and "kiss-icp" in open_scene(tiny_scene).pose_sets()
