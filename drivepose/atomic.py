@@ -121,9 +121,9 @@ def atomic_directory(target: str | os.PathLike, overwrite: bool = False) -> Iter
 
 
 def _rename_into_place(tmp: Path, target: Path, overwrite: bool, attempts: int = 100) -> None:
-    """`os.replace(tmp, target)`, moving an existing `target` aside first when `overwrite`. Never checks and then
-    acts: another writer may put its folder in place or move it away between any two steps, so a failed rename is
-    retried with a fresh trash name (the temporary folder's own unique suffix)."""
+    """`os.replace(tmp, target)`; an existing `target`, when `overwrite`, is swapped with `tmp` in one step (moved
+    aside first where the system cannot swap). Never checks and then acts: another writer may put its folder in
+    place or move it away between any two steps, so a failed rename is retried."""
     if target.exists() and not overwrite:
         raise FileExistsError(target)
     trash = target.with_name(tmp.name.replace(".partial-", ".old-", 1))
@@ -136,9 +136,36 @@ def _rename_into_place(tmp: Path, target: Path, overwrite: bool, attempts: int =
                 raise
         if not overwrite:
             raise FileExistsError(target)
-        try:
-            os.replace(target, trash)
-        except FileNotFoundError:  # another writer moved it away meanwhile: try again
-            continue
-        shutil.rmtree(trash, ignore_errors=True)
+        swapped = _exchange(tmp, target)
+        if swapped:  # tmp now holds the old folder, which the caller removes
+            return
+        if swapped is None:  # no atomic exchange here: move the old folder aside, then rename (a short gap)
+            try:
+                os.replace(target, trash)
+            except FileNotFoundError:  # another writer moved it away meanwhile: try again
+                continue
+            shutil.rmtree(trash, ignore_errors=True)
     raise OSError(errno.EBUSY, f"could not rename {tmp} into place: other writers kept replacing it", str(target))
+
+
+def _exchange(a: Path, b: Path) -> bool | None:
+    """Swap two existing paths in one step (Linux `renameat2(RENAME_EXCHANGE)`), so a replaced folder is never
+    missing, even to a process killed mid-swap. False when `b` vanished meanwhile; None where unsupported."""
+    import ctypes
+
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (AttributeError, OSError):
+        return None
+    at_fdcwd, rename_exchange = -100, 2
+    if renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    if ctypes.get_errno() == errno.ENOENT:
+        return False
+    return None  # EINVAL / ENOSYS: the file system or kernel cannot exchange
+
+
+def replace_directory(source: str | os.PathLike, target: str | os.PathLike) -> None:
+    """Rename the complete folder `source` over `target` (existing or not) the way `atomic_directory` does."""
+    _rename_into_place(Path(source), Path(target), overwrite=True)
+    shutil.rmtree(source, ignore_errors=True)  # the old folder, after a swap

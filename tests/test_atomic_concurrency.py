@@ -5,10 +5,14 @@ import threading
 
 import pytest
 
+from drivepose import atomic
 from drivepose.atomic import atomic_directory
 
 
-def test_concurrent_overwriting_writers_all_succeed_and_leave_one_complete_folder(tmp_path):
+@pytest.mark.parametrize("exchange", [True, False], ids=["exchange", "move-aside"])
+def test_concurrent_overwriting_writers_all_succeed_and_leave_one_complete_folder(tmp_path, monkeypatch, exchange):
+    if not exchange:  # a system without renameat2(RENAME_EXCHANGE)
+        monkeypatch.setattr(atomic, "_exchange", lambda a, b: None)
     target = tmp_path / "selected"
     errors = []
 
@@ -40,3 +44,27 @@ def test_without_overwrite_an_existing_target_is_refused_and_kept(tmp_path):
             (tmp / "x").write_text("second")
     assert (target / "x").read_text() == "first"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene"]
+
+
+def test_an_overwritten_folder_is_never_missing(tmp_path):
+    """With an atomic swap a reader (or a process killed mid-swap) always finds a complete folder."""
+    if atomic._exchange(tmp_path / "none-a", tmp_path / "none-b") is None:
+        pytest.skip("no renameat2(RENAME_EXCHANGE) here")
+    target = tmp_path / "pose_set"
+    with atomic_directory(target) as tmp:
+        (tmp / "pose_set.json").write_text("0")
+    done, missing = threading.Event(), []
+
+    def reader():
+        while not done.is_set():
+            if not (target / "pose_set.json").is_file():
+                missing.append(1)
+
+    t = threading.Thread(target=reader)
+    t.start()
+    for i in range(300):
+        with atomic_directory(target, overwrite=True) as tmp:
+            (tmp / "pose_set.json").write_text(str(i))
+    done.set()
+    t.join()
+    assert missing == [] and (target / "pose_set.json").read_text() == "299"

@@ -170,10 +170,11 @@ def test_convert_killed_then_rerun_gives_the_same_scene(work, converted):
     reference, duration = converted
     expected = _tree(reference)
     out = work / "convert-killed" / "tiny"
+    killed = 0
     for i, at in enumerate(_moments(duration, seed=1)):
         # A rerun over a complete scene needs --overwrite (and must keep the old one intact until the swap).
         args = [*CONVERT, "--out", str(out)] + (["--overwrite"] if out.exists() else [])
-        _killed(args, at, work / f"convert-{i}.log")
+        killed += _killed(args, at, work / f"convert-{i}.log")
         if out.exists():
             open_scene(out)
             assert _tree(out) == expected, f"scene after the kill at {at:.2f} s differs"
@@ -183,6 +184,7 @@ def test_convert_killed_then_rerun_gives_the_same_scene(work, converted):
         _run([*CONVERT, "--out", str(out)], work / "convert-last.log")
     open_scene(out)
     assert _tree(out) == expected
+    assert killed >= KILLS // 2  # most runs were really interrupted
 
 
 def test_optimize_killed_then_rerun_gives_the_same_pose_set(work, converted, optimized):
@@ -194,8 +196,9 @@ def test_optimize_killed_then_rerun_gives_the_same_pose_set(work, converted, opt
         done = "kiss-icp" in open_scene(scene).pose_sets()
         return ["optimize", str(scene), "--method", "kiss-icp"] + (["--overwrite"] if done else [])
 
+    killed = 0
     for i, at in enumerate(_moments(optimized[1], seed=2)):
-        _killed(args(), at, work / f"optimize-{i}.log")
+        killed += _killed(args(), at, work / f"optimize-{i}.log")
         s = open_scene(scene)
         if "kiss-icp" in s.pose_sets():  # the killed run had finished: its record is there too
             _same_pose_set(s.pose_set("kiss-icp"), reference)
@@ -203,6 +206,7 @@ def test_optimize_killed_then_rerun_gives_the_same_pose_set(work, converted, opt
     _run(args(), work / "optimize-last.log")
     _same_pose_set(open_scene(scene).pose_set("kiss-icp"), reference)
     assert (scene / "runs" / "kiss-icp" / "record.json").is_file()
+    assert killed >= KILLS // 2
 
 
 def test_bench_killed_then_rerun_gives_the_same_leaderboard(work, optimized, benched):
@@ -210,14 +214,16 @@ def test_bench_killed_then_rerun_gives_the_same_leaderboard(work, optimized, ben
     scene = work / "bench-killed" / "tiny"
     shutil.copytree(optimized[0], scene)
     args = ["bench", str(scene), *BENCH]
+    killed = 0
     for i, at in enumerate(_moments(benched[1], seed=3)):
-        _killed(args, at, work / f"bench-{i}.log")
+        killed += _killed(args, at, work / f"bench-{i}.log")
         _check_cache_entries(scene)
         if (scene / "bench" / "leaderboard.json").is_file():
             assert _board(scene / "bench") == expected
     _run(args, work / "bench-last.log")
     assert _check_cache_entries(scene) > 0
     assert _board(scene / "bench") == expected
+    assert killed >= KILLS // 2
     _same_pose_set(open_scene(scene).pose_set("selected"), open_scene(benched[0]).pose_set("selected"))
 
 

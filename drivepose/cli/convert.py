@@ -71,11 +71,9 @@ def convert(dataset, args, out, scene_name, config_file, overrides, overwrite, a
 
         shutil.rmtree(tmp_out, ignore_errors=True)
         path = adapter.convert(source, scene_name, tmp_out, progress())
-        trash = out.with_name(f".{out.name}.old")
-        shutil.rmtree(trash, ignore_errors=True)
-        out.rename(trash)
-        Path(path).rename(out)
-        shutil.rmtree(trash, ignore_errors=True)
+        from drivepose.atomic import replace_directory
+
+        replace_directory(path, out)  # one swap: a kill never leaves --out missing
         path = out
     else:
         path = adapter.convert(source, scene_name, out, progress())
