@@ -51,7 +51,7 @@ def check_run_dir(run_dir: Path, identity: dict[str, Any], overwrite: bool,
     if not run_dir.exists():
         return
     if overwrite:
-        shutil.rmtree(run_dir)
+        _clear_run_dir(run_dir)
         return
     saved = run_dir / "config.yaml"
     if not saved.is_file():
@@ -68,6 +68,20 @@ def check_run_dir(run_dir: Path, identity: dict[str, Any], overwrite: bool,
         changed = sorted(k for k in identity if before.get(k) != identity[k])
         raise DriveposeError(f"the run folder holds checkpoints of a run with different {', '.join(changed)}",
                              str(run_dir), "pass --overwrite to start afresh, or choose another --out-poses")
+
+
+def _clear_run_dir(run_dir: Path) -> None:
+    """Remove the checkpoints and config of a run, keeping `record.json`: it describes the pose set that stays in
+    place until the new run writes its own (a run killed meanwhile leaves the old pose set with its record)."""
+    for p in run_dir.iterdir():
+        if p.name == "record.json":
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+    if not any(run_dir.iterdir()):
+        run_dir.rmdir()
 
 
 def _default_config(optimizer_cls: type) -> dict[str, Any] | None:

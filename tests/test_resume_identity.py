@@ -54,3 +54,15 @@ def test_a_run_killed_while_its_pose_set_is_written_reruns_plainly(tiny_scene, m
     assert (tiny_scene / "runs" / "kiss-icp" / "record.json").is_file()
     summary = run_optimizer(tiny_scene, "kiss-icp")
     assert summary["pose_set"] == "kiss-icp" and "kiss-icp" in open_scene(tiny_scene).pose_sets()
+
+
+def test_overwrite_keeps_the_record_of_the_pose_set_still_in_place(tmp_path):
+    """`--overwrite` discards checkpoints and config but not record.json: until the new run writes its pose set and
+    record, the old pose set stays and so does its record (a run killed meanwhile used to leave it without one)."""
+    run = tmp_path / "run"
+    _saved(run, {"seed": 0})
+    (run / "record.json").write_text("{}")
+    (run / "moisst_checkpoint.pt").write_text("x")
+    (run / "sub").mkdir()
+    check_run_dir(run, _identity({"seed": 1}), True)
+    assert sorted(p.name for p in run.iterdir()) == ["record.json"]
