@@ -51,7 +51,7 @@ def check_run_dir(run_dir: Path, identity: dict[str, Any], overwrite: bool,
     if not run_dir.exists():
         return
     if overwrite:
-        shutil.rmtree(run_dir)
+        _clear_run_dir(run_dir)
         return
     saved = run_dir / "config.yaml"
     if not saved.is_file():
@@ -68,6 +68,20 @@ def check_run_dir(run_dir: Path, identity: dict[str, Any], overwrite: bool,
         changed = sorted(k for k in identity if before.get(k) != identity[k])
         raise DriveposeError(f"the run folder holds checkpoints of a run with different {', '.join(changed)}",
                              str(run_dir), "pass --overwrite to start afresh, or choose another --out-poses")
+
+
+def _clear_run_dir(run_dir: Path) -> None:
+    """Remove the checkpoints and config of a run, keeping `record.json`: it describes the pose set that stays in
+    place until the new run writes its own (a run killed meanwhile leaves the old pose set with its record)."""
+    for p in run_dir.iterdir():
+        if p.name == "record.json":
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+    if not any(run_dir.iterdir()):
+        run_dir.rmdir()
 
 
 def _default_config(optimizer_cls: type) -> dict[str, Any] | None:
@@ -223,14 +237,15 @@ def run_optimizer(scene_path: str | Path, method: str, init: str = "original", s
     provenance = {"method": method, "init": init, "subsequences": [s.id for s in subs],
                   "config_hash": config_hash(config), "run_dir": str(Path("runs") / out_name)}
     out_ps = result.pose_set.copy(name=out_name, **provenance)
-    path = scene.write_pose_set(out_ps, overwrite=overwrite)
 
     record = {"method": method, "scene": str(scene.path), "init": init, "out_poses": out_name,
               "subsequences": [s.id for s in subs], "config_hash": config_hash(config), "config": cfg,
               "wall_time_s": round(seconds, 3), "drivepose_version": __version__, "git_commit": git_commit(),
               "plugin": {"target": info.target, "distribution": info.distribution, "version": info.version},
               "changes": changes, "record": jsonable(result.record)}
+    # The record first: a run killed in between has no pose set, so a plain rerun redoes it and writes both.
     write_text(run_dir / "record.json", json.dumps(record, indent=2, allow_nan=False) + "\n")
+    path = scene.write_pose_set(out_ps, overwrite=overwrite)
     return {"pose_set": out_name, "path": str(path), "method": method, "init": init,
             "subsequences": [s.id for s in subs], "wall_time_s": round(seconds, 3),
             "config": str(run_dir / "config.yaml"), "record": str(run_dir / "record.json"), "changes": changes,
