@@ -320,7 +320,7 @@ def _write_camera_images(w: SceneWriter, model: SceneModel, renderer: render.Ren
     start_ns, end_ns = int(model.lidar_ns[0]), int(model.lidar_ns[-1])
     index = {name: k for k, name in enumerate(cameras)}  # the camera's place in the rig: its random streams
     effects = {name: sensor_effects.camera_effects(c.realism, cam, rays.centre, _rng(c.seed, "exposure", index[name]),
-                                                   start_ns, end_ns)
+                                                   start_ns, end_ns, rays.has_ray)
                for name, (cam, rays, _) in cameras.items()}
     shutter = {name: gt.T_world_from_sensor(name, sensor_effects.shutter_times_ns(
         model.camera_ns[name], c.realism.exposure_time_ms, start_ns, end_ns).ravel()).reshape(-1, 2, 4, 4)

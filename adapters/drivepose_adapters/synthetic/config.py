@@ -102,6 +102,9 @@ class Config:
     image_scale: float | None = None  # dataset rigs: native image sizes times this (0.5: half size)
     hfov_deg: float | None = None  # horizontal field of view of every camera (None: the preset's or the rig's)
     distortion: bool = False  # OpenCV k1, k2, p1, p2, k3 model instead of pinhole
+    # kitti360 rigs: add the side fisheyes image_02 / image_03 (`mei` model, 1400x1400 x image_scale) after the
+    # perspective cameras; off by default, so the presets' content does not change
+    fisheyes: bool = False
     supersample: int | None = None  # s x s rays per pixel, averaged (anti-aliasing)
     adaptive_supersampling: bool = True  # supersample only pixels at edges and details (about 2x faster)
     shadows: bool = True  # cast shadows from a fixed sun (view-independent)
@@ -170,6 +173,8 @@ def resolve(config: Config) -> Config:
     c = Config(**values)
     rig_cameras = len(DATASET_RIGS[c.dataset].cameras) if c.dataset else len(CAMERA_LAYOUT)
     _check(1 <= c.cameras <= rig_cameras, "cameras", f"{c.cameras} cameras", f"use 1..{rig_cameras}")
+    _check(not c.fisheyes or c.dataset == "kitti360", "fisheyes", f"preset {c.preset!r} has no fisheyes",
+           "use the kitti360 or kitti360-tiny preset, or leave fisheyes off")
     if c.dataset is None:
         _check(c.width is not None and c.height is not None and c.hfov_deg is not None, "width/height",
                "the generic rig needs an image size and a field of view", "set width, height and hfov_deg")

@@ -134,9 +134,10 @@ class Renderer:
 
     def render_camera(self, rays: CameraRays, T_world_from_camera: np.ndarray, dynamic: MeshScene | None = None,
                       adaptive: bool = True, linear: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-        """(H, W, 3) uint8 image, each pixel the mean of its S x S sub-pixel samples (box filter); with `linear`,
-        the float32 image before clipping and rounding and the (H, W) float32 z-depth of each pixel centre's hit
-        (inf: sky), for the sensor effects.
+        """(H, W, 3) uint8 image, each pixel the mean of its S x S sub-pixel samples (box filter; of those with a
+        ray, black without one); with `linear`, the float32 image before clipping and rounding and the (H, W)
+        float32 ray parameter of each pixel centre's hit (the z-depth for unit-z rays, the distance for unit rays;
+        inf: sky or no ray), for the sensor effects.
 
         `adaptive` first traces the pixel centres and supersamples only pixels whose 8 neighbours differ from them
         (another object, or a colour step above `ADAPTIVE_THRESHOLD`): edges, texture details and anything nearby;
@@ -150,8 +151,8 @@ class Renderer:
             dirs = mm(rays.sub.reshape(-1, 3), R32)
             hits = self.intersect(origin, dirs, dynamic)
             rgb = self.radiance(hits, dirs)
-            img = rgb.reshape(H * Wd, S * S, 3).mean(axis=1)
-            if linear:  # unit-z rays: the ray parameter is the z-depth
+            img = rays.mean_of_samples(rgb)
+            if linear:
                 depth = hits.t if S == 1 else self.intersect(origin, mm(rays.centre, R32), dynamic).t
         else:
             dirs = mm(rays.centre, R32)
@@ -164,7 +165,11 @@ class Renderer:
             if len(idx):
                 dirs = mm(rays.sub[idx].reshape(-1, 3), R32)
                 rgb = self.radiance(self.intersect(origin, dirs, dynamic), dirs)
-                img[idx] = rgb.reshape(len(idx), S * S, 3).mean(axis=1)
+                img[idx] = rays.mean_of_samples(rgb, idx)
+        if rays.has_ray is not None:  # no light outside a fisheye's image circle
+            img[~rays.has_ray] = 0.0
+            if depth is not None:
+                depth = np.where(rays.has_ray, depth, np.inf)
         if linear:
             return img.reshape(H, Wd, 3).astype(np.float32), np.asarray(depth, np.float32).reshape(H, Wd)
         return np.round(np.clip(img.reshape(H, Wd, 3), 0.0, 1.0) * 255.0).astype(np.uint8)
@@ -219,24 +224,42 @@ def _needs_supersampling(rgb: np.ndarray, obj: np.ndarray) -> np.ndarray:
 
 @dataclass
 class CameraRays:
-    """Ray directions of one camera in its frame (float32, unit z): pixel centres and S x S sub-pixel samples."""
+    """Ray directions of one camera in its frame (float32; unit z, or unit length for `mei`): pixel centres and
+    S x S sub-pixel samples. A pixel without a ray (outside a fisheye's image circle) and a sub-sample without one
+    hold (0, 0, 1) in the arrays and False in `has_ray` / `sub_has_ray`."""
 
     width: int
     height: int
     samples: int
     centre: np.ndarray  # (H * W, 3), row-major
     sub: np.ndarray  # (H * W, S * S, 3)
+    has_ray: np.ndarray | None = None  # (H * W,) bool; None: every pixel and sub-sample has a ray
+    sub_has_ray: np.ndarray | None = None  # (H * W, S * S) bool
 
     @classmethod
     def of(cls, camera: CameraModel, samples: int) -> CameraRays:
         H, Wd, S = camera.height, camera.width, samples
-        centre = camera.unproject(camera.pixel_centers()).astype(np.float32)
+        centre = camera.unproject(camera.pixel_centers())
         offsets = (np.arange(S) + 0.5) / S - 0.5
         centres = camera.pixel_centers()  # (H*W, 2) as (u, v)
         du, dv = np.meshgrid(offsets, offsets)  # sub-sample (i, j): row offset dv[i, j], column offset du[i, j]
         uv = centres[:, None, :] + np.stack([du.ravel(), dv.ravel()], -1)[None]
-        sub = camera.unproject(uv.reshape(-1, 2)).reshape(H * Wd, S * S, 3).astype(np.float32)
-        return cls(Wd, H, S, centre, sub)
+        sub = camera.unproject(uv.reshape(-1, 2)).reshape(H * Wd, S * S, 3)
+        has_ray, sub_has_ray = np.isfinite(centre).all(-1), np.isfinite(sub).all(-1)
+        if has_ray.all() and sub_has_ray.all():
+            return cls(Wd, H, S, centre.astype(np.float32), sub.astype(np.float32))
+        sub_has_ray &= has_ray[:, None]
+        centre[~has_ray] = sub[~sub_has_ray] = (0.0, 0.0, 1.0)
+        return cls(Wd, H, S, centre.astype(np.float32), sub.astype(np.float32), has_ray, sub_has_ray)
+
+    def mean_of_samples(self, rgb: np.ndarray, pixels: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) mean over the sub-samples that have a ray of (N * S * S, 3) sub-sample colours of `pixels`
+        (all pixels when None)."""
+        rgb = rgb.reshape(-1, self.samples * self.samples, 3)
+        if self.sub_has_ray is None:
+            return rgb.mean(axis=1)
+        weight = (self.sub_has_ray if pixels is None else self.sub_has_ray[pixels]).astype(np.float32)
+        return (rgb * weight[..., None]).sum(axis=1) / np.maximum(weight.sum(axis=1), 1.0)[:, None]
 
 
 def lidar_directions(beams: int, azimuth_steps: int, min_elevation_deg: float, max_elevation_deg: float) -> np.ndarray:

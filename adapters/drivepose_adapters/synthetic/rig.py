@@ -14,6 +14,7 @@ from .rigs import (
     DATASET_RIGS,
     GENERIC_LIDAR_NAME,
     GENERIC_LIDAR_POSITION,
+    KITTI360_FISHEYES,
     CameraSpec,
     LidarSpec,
     RigSpec,
@@ -28,8 +29,8 @@ DISTORTION = {"k1": -0.08, "k2": 0.015, "p1": 0.0008, "p2": -0.0006, "k3": 0.0}
 
 
 def rig_spec(config: Config) -> RigSpec:
-    """The rig of a resolved config: the dataset's (cameras, sizes and LiDAR as the config sets them) or the
-    generic street rig."""
+    """The rig of a resolved config: the dataset's (cameras, sizes and LiDAR as the config sets them; with
+    `fisheyes`, KITTI-360's two fisheyes after the perspective cameras) or the generic street rig."""
     c = config
     if c.dataset is None:
         lidar = LidarSpec(GENERIC_LIDAR_NAME, GENERIC_LIDAR_POSITION, c.lidar_beams, c.lidar_azimuth_steps,
@@ -37,6 +38,8 @@ def rig_spec(config: Config) -> RigSpec:
                           c.lidar_range_noise_m)
         return generic_rig(c.cameras, c.width, c.height, c.hfov_deg, lidar)
     spec = DATASET_RIGS[c.dataset].with_cameras(c.cameras)
+    if c.fisheyes:
+        spec = replace(spec, cameras=spec.cameras + KITTI360_FISHEYES)
     lidar = replace(spec.lidar, beams=c.lidar_beams, azimuth_steps=c.lidar_azimuth_steps,
                     min_elevation_deg=c.lidar_min_elevation_deg, max_elevation_deg=c.lidar_max_elevation_deg,
                     max_range_m=c.lidar_max_range_m, rate_hz=c.rate_hz, range_noise_m=c.lidar_range_noise_m)
@@ -44,11 +47,21 @@ def rig_spec(config: Config) -> RigSpec:
 
 
 def _sized(camera: CameraSpec, c: Config) -> CameraSpec:
+    """The camera at the config's size: `width`/`height`/`hfov_deg` for pinholes, else the native size times
+    `image_scale` (fisheyes always)."""
+    if camera.mei is not None:
+        return scaled(camera, c.image_scale)
     camera = replace(camera, width=c.width, height=c.height) if c.width is not None else scaled(camera, c.image_scale)
     return replace(camera, hfov_deg=c.hfov_deg) if c.hfov_deg is not None else camera
 
 
 def intrinsics(camera: CameraSpec) -> np.ndarray:
+    """K of a pinhole of `hfov_deg`, or a fisheye's calibrated K scaled to the image about its corner (-0.5, -0.5)."""
+    if camera.mei is not None:
+        m = camera.mei
+        sx, sy = camera.width / m.width, camera.height / m.height
+        return np.array([[m.gamma1 * sx, 0.0, (m.u0 + 0.5) * sx - 0.5], [0.0, m.gamma2 * sy, (m.v0 + 0.5) * sy - 0.5],
+                         [0.0, 0.0, 1.0]])
     f = (camera.width / 2) / np.tan(np.radians(camera.hfov_deg) / 2)
     return np.array([[f, 0.0, (camera.width - 1) / 2], [0.0, f, (camera.height - 1) / 2], [0.0, 0.0, 1.0]])
 
@@ -56,6 +69,11 @@ def intrinsics(camera: CameraSpec) -> np.ndarray:
 def sensors(spec: RigSpec, config: Config, rng: np.random.Generator) -> list[Sensor]:
     out = [Sensor(spec.lidar.name, "lidar", point_columns=("x", "y", "z", "intensity"))]
     for cam in spec.cameras:
+        if cam.mei is not None:
+            m = cam.mei
+            out.append(Sensor(cam.name, "camera", cam.width, cam.height, intrinsics(cam), "mei",
+                              {"xi": m.xi, "k1": m.k1, "k2": m.k2, "p1": m.p1, "p2": m.p2}))
+            continue
         dist = None
         if config.distortion:
             dist = {k: round(v * float(rng.uniform(0.85, 1.15)), 6) for k, v in DISTORTION.items()}

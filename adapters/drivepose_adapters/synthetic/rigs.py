@@ -24,14 +24,33 @@ Trigger = Literal["offsets", "with_lidar", "lidar_passes"]
 
 
 @dataclass(frozen=True)
+class MeiSpec:
+    """A `mei` (unified omnidirectional) calibration at its native image size: `xi`, distortion `k1 k2 p1 p2` and
+    K = [[gamma1, 0, u0], [0, gamma2, v0], [0, 0, 1]] (OpenCV pixel centres)."""
+
+    width: int
+    height: int
+    xi: float
+    k1: float
+    k2: float
+    p1: float
+    p2: float
+    gamma1: float
+    gamma2: float
+    u0: float
+    v0: float
+
+
+@dataclass(frozen=True)
 class CameraSpec:
     name: str
     yaw_deg: float  # about the rig's z axis, 0 = forward, positive = to the left
     position_m: tuple[float, float, float]  # in the rig frame
     width: int  # native image size, pixels
     height: int
-    hfov_deg: float  # horizontal field of view
+    hfov_deg: float  # horizontal field of view (pinhole cameras; a `mei` camera's comes from its calibration)
     pitch_down_deg: float = 3.0
+    mei: MeiSpec | None = None  # a fisheye: its native calibration instead of a pinhole of `hfov_deg`
 
 
 @dataclass(frozen=True)
@@ -67,7 +86,7 @@ def _cam(name, yaw, position, size, fx, pitch=3.0) -> CameraSpec:
 
 
 # KITTI-360: the two forward perspective cameras (rectified 1408x376, fx 552.55, baseline about 0.6 m) and the
-# Velodyne HDL-64E (64 beams, +2.0 to -24.9 deg, 10 Hz, 120 m). The fisheyes image_02/03 are not rendered.
+# Velodyne HDL-64E (64 beams, +2.0 to -24.9 deg, 10 Hz, 120 m). The fisheyes are `KITTI360_FISHEYES`.
 KITTI360 = RigSpec(
     "kitti360",
     (_cam("image_00", 0.0, (1.35, 0.30, 1.55), (1408, 376), 552.55, pitch=1.0),
@@ -113,6 +132,21 @@ WAYMO = RigSpec(
      _cam("SIDE_RIGHT", -90.0, (1.43, -0.10, 2.12), (1920, 886), 2060.0, pitch=1.0)),
     LidarSpec("TOP", (1.43, 0.0, 2.18), 64, 2650, -17.6, 2.4, 75.0, 10.0, 0.02),
     trigger="lidar_passes")
+
+# KITTI-360's side fisheyes (`Config.fisheyes`), 1400x1400, with the calibrations of image_02.yaml / image_03.yaml.
+# Mounting from calib_cam_to_pose.txt (pose frame x forward, y right, z down) relative to image_00: 0.85-0.87 m
+# behind it, 0.15 m left / 0.74 m right of it (0.45 m either side of the stereo pair's centre), 0.42 m above it;
+# optical axes level (image_02 0.6 deg down, image_03 level) and 1.8 / 1.4 deg behind the side direction.
+KITTI360_FISHEYES = (
+    CameraSpec("image_02", 91.8, (0.50, 0.45, 1.97), 1400, 1400, 180.0, pitch_down_deg=0.6,
+               mei=MeiSpec(1400, 1400, 2.2134047507854890, 1.6798235660113681e-02, 1.6548773243373522,
+                           4.2223943394772046e-04, 4.2462134260997584e-04, 1336.3220825849971, 1335.7883350012958,
+                           716.94323510126321, 705.76498308221585)),
+    CameraSpec("image_03", -91.4, (0.48, -0.44, 1.97), 1400, 1400, 180.0, pitch_down_deg=0.0,
+               mei=MeiSpec(1400, 1400, 2.5535139132482758, 4.9370396274089505e-02, 4.5068455478645308,
+                           1.3477698472982495e-03, -7.0340482615055284e-04, 1485.4388981875156, 1484.9477411748708,
+                           698.88316784030962, 698.14541887723055)),
+)
 
 DATASET_RIGS: dict[str, RigSpec] = {r.dataset: r for r in (KITTI360, NUSCENES, PANDASET, WAYMO)}
 

@@ -20,7 +20,8 @@ Cameras, in the order they act (on the float image, before the clip and the roun
     the box filter of that displacement segment centred on it, integrated along the segment's major axis over
     K = 2 round(d / 2) + 1 pixels (d: the major component; at most 17, with a stride beyond 17 px) with linear
     interpolation across. Motion below one pixel leaves the pixel unchanged. At the speeds of the dataset
-    presets this is 1-10 px at native size (most on the side cameras).
+    presets this is 1-10 px at native size (most on the side cameras). Fisheyes: the flow comes from the same
+    back-projection along their unit rays; at the rim of the image circle the filter reads the black outside it.
     `exposure_changes`: auto-exposure and auto white balance. Each camera has its own smooth gain curve over the
     drive, exp of a sum of three low-frequency sinusoids reaching 0.75 or 1.3 (about -0.4 to +0.4 stops), and
     red and blue gains of 1 +- 2 % (a fixed per-camera cast) +- 2 % (a smooth drift), green fixed (typical AWB
@@ -28,10 +29,13 @@ Cameras, in the order they act (on the float image, before the clip and the roun
     `vignetting`: brightness falls off as cos(theta)^1, theta the ray's angle to the optical axis. Natural
     vignetting is cos^4 theta; lens design and the image processor's lens-shading correction leave an effective
     exponent of about 1 in processed images: about 12 % at the corners of narrow lenses (58 deg diagonal),
-    23 % at 80 deg, 36 % at 100 deg (typical).
+    23 % at 80 deg, 36 % at 100 deg (typical). Fisheyes (`mei` cameras, which see past 90 deg) fall off as
+    cos(theta / 2)^2 = (1 + cos theta) / 2 instead: 7 % at 30 deg, 50 % at 90 deg, 59 % at 100 deg off axis (the
+    image rim of KITTI-360's fisheyes), dark towards the rim as in their images.
     `sensor_noise`: Poisson-Gaussian noise approximated as Gaussian with variance a * I + b on the value I in
     [0, 1]: a = 1 / 2400 (shot noise of a 2400 electron full scale, typical of small automotive pixels at
     moderate gain) and b = 0.004^2 (read noise, about one 8-bit step): sigma = 1.5 % of full scale in mid-grey.
+    Pixels outside a fisheye's image circle (no ray) stay black after all effects.
 """
 from __future__ import annotations
 
@@ -114,10 +118,14 @@ NOISE_SHOT = 1.0 / 2400.0  # variance per unit of value (1 / full-scale electron
 NOISE_READ = 0.004 ** 2  # variance floor
 
 
-def vignetting(directions_camera: np.ndarray, height: int, width: int) -> np.ndarray:
-    """(H, W, 1) float32 relative illumination cos(theta)^n of the pixels whose (unit-z) camera-frame ray
-    directions are `directions_camera` (H * W, 3), row-major."""
-    cos = 1.0 / np.linalg.norm(np.asarray(directions_camera, np.float64), axis=1)
+def vignetting(directions_camera: np.ndarray, height: int, width: int, fisheye: bool = False) -> np.ndarray:
+    """(H, W, 1) float32 relative illumination of the pixels whose camera-frame ray directions are
+    `directions_camera` (H * W, 3), row-major: cos(theta)^n, theta the angle to the optical axis, or for a
+    `fisheye` ((1 + cos theta) / 2)^n, which stays positive past 90 deg."""
+    d = np.asarray(directions_camera, np.float64)
+    cos = d[:, 2] / np.linalg.norm(d, axis=1)
+    if fisheye:
+        cos = 0.5 * (1.0 + cos)
     return (cos ** VIGNETTING_EXPONENT).astype(np.float32).reshape(height, width, 1)
 
 
@@ -136,8 +144,9 @@ MOTION_BLUR_CHUNK_SAMPLES = 1 << 16
 def image_displacement(camera: CameraModel, directions_camera: np.ndarray, depth: np.ndarray,
                        T_world_from_camera: np.ndarray, T_start: np.ndarray, T_end: np.ndarray) -> np.ndarray:
     """(H * W, 2) float32 image motion of every pixel's scene point between the poses `T_start` and `T_end`
-    (static scene): the point at z-depth `depth` (inf: sky, a direction) along the unit-z ray of the pixel at pose
-    `T_world_from_camera`. Zero where the point is behind one of the two cameras."""
+    (static scene): the point at ray parameter `depth` (inf: sky, a direction) along the pixel's ray (unit-z:
+    `depth` is the z-depth; unit length: the distance) at pose `T_world_from_camera`. Zero where the point is
+    outside what the camera model maps at one of the two poses (behind a pinhole)."""
     d = np.asarray(directions_camera, np.float32)
     inverse_depth = (1.0 / np.maximum(np.asarray(depth, np.float32), np.float32(1e-6))).ravel()  # sky: 0
     motions = []
@@ -252,11 +261,12 @@ class CameraEffects:
     """The effects switched on for one camera, applied by `apply` in the order of a real camera's pipeline."""
 
     camera: CameraModel
-    directions_camera: np.ndarray  # (H * W, 3) unit-z pixel-centre rays
+    directions_camera: np.ndarray  # (H * W, 3) pixel-centre rays (unit z, or unit length for `mei`)
     exposure: Exposure | None = None
     vignette: np.ndarray | None = None  # (H, W, 1)
     noise: bool = False
     motion_blur: bool = False
+    no_ray: np.ndarray | None = None  # (H, W) bool: pixels outside a fisheye's image circle, kept black
 
     @property
     def any(self) -> bool:
@@ -275,6 +285,8 @@ class CameraEffects:
             image = image * self.vignette
         if self.noise:
             image = add_sensor_noise(image, rng)
+        if self.no_ray is not None:
+            image[self.no_ray] = 0.0
         return image
 
 
@@ -291,15 +303,18 @@ def shutter_times_ns(times_ns: np.ndarray, exposure_time_ms: float, start_ns: in
 
 
 def camera_effects(realism, camera: CameraModel, directions_camera: np.ndarray, exposure_rng: np.random.Generator,
-                   start_ns: int, end_ns: int) -> CameraEffects:
+                   start_ns: int, end_ns: int, has_ray: np.ndarray | None = None) -> CameraEffects:
     """The effects `realism` (a resolved `config.Realism`) switches on for one camera over the drive
-    [start_ns, end_ns]; `exposure_rng` draws its exposure and white-balance curves."""
+    [start_ns, end_ns]; `exposure_rng` draws its exposure and white-balance curves; `has_ray` (H * W,) marks the
+    pixels with a ray (None: all)."""
+    fisheye = not camera.has_unit_z_rays
     return CameraEffects(
         camera, directions_camera,
         exposure=Exposure(exposure_rng, start_ns, end_ns) if realism.exposure_changes else None,
-        vignette=vignetting(directions_camera, camera.height, camera.width) if realism.vignetting else None,
+        vignette=vignetting(directions_camera, camera.height, camera.width, fisheye) if realism.vignetting else None,
         noise=bool(realism.sensor_noise),
-        motion_blur=bool(realism.motion_blur) and realism.exposure_time_ms > 0)
+        motion_blur=bool(realism.motion_blur) and realism.exposure_time_ms > 0,
+        no_ray=None if has_ray is None else ~np.asarray(has_ray, bool).reshape(camera.height, camera.width))
 
 
 def describe(realism) -> dict:
