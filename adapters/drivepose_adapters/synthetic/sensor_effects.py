@@ -30,8 +30,8 @@ Cameras, in the order they act (on the float image, before the clip and the roun
     vignetting is cos^4 theta; lens design and the image processor's lens-shading correction leave an effective
     exponent of about 1 in processed images: about 12 % at the corners of narrow lenses (58 deg diagonal),
     23 % at 80 deg, 36 % at 100 deg (typical). Fisheyes (`mei` cameras, which see past 90 deg) fall off as
-    cos(theta / 2)^2 = (1 + cos theta) / 2 instead: 7 % at 30 deg, 50 % at 90 deg, 59 % at 100 deg off axis (the
-    image rim of KITTI-360's fisheyes), dark towards the rim as in their images.
+    cos(theta / 2)^2 = (1 + cos theta) / 2 instead: 7 % at 30 deg, 50 % at 90 deg, 73 % at 117 deg off axis (the
+    rim of image_02's image circle), dark towards the rim as in KITTI-360's fisheye images.
     `sensor_noise`: Poisson-Gaussian noise approximated as Gaussian with variance a * I + b on the value I in
     [0, 1]: a = 1 / 2400 (shot noise of a 2400 electron full scale, typical of small automotive pixels at
     moderate gain) and b = 0.004^2 (read noise, about one 8-bit step): sigma = 1.5 % of full scale in mid-grey.
