@@ -7,16 +7,18 @@ world                             the scene's world frame, z up, minus `origin` 
 world/<pose set>/trajectory       the rig trajectory (line strip)
 world/<pose set>/<lidar>          each scan, posed at its time by the pose set (points, one colour per pose set)
 world/<pose set>/<camera>         the camera pose at each image time (Transform3D)
-world/<pose set>/<camera>/image   the camera's pinhole frustum (Pinhole), the image, and its dynamic mask (`mask`)
+world/<pose set>/<camera>/image   the camera's pinhole frustum (Pinhole), the image, and its dynamic mask (`mask`);
+                                  a `mei` fisheye has no frustum (no pinhole describes it): its image is in 2D only
 world/boxes                       the annotated boxes around each scan time (moving orange, static grey)
 ```
 Every pose set has its own subtree, so each can be shown or hidden. One timeline, `sensor_time` (the sensor
 timestamps), holds every frame. Frames are read one at a time and streamed to the file, so memory stays bounded
 whatever the drive's length; `every`, `max_frames`, `image_downscale` and `max_points` bound the file's size.
-The viewer's pinhole has no distortion: images of distorted lenses are drawn as if undistorted, points and poses
-are exact. A pose set logs nothing at the frames outside its time span (an optimizer's output may cover only its
-subsequences): the viewer keeps showing its last pose there. The file is written to a temporary sibling and renamed
-into place when complete.
+The viewer's pinhole has no distortion: images of distorted lenses are drawn as if undistorted, points and poses are
+exact. Fisheyes (`mei`, which see past 90°) get no Pinhole, so the viewer shows their images in 2D views and their
+poses as axes, not in the 3D view; `info` lists them. A pose set logs nothing at the frames outside its time span
+(an optimizer's output may cover only its subsequences): the viewer keeps showing its last pose there. The file is
+written to a temporary sibling and renamed into place when complete.
 """
 from __future__ import annotations
 
@@ -160,6 +162,10 @@ class _Writer:
         rr = self.rr
         text = (f"scene {self.scene.name} ({self.scene.path})\npose sets: {', '.join(self.colors)}\n"
                 f"world origin subtracted: {self.origin.tolist()} m\ntimeline: {TIMELINE}")
+        fisheyes = [c for c in self.scene.cameras() if not self._camera(c).has_unit_z_rays]
+        if fisheyes:
+            text += (f"\nfisheyes without a frustum (mei: no pinhole describes them; images in 2D views only): "
+                     f"{', '.join(fisheyes)}")
         self._log("info", rr.TextDocument(text), static=True)
         self._log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for ps in self.pose_sets:
@@ -167,7 +173,8 @@ class _Writer:
             self._log(f"world/{ps.name}/trajectory", rr.LineStrips3D([strip], colors=[self.colors[ps.name]],
                                                                       radii=rr.Radius.ui_points(1.5)), static=True)
             for camera in self.scene.cameras():
-                self._log(f"world/{ps.name}/{camera}/image", self._pinhole(camera), static=True)
+                if self._camera(camera).has_unit_z_rays:
+                    self._log(f"world/{ps.name}/{camera}/image", self._pinhole(camera), static=True)
                 frames = self.scene.frames(camera)
                 if len(frames) and frames[0].mask_path is not None:
                     self._log(f"world/{ps.name}/{camera}/image/mask",

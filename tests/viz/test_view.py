@@ -129,3 +129,29 @@ def test_an_interrupted_recording_leaves_no_file(tmp_path, capsys, monkeypatch):
     out = tmp_path / "out" / "drive.rrd"
     assert main(["view", str(path), "--poses", "original", "--out", str(out)]) == 130
     assert len(calls) == 2 and list(out.parent.iterdir()) == []
+
+
+def test_fisheyes_get_their_images_without_a_pinhole_frustum(tmp_path, capsys):
+    pytest.importorskip("rerun")
+    pytest.importorskip("open3d")
+    from drivepose.progress import NullProgress
+    from drivepose_adapters.synthetic import Config, SyntheticAdapter
+
+    scene = tmp_path / "scene"
+    SyntheticAdapter(Config(preset="kitti360-tiny", fisheyes=True, frames=4, length_m=3.0, subsequence_length_m=1.0,
+                            moving_objects=0, pedestrians=0)).convert(None, None, scene, NullProgress())
+    out = tmp_path / "fish.rrd"
+    assert main(["view", str(scene), "--poses", "ground_truth", "--max-frames", "1", "--out", str(out),
+                 "--json"]) == 0
+    capsys.readouterr()
+    rows = read_back(out)
+
+    def components(entity):
+        return {c for _, row in rows[f"/world/ground_truth/{entity}"] for c in row}
+
+    assert any(c.startswith("Pinhole:") for c in components("image_00/image"))
+    fisheye = components("image_02/image")
+    assert not any(c.startswith("Pinhole:") for c in fisheye) and "EncodedImage:blob" in fisheye
+    assert "/world/ground_truth/image_02" in rows  # its pose
+    info = " ".join(str(v) for _, row in rows["/info"] for v in row.values())
+    assert "image_02, image_03" in info
