@@ -345,6 +345,9 @@ def rehearsal_section(results: Path) -> list[str]:
     out += table(["preset", "level", "seed", "drive", "images", "subsequences", "convert", "disk"], rows) + [""]
     out += [HEADER, *(method_row(e["config"]["preset"], e["config"]["level"], e["config"]["seed"],
                                  e["config"]["method"], e["numbers"]) for e in by_step["optimize"]), ""]
+    run_notes = notes(by_step["optimize"], lambda e: " ".join(
+        [e["config"]["preset"], e["config"]["level"], f"seed {e['config']['seed']}", e["config"]["method"]]))
+    out += [*run_notes, ""] if run_notes else []
     for e in by_step["bench"]:
         c, n = e["config"], e["numbers"]
         if n.get("status") == "failed":
