@@ -31,8 +31,9 @@ class TriangulationConfig:
     filter_min_tri_angle_deg: float = _f(1.5, "COLMAP point filter: minimum triangulation angle")
     min_images: int = _f(3, "fewer images in the subsequence: the metric is unavailable")
     min_points: int = _f(10, "fewer triangulated points: the metric is unavailable")
-    num_threads: int = _f(-1, "COLMAP matching and triangulation threads (-1: all cores; SIFT extraction uses one, "
-                              "so results do not depend on thread timing); not part of the results' cache key")
+    num_threads: int = _f(1, "COLMAP matching and triangulation threads (-1: all cores): more are faster but make "
+                             "the values depend on thread timing (docs/metrics.md, Reproducibility); SIFT "
+                             "extraction always uses one; not part of the results' cache key")
 
     # how the result is computed, not what it is: left out of the cache keys (drivepose.config.execution_fields)
     EXECUTION_FIELDS: ClassVar[tuple[str, ...]] = ("num_threads",)

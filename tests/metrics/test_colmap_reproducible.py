@@ -1,5 +1,5 @@
-"""Two fresh feature databases of one scene are the same: image ids in the scene's order, identical keypoints and
-verified pairs, whatever `num_threads` (SIFT extraction runs on one thread; docs/metrics.md, "Reproducibility")."""
+"""Two fresh feature databases of one scene are the same with the default settings: image ids in the scene's
+order, identical keypoints and verified pairs (docs/metrics.md, "Reproducibility")."""
 from __future__ import annotations
 
 import hashlib
@@ -24,7 +24,7 @@ def _content(db_path: Path) -> tuple[list[str], dict[str, str], dict[tuple[str, 
     return [names[i] for i in sorted(names)], keypoints, pairs
 
 
-def test_fresh_feature_databases_are_identical_with_several_threads(tiny_scene_master, tmp_path, monkeypatch):
+def test_fresh_feature_databases_are_identical(tiny_scene_master, tmp_path, monkeypatch):
     import pycolmap
 
     from drivepose import open_scene
@@ -43,7 +43,7 @@ def test_fresh_feature_databases_are_identical_with_several_threads(tiny_scene_m
     # also checks what makes the order fixed on large scenes: extraction on one thread.
     monkeypatch.setattr(pycolmap, "extract_features", recording)
     scene = open_scene(tiny_scene_master)
-    config = ReprojectionConfig(num_threads=2)
+    config = ReprojectionConfig()
     runs = [_content(ensure_features(scene, config, tmp_path / f"cache-{k}", NullProgress()).path) for k in (0, 1)]
     order = [im.name for im in scene_images(scene, config)]
     assert runs[0][0] == runs[1][0] == order  # ids follow the scene's image order, not thread timing

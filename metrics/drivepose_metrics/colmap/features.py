@@ -201,8 +201,7 @@ def _extract(db_path: Path, image_root: Path, images: list[ImageEntry], scene: A
     extraction.sift.max_num_features = int(config.max_features)
     # One thread: COLMAP numbers the images in the order their extraction finishes, and the image ids orient each
     # pair for RANSAC verification. With several threads two fresh runs verified 0.4-2.4 % of the pairs differently
-    # on the default scene, which moved P->M by up to 0.9 %; single-threaded extraction makes every metric value
-    # bitwise reproducible (matching and triangulation keep `num_threads`). docs/metrics.md, "Reproducibility".
+    # on the default scene, which moved P->M by up to 0.9 %. docs/metrics.md, "Reproducibility".
     extraction.num_threads = 1
     extraction.use_gpu = False
     with progress.task("SIFT features", total=len(images)) as task:
