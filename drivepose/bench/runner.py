@@ -741,9 +741,9 @@ def _ground_truth(doc: dict[str, Any], table: ScoreTable, proxy: dict[str, Metri
     def column(name: str) -> Callable[[tuple[str, str], str], float | None]:
         return lambda row, pose: (truth.get((row[0], row[1], pose)) or {}).get(name)
 
-    correlation = {m: _correlation(table, rows, pool, m, info, column(TRUE_ERROR)) for m, info in proxy.items()}
     by_column = {c: {m: _correlation(table, rows, pool, m, info, column(c)) for m, info in proxy.items()}
                  for c in (TRUE_ERROR, PIXEL_ERROR, LIDAR_ERROR)}
+    correlation = by_column[TRUE_ERROR]
     hits, total, metric_hits, by_definition = _vote_accuracy(doc, table, rows, proxy, truth)
     return {"reference": spec.reference, "definition": truth_infos[TRUE_ERROR].description,
             "truly_best": {"definition": TRULY_BEST, "columns": list(TRULY_BEST_DEFINITIONS[TRULY_BEST])},

@@ -97,6 +97,18 @@ class _Span:
             idx = idx[np.unique(np.linspace(0, len(idx) - 1, cap).round().astype(int))]
         return idx, t[idx]
 
+    def sensor_poses(self, scene: Any, sensor: str, T_align: np.ndarray, cap: int | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """(frame indices, timestamps, reference and aligned-estimate `T_world_from_sensor`) of `sensor`'s frames
+        inside the span (`frames`); None when a pose set lacks the sensor or no frame is inside."""
+        if sensor not in self.estimate.extrinsics or sensor not in self.reference.extrinsics:
+            return None
+        idx, t = self.frames(scene, sensor, cap)
+        if len(t) == 0:
+            return None
+        return (idx, t, self.reference.T_world_from_sensor(sensor, t, outside="clamp"),
+                T_align @ self.estimate.T_world_from_sensor(sensor, t, outside="clamp"))
+
 
 def true_errors(scene: Any, estimate: Any, reference: Any, subsequence: Any, weight: float = 0.1,
                 mode: str = "absolute") -> dict[str, float | None]:
@@ -117,13 +129,10 @@ def true_errors(scene: Any, estimate: Any, reference: Any, subsequence: Any, wei
     per_frame = []
     ext_rot, ext_trans = [], []
     for s in scene.sensors:
-        if s not in estimate.extrinsics or s not in reference.extrinsics:
+        poses = span.sensor_poses(scene, s, T_align)
+        if poses is None:
             continue
-        _, t = span.frames(scene, s)
-        if len(t) == 0:
-            continue
-        rot, trans = se3.relative_error(T_align @ estimate.T_world_from_sensor(s, t, outside="clamp"),
-                                        reference.T_world_from_sensor(s, t, outside="clamp"))
+        rot, trans = se3.relative_error(poses[3], poses[2])
         per_frame.append(np.asarray(trans) + weight * np.asarray(rot))
         r, tr = se3.relative_error(estimate.T_rig_from_sensor(s), reference.T_rig_from_sensor(s))
         ext_rot.append(float(r))
@@ -170,13 +179,12 @@ def _lidar_sample(scene: Any, span: _Span, T_align: np.ndarray) -> _LidarSample 
     """The LiDAR sample of the module docstring; None when no sweep lies inside the span or no point is static."""
     points, sweeps, T_ref, T_est, times = [], [], [], [], []
     for lidar in scene.lidars():
-        if lidar not in span.estimate.extrinsics or lidar not in span.reference.extrinsics:
+        poses = span.sensor_poses(scene, lidar, T_align, MAX_FRAMES_PER_SENSOR)
+        if poses is None:
             continue
-        idx, t = span.frames(scene, lidar, MAX_FRAMES_PER_SENSOR)
-        if len(idx) == 0:
-            continue
-        T_ref.append(span.reference.T_world_from_sensor(lidar, t, outside="clamp"))
-        T_est.append(T_align @ span.estimate.T_world_from_sensor(lidar, t, outside="clamp"))
+        idx, t = poses[0], poses[1]
+        T_ref.append(poses[2])
+        T_est.append(poses[3])
         for i, t_ns in zip(idx, t):
             points.append(scene.load_points(lidar, int(i))[:, :3])  # float32 until subsampled
             sweeps.append(np.full(len(points[-1]), len(times)))
@@ -216,14 +224,10 @@ def _pixel_displacement_px(scene: Any, span: _Span, T_align: np.ndarray, points_
     """`true_pixel_px` of the module docstring for static world points (N, 3); None when no pair counts."""
     total, count = 0.0, 0
     for camera in scene.cameras():
-        if camera not in span.estimate.extrinsics or camera not in span.reference.extrinsics:
+        poses = span.sensor_poses(scene, camera, T_align, MAX_FRAMES_PER_SENSOR)
+        if poses is None:
             continue
-        _, t = span.frames(scene, camera, MAX_FRAMES_PER_SENSOR)
-        if len(t) == 0:
-            continue
-        d = _camera_displacements(scene.sensors[camera].camera, points_world,
-                                  span.reference.T_world_from_sensor(camera, t, outside="clamp"),
-                                  T_align @ span.estimate.T_world_from_sensor(camera, t, outside="clamp"))
+        d = _camera_displacements(scene.sensors[camera].camera, points_world, poses[2], poses[3])
         total, count = total + float(d.sum()), count + len(d)
     return total / count if count else None
 
