@@ -193,14 +193,7 @@ def camera_mask(camera: CameraModel, T_world_from_camera: np.ndarray, boxes: Box
     if not camera.has_unit_z_rays:
         return _omnidirectional_mask(camera, T_world_from_camera, boxes, margin_m, mask)
     rays = _camera_rays(camera)  # (x, y, 1): t along a ray is the depth z
-    T_world_from_camera = np.asarray(T_world_from_camera, dtype=np.float64)
-    T_camera_from_world = se3.inverse(T_world_from_camera)
-    for T_world_from_box, size in zip(np.asarray(boxes.T_world_from_box, np.float64),
-                                      np.asarray(boxes.size_lwh, np.float64)):
-        half = np.abs(size) / 2.0 + margin_m
-        if (half <= 0).any():
-            continue
-        T_camera_from_box = T_camera_from_world @ T_world_from_box
+    for T_camera_from_box, half in _boxes_in_camera(T_world_from_camera, boxes, margin_m):
         vertices = _clipped_vertices(se3.transform_points(T_camera_from_box, _SIGNS * half), NEAR_M)
         if len(vertices) == 0:
             continue  # entirely closer than the near plane or behind the camera
@@ -223,18 +216,22 @@ def camera_mask(camera: CameraModel, T_world_from_camera: np.ndarray, boxes: Box
     return mask
 
 
+def _boxes_in_camera(T_world_from_camera: np.ndarray, boxes: Boxes, margin_m: float):
+    """(T_camera_from_box, half extents enlarged by `margin_m`) of each box with a positive size."""
+    T_camera_from_world = se3.inverse(np.asarray(T_world_from_camera, dtype=np.float64))
+    for T_world_from_box, size in zip(np.asarray(boxes.T_world_from_box, np.float64),
+                                      np.asarray(boxes.size_lwh, np.float64)):
+        half = np.abs(size) / 2.0 + margin_m
+        if not (half <= 0).any():
+            yield T_camera_from_world @ T_world_from_box, half
+
+
 def _omnidirectional_mask(camera: CameraModel, T_world_from_camera: np.ndarray, boxes: Boxes, margin_m: float,
                           mask: np.ndarray) -> np.ndarray:
     """`camera_mask` for unit-length rays: each box is tested on the pixels inside the cone of its bounding sphere."""
     rays = _omni_rays(camera)
-    T_camera_from_world = se3.inverse(np.asarray(T_world_from_camera, dtype=np.float64))
     flat = mask.reshape(-1)
-    for T_world_from_box, size in zip(np.asarray(boxes.T_world_from_box, np.float64),
-                                      np.asarray(boxes.size_lwh, np.float64)):
-        half = np.abs(size) / 2.0 + margin_m
-        if (half <= 0).any():
-            continue
-        T_camera_from_box = T_camera_from_world @ T_world_from_box
+    for T_camera_from_box, half in _boxes_in_camera(T_world_from_camera, boxes, margin_m):
         centre, radius = T_camera_from_box[:3, 3], float(np.linalg.norm(half))
         distance = float(np.linalg.norm(centre))
         if distance > radius:  # outside the sphere: only rays within its cone can meet the box
