@@ -184,18 +184,33 @@ class PhotometricProblem:
         self.coeffs = [torch.as_tensor(m.coeffs, dtype=torch.float32, device=dev) if any(m.coeffs) else None
                        for m in data.camera_models]
         self.xi = [m.xi if m.model == "mei" else None for m in data.camera_models]
-        # One atlas per pyramid level: every image stacked vertically, so one grid_sample call reads any pixel of any
-        # image (bilinear, differentiable in the pixel position). Projections never come near an image's border.
         n, H, W = data.n_images, data.H, data.W
-        img = data.images.view(n, H, W, 3).permute(0, 3, 1, 2).float().cpu() / 255.0
         valid = torch.from_numpy(data._valid_image).float()[:, None]
-        self.atlas: dict[float, torch.Tensor] = {}
-        for sigma in sorted({float(x) for x in settings.blur_px}):
-            level = img if sigma <= 0 else torch.cat([blur_images(img[a:a + 16], valid[a:a + 16], sigma)
-                                                     for a in range(0, n, 16)])
-            self.atlas[sigma] = level.permute(1, 0, 2, 3).reshape(1, 3, n * H, W).contiguous().to(dev)
         self.valid_atlas = valid.permute(1, 0, 2, 3).reshape(1, 1, n * H, W).to(dev)
+        self._atlas_sigma: float | None = None  # the pyramid level `atlas` holds (built on first use)
+        self._atlas: torch.Tensor | None = None
         self.pairs = torch.zeros(0, 2, dtype=torch.int64, device=dev)  # (point, image) observations
+
+    def atlas(self, sigma: float) -> torch.Tensor:
+        """(1, 3, n * H, W) every image at blur `sigma` stacked vertically, so one grid_sample call reads any pixel
+        of any image (bilinear, differentiable in the pixel position). One level is held at a time, built when the
+        loss first asks for it: the levels are used one after the other, and a float level of a long subsequence is
+        gigabytes (4 bytes x 3 colours per pixel)."""
+        sigma = float(sigma)
+        if sigma != self._atlas_sigma:
+            self._atlas = None  # release the previous level before the next one is built
+            d = self.data
+            n, H, W = d.n_images, d.H, d.W
+            images = d.images.view(n, H, W, 3)
+            level = torch.empty(3, n, H, W)
+            for a in range(0, n, 16):  # chunks: one float copy of 16 images at a time
+                img = images[a:a + 16].permute(0, 3, 1, 2).float().cpu() / 255.0
+                if sigma > 0:
+                    valid = torch.from_numpy(d._valid_image[a:a + 16]).float()[:, None]
+                    img = blur_images(img, valid, sigma)
+                level[:, a:a + 16] = img.permute(1, 0, 2, 3)
+            self._atlas, self._atlas_sigma = level.reshape(1, 3, n * H, W).to(d.device), sigma
+        return self._atlas
 
     def current_points(self) -> torch.Tensor:
         """(N, 3) the points at the current trajectory (fixed unless the trajectory is trained)."""
@@ -323,7 +338,7 @@ class PhotometricProblem:
         uv, _, inside = self._project_pairs(T_local_from_camera, point, image, points, frame_time_s=frame_time_s)
         if not fixed:
             point, image, uv = point[inside], image[inside], uv[inside]  # a pose step can push a point out of view
-        colour = self._sample(self.atlas[sigma], uv, image, mode=self.s.interpolation)
+        colour = self._sample(self.atlas(sigma), uv, image, mode=self.s.interpolation)
         if gain is not None:
             sensor = self.data.image_sensor[image]
             colour = colour * gain[sensor] + bias[sensor]

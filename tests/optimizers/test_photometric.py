@@ -237,3 +237,26 @@ def test_a_view_margin_keeps_every_observation_through_a_pose_step(scene):
     assert n8 < n0  # the margin takes fewer observations
     assert start0 == n0 and step0 < n0  # without it, the step drops some
     assert start8 == n8 and step8 == n8  # with it, none
+
+
+def test_the_atlas_holds_one_pyramid_level_built_like_the_blurred_images(scene):
+    """The problem keeps one blur level in memory at a time; each level, built on demand, is every image blurred
+    with `blur_images` (dynamic pixels left out) and stacked vertically, whatever level came before."""
+    from drivepose.nerf.data import blur_images
+    from drivepose.nerf.model import occupancy_of
+    from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings
+    from drivepose.nerf.stages import TwoStageRun
+
+    cfg = MoisstOptimizer.Config(device="cpu")
+    run = TwoStageRun(cfg, scene, scene.pose_set("ground_truth"), scene.subsequences()[:1], None, NullProgress())
+    data = run.data(run.subsequences[0])
+    problem = PhotometricProblem(data, occupancy_of(data, cfg), PhotometricSettings(max_points=3000), seed=0)
+    n, H, W = data.n_images, data.H, data.W
+    images = data.images.view(n, H, W, 3).permute(0, 3, 1, 2).float() / 255.0
+    valid = torch.from_numpy(data._valid_image).float()[:, None]
+    for sigma in (2.0, 0.0, 2.0):
+        expected = images if sigma == 0 else blur_images(images, valid, sigma)
+        atlas = problem.atlas(sigma)
+        assert atlas.shape == (1, 3, n * H, W)
+        assert torch.allclose(atlas[0].reshape(3, n, H, W).permute(1, 0, 2, 3), expected, atol=1e-6)
+        assert problem.atlas(sigma) is atlas  # held, not rebuilt
