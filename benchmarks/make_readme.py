@@ -363,12 +363,24 @@ def rehearsal_section(results: Path) -> list[str]:
 def time_section(results: Path) -> list[str]:
     from time_offsets import HEADER, row
 
-    entries = load("time_offsets", results)
+    everything = load("time_offsets", results)
+    entries = [e for e in everything if e["config"].get("step") != "drive"]
     if not entries:
         return ["No time results yet: run `benchmarks/time_offsets.py`.", ""]
     out = [provenance(entries), "", HEADER, *(row(e["config"], e["numbers"]) for e in entries), ""]
     run_notes = notes(entries, lambda e: f"{e['config']['case']} seed {e['config']['seed']}")
-    return out + ([*run_notes, ""] if run_notes else [])
+    out += [*run_notes, ""] if run_notes else []
+    drives = sorted((e for e in everything if e["config"].get("step") == "drive"), key=lambda e: e["config"]["seed"])
+    if drives:
+        rows = [[str(e["config"]["seed"]), sid, f"{m['speed_mean_mps']:.2f} ± {m['speed_std_mps']:.2f}",
+                 f"{m['speed_min_mps']:.2f}-{m['speed_max_mps']:.2f}", f"{m['accel_rms_mps2']:.2f}",
+                 f"{m['yaw_rate_rms_dps']:.1f}"]
+                for e in drives for sid, m in e["numbers"].items() if isinstance(m, dict)]
+        out += ["The drives of the `offsets` scenes (ground truth, LiDAR frames): a time offset differs from an "
+                "along-track translation only where the speed changes or the rig turns.", "",
+                *table(["seed", "subsequence", "speed m/s", "range m/s", "acceleration rms m/s²", "yaw rate rms °/s"],
+                       rows), ""]
+    return out
 
 
 def time_bias_section(results: Path) -> list[str]:

@@ -109,6 +109,34 @@ def time_errors(scene_path: Path, pose_set: str) -> dict[str, Any]:
     return out
 
 
+def drive_motion(scene_path: Path) -> dict[str, Any]:
+    """Per subsequence, how the ground-truth drive moves (what separates a time offset from an along-track
+    translation: at constant speed on a straight line the two are the same): the rig's mean speed and its spread
+    (m/s), the rms of its acceleration along the track (m/s^2) and of its yaw rate (deg/s), from the LiDAR frames."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from drivepose import open_scene
+
+    scene = open_scene(scene_path)
+    truth = scene.pose_set("ground_truth")
+    stamps = scene.frames(scene.reference_sensor).timestamps_ns
+    out = {}
+    for sub in scene.subsequences():
+        ts = stamps[sub.contains(stamps)]
+        T = truth.T_world_from_rig(ts)
+        step_s = np.diff(ts) * 1e-9
+        speed = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) / step_s
+        accel = np.diff(speed) / (0.5 * (step_s[1:] + step_s[:-1]))
+        yaw = np.unwrap(Rotation.from_matrix(T[:, :3, :3]).as_euler("ZYX")[:, 0])
+        yaw_rate = np.degrees(np.diff(yaw) / step_s)
+        out[sub.id] = {"speed_mean_mps": float(speed.mean()), "speed_std_mps": float(speed.std()),
+                       "speed_min_mps": float(speed.min()), "speed_max_mps": float(speed.max()),
+                       "accel_rms_mps2": float(np.sqrt(np.mean(accel ** 2))),
+                       "yaw_rate_rms_dps": float(np.sqrt(np.mean(yaw_rate ** 2)))}
+    return out
+
+
 def baseline(path: Path, seed: int) -> dict[str, Any] | None:
     """The accuracy benchmark's numbers of the synchronised scene of `seed` (moisst, default budget)."""
     if not path.exists():
@@ -186,6 +214,14 @@ def main(argv: list[str] | None = None) -> int:
             entry = results.measured(config, lambda: measure_case(args, scene_path, config), args.rerun)
             rows.append(row(config, entry["numbers"]))
             print(rows[-1], flush=True)
+        if any(c.startswith("offsets") for c in args.cases):  # the drive that the offsets are estimated on
+            scene_path = synthetic_scene(args.work, "default", seed, scene_options("offsets", args.offset_ms))
+            config = {"step": "drive", "preset": "default", "seed": seed, "offset_ms": args.offset_ms}
+            motion = results.measured(config, lambda: drive_motion(scene_path), args.rerun)["numbers"]
+            print(f"seed {seed} drive: " + "; ".join(
+                f"{sid} speed {m['speed_mean_mps']:.2f} ± {m['speed_std_mps']:.2f} m/s, acceleration rms "
+                f"{m['accel_rms_mps2']:.2f} m/s², yaw rate rms {m['yaw_rate_rms_dps']:.1f} °/s"
+                for sid, m in motion.items() if isinstance(m, dict)), flush=True)
     print(f"\n{HEADER}\n" + "\n".join(rows) + f"\n\nresults: {args.out}")
     return 1 if any("failed:" in r for r in rows) else 0
 
