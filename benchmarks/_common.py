@@ -8,6 +8,7 @@ its key: an entry point skips a configuration the file already holds, and a reru
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shlex
@@ -121,17 +122,14 @@ def command_line(argv: list[str] | None = None) -> str:
 
 # --- the results file ---------------------------------------------------------------------------------------------
 class Results:
-    """One entry point's results file, read at creation and rewritten atomically (`drivepose.atomic`) on each change."""
+    """One entry point's results file, read at creation and rewritten atomically (`drivepose.atomic`) on each change,
+    under a lock and merged with what other processes wrote to it meanwhile."""
 
     def __init__(self, path: Path, benchmark: str):
         self.path = Path(path)
         self.benchmark = benchmark
-        self.entries: list[dict[str, Any]] = []
-        if self.path.exists():
-            doc = json.loads(self.path.read_text())
-            if doc.get("benchmark") != benchmark:
-                raise SystemExit(f"{self.path} holds results of {doc.get('benchmark')!r}, not {benchmark!r}")
-            self.entries = doc["entries"]
+        self.entries: list[dict[str, Any]] = self._read()
+        self._mine: set[str] = set()  # configs of the entries this process put
 
     def find(self, config: dict[str, Any]) -> dict[str, Any] | None:
         key = _canonical(config)
@@ -147,9 +145,39 @@ class Results:
         if note:
             entry["note"] = note
         key = _canonical(config)
-        self.entries = [e for e in self.entries if _canonical(e["config"]) != key] + [entry]
-        self.write()
+        with self._locked():
+            # Another process may have written entries since this one read the file (two benchmarks sharing a
+            # results file): the file's entries are kept (the newest measurement of a config is the last one
+            # written), this one replaces its config's, and those this process put that the file lacks are added.
+            self._mine.add(key)
+            mine = {k: e for e in self.entries if (k := _canonical(e["config"])) in self._mine and k != key}
+            mine[key] = entry
+            merged = []
+            for e in self._read():
+                k = _canonical(e["config"])
+                merged.append(entry if k == key else e)
+                mine.pop(k, None)
+            self.entries = merged + list(mine.values())
+            self.write()
         return entry
+
+    @contextlib.contextmanager
+    def _locked(self):
+        """An exclusive lock on the results file (a `.lock` file beside it) while it is read and rewritten."""
+        import fcntl
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path.with_name(self.path.name + ".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            yield
+
+    def _read(self) -> list[dict[str, Any]]:
+        if not self.path.exists():
+            return []
+        doc = json.loads(self.path.read_text())
+        if doc.get("benchmark") != self.benchmark:
+            raise SystemExit(f"{self.path} holds results of {doc.get('benchmark')!r}, not {self.benchmark!r}")
+        return doc["entries"]
 
     def measured(self, config: dict[str, Any], measure: Any, rerun: bool = False) -> dict[str, Any]:
         """The entry of `config`: the stored one, or (none stored, `rerun`, or a stored failure) a new one with
