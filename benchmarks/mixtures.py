@@ -9,8 +9,10 @@ Per synthetic scene (`--presets` x `--seeds`, the scenes of `accuracy.py`: extri
 1. A pool of candidates: `--pool` pose sets drawn from `ground_truth`, each with its own random mixture of errors:
    camera extrinsics off (probability 0.8; 0.05-0.6 deg and 0.5-6 cm, per camera in its own direction), per-frame
    jitter of the rig (0.5; 0.01-0.1 deg, 0.3-3 cm), a smooth drift of the trajectory (0.5; 0.02-0.3 deg, 1-8 cm),
-   at least one of them; and the optimizer outputs: every `bench-<method>-*` pose set the scene holds (from
-   `accuracy.py`), kiss-icp run where missing.
+   at least one of them, and with `--time-probability` (default 0: none) time offsets of the cameras (each uniform
+   in +- a bound of 1-10 ms, which at the scenes' 6-7 m/s moves a camera by up to 7 cm along the track); and the
+   optimizer outputs: every
+   `bench-<method>-*` pose set the scene holds (from `accuracy.py`), kiss-icp run where missing.
 2. `--mixtures` benches: each draws `--candidates` pose sets from the pool and runs `drivepose bench` on them and
    `original` (`--metrics`, no plots, no `selected`); one results entry per bench, with every candidate's metric
    values and true errors per subsequence.
@@ -42,6 +44,9 @@ CLOSE_GAP = 0.2  # "close" rows: the two best candidates' pixel errors differ by
 COMPONENTS = {"extrinsic": (0.8, (0.05, 0.6), (0.005, 0.06)),
               "jitter": (0.5, (0.01, 0.1), (0.003, 0.03)),
               "drift": (0.5, (0.02, 0.3), (0.01, 0.08))}
+# (ms low, ms high) of the time component (probability `--time-probability`): the cameras' time offsets, each uniform
+# in +- a bound drawn from this range, from its own random stream (the other components' draws do not depend on it)
+TIME_OFFSET_BOUND_MS = (1.0, 10.0)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -51,6 +56,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--pool", type=int, default=10, help="drawn candidates per scene")
     ap.add_argument("--mixtures", type=int, default=6, help="benches per scene")
     ap.add_argument("--candidates", type=int, default=5, help="pose sets per bench besides original")
+    ap.add_argument("--time-probability", type=float, default=0.0,
+                    help="probability that a drawn candidate's cameras get time offsets (0: none)")
     ap.add_argument("--metrics", default=METRICS)
     ap.add_argument("--set", dest="metric_overrides", action="append", default=[], metavar="METRIC.KEY=VALUE")
     ap.add_argument("--out", type=Path, default=RESULTS / "mixtures.json")
@@ -69,8 +76,18 @@ def draw_errors(rng: Any) -> dict[str, tuple[float, float]]:
             return out
 
 
-def drawn_pool(scene_path: Path, preset: str, seed: int, size: int) -> dict[str, dict[str, Any]]:
-    """Write the drawn candidates into the scene (once); {name: the errors drawn}."""
+def draw_time_offsets(rng: Any, cameras: list[str], probability: float) -> dict[str, int]:
+    """The time component: {camera: offset ns}, or {} (probability 1 - `probability`)."""
+    if rng.uniform() >= probability:
+        return {}
+    bound_ms = rng.uniform(*TIME_OFFSET_BOUND_MS)
+    return {cam: int(round(rng.uniform(-bound_ms, bound_ms) * 1e6)) for cam in cameras}
+
+
+def drawn_pool(scene_path: Path, preset: str, seed: int, size: int,
+               time_probability: float = 0.0) -> dict[str, dict[str, Any]]:
+    """Write the drawn candidates into the scene (again where one there differs from its draw); {name: the errors
+    drawn}."""
     import numpy as np
 
     from drivepose import open_scene
@@ -81,14 +98,20 @@ def drawn_pool(scene_path: Path, preset: str, seed: int, size: int) -> dict[str,
     for i in range(size):
         rng = np.random.default_rng([seed, i, zlib.crc32(preset.encode())])
         errors = draw_errors(rng)
+        draw = int(rng.integers(1 << 30))
+        offsets = draw_time_offsets(np.random.default_rng([seed, i, zlib.crc32(preset.encode()), 3]), scene.cameras(),
+                                    time_probability)
         name = f"mix-{i:02d}"
-        if name not in scene.pose_sets():
-            draw = int(rng.integers(1 << 30))
+        stored = scene.pose_set(name) if name in scene.pose_sets() else None
+        if stored is None or {k: v for k, v in stored.time_offsets_ns.items() if v} != offsets:
             ps = derived_pose_set(truth, name, draw, scene.cameras() if "extrinsic" in errors else (),
                                   extrinsic=errors.get("extrinsic"), jitter=errors.get("jitter"),
                                   drift=errors.get("drift"))
-            scene.write_pose_set(ps)
+            ps.time_offsets_ns = dict(offsets)
+            scene.write_pose_set(ps, overwrite=stored is not None)
         pool[name] = {k: {"deg": round(v[0], 4), "m": round(v[1], 4)} for k, v in errors.items()}
+        if offsets:
+            pool[name]["time"] = {"ms": {c: round(v * 1e-6, 2) for c, v in offsets.items()}}
     return pool
 
 
@@ -222,13 +245,15 @@ def main(argv: list[str] | None = None) -> int:
     for preset in args.presets:
         for seed in args.seeds:
             scene_path = synthetic_scene(args.work, preset, seed, SCENE_OPTIONS)
-            pool = {**drawn_pool(scene_path, preset, seed, args.pool), **optimizer_pool(scene_path)}
+            pool = {**drawn_pool(scene_path, preset, seed, args.pool, args.time_probability),
+                    **optimizer_pool(scene_path)}
             names = sorted(pool)
             for k in range(args.mixtures):
                 rng = np.random.default_rng([seed, k, zlib.crc32(preset.encode()), 7])
                 picked = sorted(rng.choice(names, size=min(args.candidates, len(names)), replace=False).tolist())
                 config = {"preset": preset, "seed": seed, "mixture": k, "metrics": args.metrics,
-                          "metric_overrides": args.metric_overrides, "candidates": picked}
+                          "metric_overrides": args.metric_overrides, "candidates": picked,
+                          **({"time_probability": args.time_probability} if args.time_probability else {})}
                 out = args.work / "bench" / "mixtures" / f"{scene_path.name}-m{k}"
                 entry = results.measured(config, lambda: {**bench(scene_path, picked, args, out),
                                                           "pool": {c: pool[c] for c in picked}}, args.rerun)
@@ -243,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
                "presets": {p: evaluate([b for b in benches if b["config"]["preset"] == p]) for p in args.presets}}
     results.put({"summary": True, "presets": args.presets, "seeds": args.seeds, "metrics": args.metrics,
                  "metric_overrides": args.metric_overrides, "mixtures": args.mixtures,
-                 "candidates": args.candidates, "pool": args.pool}, summary)
+                 "candidates": args.candidates, "pool": args.pool,
+                 **({"time_probability": args.time_probability} if args.time_probability else {})}, summary)
     for name, part in [("all", summary["all"]), *summary["presets"].items()]:
         print(f"== {name}")
         print_summary(part)
