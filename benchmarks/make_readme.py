@@ -324,6 +324,21 @@ def demo_section(results: Path) -> list[str]:
 
 
 # --- rehearsal ----------------------------------------------------------------------------------------------------
+def scene_label(c: dict[str, Any]) -> str:
+    """A rehearsal scene by its preset, its drive where it is not the preset's default (the whole drive for kitti360,
+    the first subsequence for the others) and its time effects."""
+    label = c["preset"]
+    if "drive" in c:
+        label += " (whole drive)" if c["drive"] == "full" else " (first subsequence)"
+    if c.get("timing"):
+        label += ", " + ", ".join(f"{k}={v}".lower() for k, v in c["timing"].items())
+    return label
+
+
+def method_label(c: dict[str, Any]) -> str:
+    return c["method"] + "".join(f" `{o}`" for o in c.get("overrides") or [])
+
+
 def rehearsal_section(results: Path) -> list[str]:
     from rehearsal import HEADER, method_row, paper_table
 
@@ -343,18 +358,18 @@ def rehearsal_section(results: Path) -> list[str]:
                      f"{n['images']} ({n['megapixels']:.0f} Mpx)", ", ".join(n["subsequences"]), cost,
                      f"{n['disk_mb'] / 1024:.1f} GB"])
     out += table(["preset", "level", "seed", "drive", "images", "subsequences", "convert", "disk"], rows) + [""]
-    out += [HEADER, *(method_row(e["config"]["preset"], e["config"]["level"], e["config"]["seed"],
-                                 e["config"]["method"], e["numbers"]) for e in by_step["optimize"]), ""]
+    out += [HEADER, *(method_row(scene_label(e["config"]), e["config"]["level"], e["config"]["seed"],
+                                 method_label(e["config"]), e["numbers"]) for e in by_step["optimize"]), ""]
     run_notes = notes(by_step["optimize"], lambda e: " ".join(
-        [e["config"]["preset"], e["config"]["level"], f"seed {e['config']['seed']}", e["config"]["method"]]))
+        [scene_label(e["config"]), e["config"]["level"], f"seed {e['config']['seed']}", method_label(e["config"])]))
     out += [*run_notes, ""] if run_notes else []
     for e in by_step["bench"]:
         c, n = e["config"], e["numbers"]
         if n.get("status") == "failed":
-            out += [f"**{c['preset']} {c['level']} seed {c['seed']}**: bench failed: {n['failure']}", ""]
+            out += [f"**{scene_label(c)} {c['level']} seed {c['seed']}**: bench failed: {n['failure']}", ""]
             continue
         picked = "picked" if n["vote_picked_truly_best"] else "missed"
-        out += [f"**{c['preset']} {c['level']} seed {c['seed']}**, subsequences {c['subsequences']} (bench "
+        out += [f"**{scene_label(c)} {c['level']} seed {c['seed']}**, subsequences {c['subsequences']} (bench "
                 f"{n['wall_s'] / 60:.0f} min; the vote {picked} the truly best pose set):", "", paper_table(n), ""]
     return out
 

@@ -78,7 +78,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--work", type=Path, default=WORK)
     ap.add_argument("--rerun", action="store_true")
     ap.add_argument("--scenes-only", action="store_true", help="convert the scenes and stop")
-    return ap.parse_args(argv)
+    ap.add_argument("--timing", action="append", default=[], metavar="KEY=VALUE",
+                    help="a synthetic `timing.*` switch over the preset's (e.g. lidar_spin=false: compensated sweeps)")
+    args = ap.parse_args(argv)
+    args.timing = parse_timing(args.timing)
+    return args
 
 
 def plan_of(args: argparse.Namespace) -> list[tuple[str, str, int, tuple[str, ...]]]:
@@ -101,28 +105,61 @@ def drive_overrides(preset: str, drive: str) -> dict[str, Any]:
     return {"length_m": float(f"{length:g}"), "frames": round(1 + (p["frames"] - 1) * length / p["length_m"])}
 
 
-def preset_timing(preset: str) -> dict[str, Any]:
-    """The preset's time effects that are on (the synthetic adapter's `DATASET_TIMING`: KITTI-360's raw sweeps,
-    Waymo's rolling shutter). They are part of every configuration and of the scene's folder name (`-timed`), so
-    scenes and results made without them are never taken for scenes with them."""
-    from drivepose_adapters.synthetic.config import DATASET_TIMING
+def preset_timing(preset: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The time effects that are on in the scene: the preset's (the synthetic adapter's `DATASET_TIMING`:
+    KITTI-360's raw sweeps, Waymo's rolling shutter) with `overrides` (`--timing`) applied. They are part of every
+    configuration and of the scene's folder name (`-timed`), so scenes and results made without them are never
+    taken for scenes with them; a scene with every effect off is named and keyed as one made before they existed."""
+    from drivepose_adapters.synthetic.config import DATASET_TIMING, TIMING_OFF
 
-    return dict(DATASET_TIMING.get(preset.removesuffix("-tiny"), {}))
+    timing = {**DATASET_TIMING.get(preset.removesuffix("-tiny"), {}), **(overrides or {})}
+    return {k: v for k, v in timing.items() if v != TIMING_OFF.get(k)}
 
 
-def scene_key(preset: str) -> dict[str, Any]:
-    timing = preset_timing(preset)
+def scene_key(preset: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    timing = preset_timing(preset, overrides)
     return {"timing": timing} if timing else {}
+
+
+def parse_timing(items: list[str]) -> dict[str, Any]:
+    """`--timing KEY=VALUE` items: the synthetic adapter's `timing.*` switches (values parsed as YAML scalars)."""
+    import yaml
+
+    from drivepose_adapters.synthetic.config import TIMING_OFF
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in TIMING_OFF:
+            raise SystemExit(f"--timing {item!r}: use KEY=VALUE with KEY one of {', '.join(TIMING_OFF)}")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def drive_of(args: argparse.Namespace, preset: str) -> str:
+    """The drive converted for `preset`: `full` or `first` (`--drive auto`: the whole drive for kitti360 only)."""
+    return "full" if args.drive == "full" or (args.drive == "auto" and preset == "kitti360") else "first"
+
+
+def drive_key(args: argparse.Namespace, preset: str) -> dict[str, Any]:
+    """The drive in an optimize or bench configuration where it is not the preset's `auto` one (the scenes differ)."""
+    drive = drive_of(args, preset)
+    return {} if drive == ("full" if preset == "kitti360" else "first") else {"drive": drive}
 
 
 def convert(args: argparse.Namespace, results: Results, preset: str, level: str, seed: int) -> Path:
     """The scene of (preset, level, seed), converted once; its conversion cost is a results entry. The levels of
     one preset and seed render the same frames (the extrinsic error is drawn from its own random stream and only
     changes `original`): the second level's scene hard-links the first one's frames and gets its own `original`."""
-    drive = "full" if args.drive == "full" or (args.drive == "auto" and preset == "kitti360") else "first"
-    base = f"{preset}-seed{seed}" + ("" if drive == "full" else "-first") + ("-timed" if scene_key(preset) else "")
+    drive = drive_of(args, preset)
+    timing = getattr(args, "timing", {})
+    key = scene_key(preset, timing)
+    on = key.get("timing", {})
+    suffix = ("" if not on else "-timed" if on == preset_timing(preset)
+              else "-" + "-".join(f"{k}{str(v).lower()}" for k, v in sorted(on.items())))
+    base = f"{preset}-seed{seed}" + ("" if drive == "full" else "-first") + suffix
     path = (args.work / "scenes" / f"{base}-{level}").resolve()
-    config = {"step": "convert", "preset": preset, "level": level, "seed": seed, "drive": drive, **scene_key(preset)}
+    config = {"step": "convert", "preset": preset, "level": level, "seed": seed, "drive": drive, **key}
     if (path / "scene.json").is_file():
         return path
     sibling = next((path.with_name(f"{base}-{lv}") for lv in LEVELS
@@ -133,7 +170,8 @@ def convert(args: argparse.Namespace, results: Results, preset: str, level: str,
         return path
     run = drivepose(["convert", "synthetic", "--out", str(path), "--overwrite", "--preset", preset,
                      "--seed", str(seed), "--set", f"calibration_error={level}",
-                     *[a for k, v in drive_overrides(preset, drive).items() for a in ("--set", f"{k}={v}")]])
+                     *[a for k, v in drive_overrides(preset, drive).items() for a in ("--set", f"{k}={v}")],
+                     *[a for k, v in timing.items() for a in ("--set", f"timing.{k}={str(v).lower()}")]])
     results.put(config, {"wall_s": run.wall_s, "cpu_s": run.cpu_s, "peak_rss_mb": run.peak_rss_mb,
                          **scene_size(path)})
     return path
@@ -371,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
             config = {"step": "optimize", "method": method, "preset": preset, "level": level, "seed": seed,
                       "subsequences": args.subsequences, "init": init, "budget": args.budget,
                       "overrides": method_overrides(args, method), **({"device": args.device} if args.device else {}),
-                      **scene_key(preset)}
+                      **scene_key(preset, args.timing), **drive_key(args, preset)}
             entry = results.measured(config, lambda: measure_method(args, scene_path, config), args.rerun)
             failed |= entry["numbers"].get("status") == "failed"
             if "pose_set" in entry["numbers"]:
@@ -381,8 +419,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.no_bench or not names:
             continue
         config = {"step": "bench", "preset": preset, "level": level, "seed": seed, "subsequences": args.subsequences,
-                  "metrics": args.metrics, "pose_sets": names, **scene_key(preset)}
-        out = args.work / "bench" / f"rehearsal-{preset}-seed{seed}-{level}{'-timed' if scene_key(preset) else ''}"
+                  "metrics": args.metrics, "pose_sets": names, **scene_key(preset, args.timing),
+                  **drive_key(args, preset)}
+        out = args.work / "bench" / f"rehearsal-{scene_path.name}"
         entry = results.measured(
             config, lambda: bench_numbers(bench(args, scene_path, ["original", *names.values()], out), names),
             args.rerun)
