@@ -51,6 +51,7 @@ def test_frames_are_the_posed_ones_with_the_velodyne_clock(fixture):
         np.testing.assert_array_equal(scene.frames(sensor).timestamps_ns, expected)
     assert scene.reference_sensor == "velodyne"
     assert scene.metadata["kitti360"]["frames"]["unposed_skipped"] == 1
+    assert scene.metadata["time_synchronised"] is True  # triggered cameras: `pose.time_offsets` auto leaves time out
     with np.load(scene.path / "kitti360" / "frames.npz") as z:  # each sensor's own recorded times are kept
         np.testing.assert_array_equal(z["image_00.native_timestamps_ns"],
                                       [truth.camera_ns["image_00"][f] for f in fx.POSED])

@@ -103,6 +103,17 @@ def test_presets_have_their_datasets_time_effects_and_switches_are_settable():
         resolve(Config(preset="tiny", timing=Timing(lidar_point_times="ring")))
 
 
+def test_a_scene_promises_synchronisation_where_its_datasets_adapter_does():
+    """Generic presets and the KITTI-360-shaped ones (triggered cameras) promise it, unless cameras get time
+    offsets; the other dataset-shaped presets promise nothing, as their adapters do not."""
+    for name in PRESETS:
+        dataset = name.removesuffix("-tiny")
+        expected = dataset not in ("nuscenes", "pandaset", "waymo")
+        assert adapter_module.promises_synchronisation(resolve(Config(preset=name))) == expected, name
+        offsets = resolve(Config(preset=name, timing=Timing(camera_time_offset_ms=5.0)))
+        assert not adapter_module.promises_synchronisation(offsets), name
+
+
 def test_metadata_records_the_time_model(reference, offsets_and_spin, shutter_and_column):
     model, _ = reference
     off = adapter_module._metadata(model, None)

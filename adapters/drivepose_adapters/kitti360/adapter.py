@@ -143,6 +143,10 @@ class Kitti360Adapter:
                      **{f"{k}.native_timestamps_ns": v for k, v in frames.native.items()})
             w.metadata["kitti360"] = _scene_metadata(c, sequence, cameras, calib, frames, box_info, sub_info,
                                                      cross_check, stats)
+            # The Velodyne triggers the cameras and every sensor of a frame is timed at its stamp: no per-sensor offset
+            # is left to find, so `pose.time_offsets` auto leaves time out (on, it trades a camera's dt against its
+            # along-track translation: docs/experiments.md, "KITTI-360: synchronised").
+            w.metadata["time_synchronised"] = True
         progress.log(f"kitti360: {sequence}, {len(frames.ids)} posed frames ({frames.unposed} unposed skipped), "
                      f"cameras {', '.join(cameras)}, {len(subs)} subsequences")
         return out

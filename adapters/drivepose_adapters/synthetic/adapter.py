@@ -17,7 +17,7 @@ from drivepose.model import PoseSet, Trajectory
 from drivepose.progress import Progress
 
 from . import render, rig, shading, timing, traffic, world
-from .config import Config, resolve, scene_name
+from .config import SYNCHRONISED_DATASETS, Config, resolve, scene_name
 from .rigs import RigSpec
 from .road import EgoPath, Road, SpeedProfile
 
@@ -162,6 +162,14 @@ def _export_mesh(path: Path, geometry: world.Geometry) -> int:
     mesh = trimesh.Trimesh(vertices=V, faces=F, process=False)
     path.write_bytes(trimesh.exchange.ply.export_ply(mesh, encoding="binary", include_attributes=False))
     return len(F)
+
+
+def promises_synchronisation(c: Config) -> bool:
+    """Whether the scene's metadata promises synchronised timestamps (`time_synchronised`), so that the optimizers'
+    `pose.time_offsets` auto leaves time out (drivepose/nerf/stages.py). The generator knows whether its clocks
+    agree: a scene without camera time offsets promises it where its dataset's adapter would (the generic presets;
+    the dataset-shaped ones of `SYNCHRONISED_DATASETS`), so a rehearsal runs what a user of that data gets."""
+    return not c.timing.camera_time_offset_ms and (c.dataset is None or c.dataset in SYNCHRONISED_DATASETS)
 
 
 def _metadata(model: SceneModel, mesh_triangles: int | None) -> dict:
@@ -426,9 +434,6 @@ def _write_ground_truth_extras(w: SceneWriter, model: SceneModel) -> None:
     np.savez(w.dir / PERTURBATION_PATH, timestamps_ns=model.lidar_ns, drift_m=p.drift_m,
              rotation_drift_rotvec=p.rotation_drift_rotvec, jitter_m=p.jitter_m)
     w.metadata["synthetic"] = _metadata(model, triangles)
-    # The generator knows whether its clocks agree: a generic scene without camera time offsets promises it, so the
-    # optimizers' `pose.time_offsets` auto leaves time out there (drivepose/nerf/stages.py). A dataset-shaped
-    # preset promises nothing, as its dataset's adapter does not: the rehearsal runs what a user of that data gets.
-    w.metadata["time_synchronised"] = not c.timing.camera_time_offset_ms and c.dataset is None
+    w.metadata["time_synchronised"] = promises_synchronisation(c)
     if subs is None:
         w.metadata["synthetic"]["subsequences"] = "not written: drivepose.subsequences is missing"

@@ -33,6 +33,11 @@ DATASET_TIMING: dict[str, dict[str, Any]] = {
     "waymo": dict(rolling_shutter_ms=50.0, rolling_shutter_direction="left_to_right"),
 }
 
+# The datasets whose adapter promises synchronised timestamps (scene metadata `time_synchronised`): KITTI-360's
+# Velodyne triggers its cameras, and its adapter times every sensor of a frame at the Velodyne's stamp. Their
+# presets promise it too (without `camera_time_offset_ms`), so a rehearsal runs what a user of that dataset gets.
+SYNCHRONISED_DATASETS = ("kitti360",)
+
 _GENERIC = dict(width=240, height=160, hfov_deg=70.0, rate_hz=10.0, supersample=3, lidar_beams=32,
                 lidar_azimuth_steps=1024, lidar_min_elevation_deg=-25.0, lidar_max_elevation_deg=15.0,
                 lidar_max_range_m=80.0, lidar_range_noise_m=0.0, calibration_error="broken",
