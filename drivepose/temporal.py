@@ -70,25 +70,51 @@ def point_time_offsets_s(sensor, points: np.ndarray) -> np.ndarray | None:
 
 
 def deskew(points: np.ndarray, times_s: np.ndarray | None, pose_set, sensor: str, timestamp_ns: int,
-           outside: str = "extrapolate") -> np.ndarray:
+           outside: str = "extrapolate", motion_window_s: float = 0.0) -> np.ndarray:
     """Points (N, >= 3) measured at `timestamp_ns + times_s` in the moving sensor frame -> the same points in the
     sensor frame at `timestamp_ns` (extra columns are kept), with `pose_set`'s trajectory and time offset.
 
     The one function that motion-compensates a sweep: the trajectory refinement, the LiDAR metrics and the
-    exports call it with the pose set they evaluate. `times_s` None returns the points unchanged."""
+    exports call it with the pose set they evaluate. `times_s` None returns the points unchanged.
+    `motion_window_s` > 0 moves the points with the sensor's mean motion over `timestamp_ns` +- that window (a
+    constant velocity and rotation rate, `mean_motion`) instead of the trajectory's own interpolation: per-frame
+    pose noise of a few centimetres, which the interpolation between neighbouring frames carries into every sweep,
+    then averages out."""
     if times_s is None or len(points) == 0:
         return points
     times_s = np.asarray(times_s, dtype=np.float64)
     # Points are grouped on a time grid (0.1 ms, 1 mm at 10 m/s): one interpolation per group, not per point.
     bins = np.round(times_s * 1e4).astype(np.int64)
     keys, inverse = np.unique(bins, return_inverse=True)
-    stamps = np.full(len(keys), int(timestamp_ns), dtype=np.int64)
-    T_world_from_point_time = pose_set.T_world_from_sensor(sensor, stamps, outside=outside,
-                                                           within_frame_s=keys * 1e-4)
-    T_world_from_frame = pose_set.T_world_from_sensor(sensor, int(timestamp_ns), outside=outside)[0]
-    T_frame_from_point_time = se3.inverse(T_world_from_frame) @ T_world_from_point_time  # (K, 4, 4)
+    if motion_window_s > 0:
+        T_frame_from_point_time = mean_motion(pose_set, sensor, timestamp_ns, keys * 1e-4, motion_window_s, outside)
+    else:
+        stamps = np.full(len(keys), int(timestamp_ns), dtype=np.int64)
+        T_world_from_point_time = pose_set.T_world_from_sensor(sensor, stamps, outside=outside,
+                                                               within_frame_s=keys * 1e-4)
+        T_world_from_frame = pose_set.T_world_from_sensor(sensor, int(timestamp_ns), outside=outside)[0]
+        T_frame_from_point_time = se3.inverse(T_world_from_frame) @ T_world_from_point_time  # (K, 4, 4)
     T = T_frame_from_point_time[inverse.reshape(-1)]
     xyz = np.einsum("nij,nj->ni", T[:, :3, :3], points[:, :3].astype(np.float64)) + T[:, :3, 3]
     out = np.array(points, copy=True)
     out[:, :3] = xyz.astype(points.dtype)
+    return out
+
+
+def mean_motion(pose_set, sensor: str, timestamp_ns: int, within_s: np.ndarray, window_s: float,
+                outside: str = "extrapolate") -> np.ndarray:
+    """(K, 4, 4) T_frame_from_time of `sensor` at `timestamp_ns` + `within_s` under its mean motion over
+    `timestamp_ns` +- `window_s`: the velocity and the rotation rate between the poses at the window's ends, in the
+    frame at `timestamp_ns` (first order in the rotation: a 100 ms sweep turns by a degree or two)."""
+    from scipy.spatial.transform import Rotation
+
+    half = int(round(window_s * 1e9))
+    stamps = np.array([timestamp_ns - half, timestamp_ns, timestamp_ns + half], dtype=np.int64)
+    T_a, T_t, T_b = pose_set.T_world_from_sensor(sensor, stamps, outside=outside)
+    velocity = T_t[:3, :3].T @ (T_b[:3, 3] - T_a[:3, 3]) / (2 * window_s)
+    rate = Rotation.from_matrix(T_a[:3, :3].T @ T_b[:3, :3]).as_rotvec() / (2 * window_s)
+    within_s = np.asarray(within_s, dtype=np.float64)
+    out = np.tile(np.eye(4), (len(within_s), 1, 1))
+    out[:, :3, :3] = Rotation.from_rotvec(within_s[:, None] * rate[None]).as_matrix()
+    out[:, :3, 3] = within_s[:, None] * velocity[None]
     return out

@@ -92,6 +92,10 @@ class PoseConfig:
     # Rolling-shutter lines and the points of sweeps that are not motion-compensated at their own times (the
     # scene's `readout_ns` / `motion_compensated`); false takes every frame as one instant (an ablation).
     within_frame_time: bool = True
+    # > 0: the initial trajectory's sweeps (the occupancy grid's and stage 0's points) are deskewed with the rig's
+    # mean motion over +- this window (s) rather than its interpolation between neighbouring frames, which carries
+    # their per-frame pose noise into every sweep (`drivepose.temporal.deskew`). 0: the interpolation.
+    sweep_motion_window_s: float = 0.0
 
 
 @dataclass
@@ -385,6 +389,8 @@ def validate(config: NerfConfig) -> NerfConfig:
           f"pose.time_offsets = {config.pose.time_offsets!r}", "use auto, on or off")
     check(config.pose.time_unit_s > 0, "pose.time_unit_s", f"pose.time_unit_s = {config.pose.time_unit_s}",
           "use a positive number of seconds per unit (0.005)")
+    check(config.pose.sweep_motion_window_s >= 0, "pose.sweep_motion_window_s",
+          f"pose.sweep_motion_window_s = {config.pose.sweep_motion_window_s}", "use 0 (off) or a window in seconds")
     check(config.refine.trajectory_lr == 0 or config.photometric.solver == "adam", "refine.trajectory_lr",
           f"a trained trajectory (refine.trajectory_lr > 0) with photometric.solver = {config.photometric.solver}",
           "set photometric.solver=adam or refine.trajectory_lr=0")

@@ -85,10 +85,11 @@ class SubsequenceData:
 
     def __init__(self, scene, init: PoseSet, subsequence: Subsequence, cameras: list[str], lidars: list[str],
                  device: torch.device, lidar_filter: LidarFilter | None = None, seed: int = 0, downscale: int = 1,
-                 within_frame: bool = True):
+                 within_frame: bool = True, sweep_motion_window_s: float = 0.0):
         """`within_frame` False takes every frame as one instant (rolling shutters and raw sweeps ignored): the
-        ablation of `pose.within_frame_time`."""
+        ablation of `pose.within_frame_time`. `sweep_motion_window_s`: `pose.sweep_motion_window_s`."""
         self.within_frame = within_frame
+        self.sweep_motion_window_s = float(sweep_motion_window_s)
         if isinstance(downscale, bool) or int(downscale) != downscale or downscale < 1:
             raise ValueError(f"downscale must be an integer >= 1, got {downscale!r}")
         self.subsequence = subsequence
@@ -238,7 +239,7 @@ class SubsequenceData:
                 # stages place each ray with the current trajectory at that time); the fixed points of the
                 # occupancy grid and stage 0 are deskewed on the initial trajectory.
                 times = point_time_offsets_s(scene.sensors[lidar], raw) if self.within_frame else None
-                placed = deskew(pts, times, init, lidar, t)
+                placed = deskew(pts, times, init, lidar, t, motion_window_s=self.sweep_motion_window_s)
                 if times is None:
                     times = np.zeros(len(pts))
                 r = np.linalg.norm(pts, axis=1)

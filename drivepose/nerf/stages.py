@@ -137,7 +137,8 @@ class TwoStageRun:
                                LidarFilter(dynamic_margin_m=c.sampling.dynamic_margin_m,
                                            max_points_per_scan=c.sampling.lidar_max_points_per_scan or None),
                                seed=c.seed + index, downscale=self.downscale.factor,
-                               within_frame=c.pose.within_frame_time)
+                               within_frame=c.pose.within_frame_time,
+                               sweep_motion_window_s=c.pose.sweep_motion_window_s)
 
     def model(self, sub: Subsequence) -> SubsequenceModel:
         """The subsequence's model: built (seeded by its index) and loaded from a saved state on first use."""
