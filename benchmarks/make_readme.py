@@ -354,10 +354,12 @@ def rehearsal_section(results: Path) -> list[str]:
                 else f"{n['wall_s'] / 60:.1f} min, {n['peak_rss_mb'] / 1024:.1f} GB")
         if e.get("note"):
             cost += f" ({e['note']})"
-        rows.append([c["preset"], c["level"], str(c["seed"]), c.get("drive", "full"),
+        timing = "".join(f", {k}={v}".lower() for k, v in (c.get("timing") or {}).items())
+        rows.append([c["preset"], c["level"], str(c["seed"]), c.get("drive", "full") + timing,
                      f"{n['images']} ({n['megapixels']:.0f} Mpx)", ", ".join(n["subsequences"]), cost,
                      f"{n['disk_mb'] / 1024:.1f} GB"])
-    out += table(["preset", "level", "seed", "drive", "images", "subsequences", "convert", "disk"], rows) + [""]
+    out += table(["preset", "level", "seed", "drive, time effects", "images", "subsequences", "convert", "disk"],
+                 rows) + [""]
     out += [HEADER, *(method_row(scene_label(e["config"]), e["config"]["level"], e["config"]["seed"],
                                  method_label(e["config"]), e["numbers"]) for e in by_step["optimize"]), ""]
     run_notes = notes(by_step["optimize"], lambda e: " ".join(
