@@ -132,3 +132,27 @@ def test_deskew_puts_a_smeared_sweep_back_into_the_frame_at_its_stamp():
     np.testing.assert_allclose(deskew(measured, times, ps, "lidar", stamp), expected, atol=1e-6)
     assert np.abs(measured - expected).max() > 0.3  # the smear it removes (10 m/s x 40 ms)
     assert deskew(measured, None, ps, "lidar", stamp) is measured
+
+
+def test_deskew_with_the_mean_motion_averages_out_per_frame_pose_noise():
+    """`motion_window_s`: on a constant velocity and turn rate the mean motion is the trajectory's own; with a few
+    centimetres of noise on every pose it stays close to the noise-free deskew, where the interpolation between
+    neighbouring frames carries the noise into the sweep."""
+    ps = _pose_set()
+    stamp = 500_000_000
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-30, 30, (500, 3))
+    times = rng.uniform(-0.05, 0.05, 500)
+    exact = deskew(points, times, ps, "lidar", stamp)
+    np.testing.assert_allclose(deskew(points, times, ps, "lidar", stamp, motion_window_s=0.2), exact, atol=1e-9)
+    noisy = ps.copy(name="noisy")
+    T = noisy.trajectory.T_world_from_x
+    T[:, :3, 3] += rng.normal(0.0, 0.03, (len(T), 3))  # 3 cm per frame and axis
+    interpolated = deskew(points, times, noisy, "lidar", stamp)
+    mean = deskew(points, times, noisy, "lidar", stamp, motion_window_s=0.3)
+
+    def rms(a):
+        return float(np.sqrt(np.mean(np.sum((a - exact) ** 2, axis=1))))
+
+    assert rms(mean) < 0.6 * rms(interpolated)
+    assert deskew(points, None, noisy, "lidar", stamp, motion_window_s=0.3) is points
