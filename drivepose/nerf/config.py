@@ -92,9 +92,10 @@ class PoseConfig:
     # Rolling-shutter lines and the points of sweeps that are not motion-compensated at their own times (the
     # scene's `readout_ns` / `motion_compensated`); false takes every frame as one instant (an ablation).
     within_frame_time: bool = True
-    # > 0: the initial trajectory's sweeps (the occupancy grid's and stage 0's points) are deskewed with the rig's
-    # mean motion over +- this window (s) rather than its interpolation between neighbouring frames, which carries
-    # their per-frame pose noise into every sweep (`drivepose.temporal.deskew`). 0: the interpolation.
+    # > 0: the points of raw sweeps move with the rig's mean motion over +- this window (s), on the initial
+    # trajectory (the occupancy grid, stage 0: `drivepose.temporal.deskew`) and on the corrected one (the field
+    # stages, the refinement: `pose.sweep_motion`), rather than with its interpolation between neighbouring frames,
+    # which carries their per-frame pose noise into every sweep. 0: the interpolation.
     sweep_motion_window_s: float = 0.0
 
 

@@ -18,6 +18,7 @@ from .pose import (
     image_capture_tau,
     image_rig_poses,
     motion_within_frame,
+    sweep_motion,
 )
 from .render import composite_weights, stratified_samples
 
@@ -101,8 +102,8 @@ class SubsequenceModel(nn.Module):
         T = T_local_from_lidar[batch["scan"]]
         if "time_s" not in batch:
             return T
-        return motion_within_frame(self.data, self.trajectory, self.data.scan_time_s[batch["scan"]],
-                                   batch["time_s"]) @ T
+        return sweep_motion(self.data, self.trajectory, self.data.scan_time_s[batch["scan"]],
+                            batch["time_s"]) @ T
 
     def lidar_poses(self, extrinsic: ExtrinsicCorrection, group: int = 0) -> torch.Tensor:
         """(n_scans, 4, 4) T_local_from_lidar of every scan (the reference LiDAR has no E_cor)."""

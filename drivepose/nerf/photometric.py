@@ -33,6 +33,7 @@ from .pose import (
     image_capture_time_s,
     image_rig_poses,
     motion_within_frame,
+    sweep_motion,
 )
 
 
@@ -405,7 +406,7 @@ def scan_points(data: SubsequenceData, trajectory, scan: torch.Tensor, ray: torc
     for a in range(0, len(scan), chunk):
         T = T_scan[scan[a:a + chunk]]
         if time_s is not None:
-            T = motion_within_frame(data, trajectory, data.scan_time_s[scan[a:a + chunk]], time_s[a:a + chunk]) @ T
+            T = sweep_motion(data, trajectory, data.scan_time_s[scan[a:a + chunk]], time_s[a:a + chunk]) @ T
         out.append((T[:, :3, :3] @ ray[a:a + chunk, :, None])[:, :, 0] + T[:, :3, 3])
     return torch.cat(out) if out else ray.new_zeros(0, 3)
 

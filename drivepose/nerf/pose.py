@@ -210,6 +210,29 @@ def image_capture_time_s(data, extrinsic: ExtrinsicCorrection, group: int = 0) -
     return data.image_time_s if dt is None else data.image_time_s + dt[data.image_sensor]
 
 
+def sweep_motion(data, trajectory: TrajectoryCorrection | None, frame_time_s: torch.Tensor,
+                 within_s: torch.Tensor) -> torch.Tensor:
+    """`motion_within_frame` for the points of a LiDAR sweep. With `data.sweep_motion_window_s` > 0
+    (`pose.sweep_motion_window_s`) it is the corrected rig's mean motion over the frame's time +- that window (a
+    constant velocity and rotation rate in the frame's body axes, `drivepose.temporal.mean_motion`'s model), which
+    averages out the per-frame pose noise that the interpolation between neighbouring frames carries into a
+    sweep; T_cor's gradient flows through the window's ends."""
+    w = float(getattr(data, "sweep_motion_window_s", 0.0))
+    if w <= 0:
+        return motion_within_frame(data, trajectory, frame_time_s, within_s)
+
+    def corrected(t: torch.Tensor) -> torch.Tensor:
+        T = data.rig_at(t)
+        return T if trajectory is None else T @ trajectory.T_rig_from_corrected(data.tau_of_time_s(t))
+
+    T_a, T_0, T_b = corrected(frame_time_s - w), corrected(frame_time_s), corrected(frame_time_s + w)
+    R_0 = T_0[:, :3, :3]
+    velocity = (R_0.transpose(1, 2) @ (T_b[:, :3, 3] - T_a[:, :3, 3])[..., None])[..., 0] / (2 * w)
+    rate = se3_torch.so3_log(T_a[:, :3, :3].transpose(1, 2) @ T_b[:, :3, :3]) / (2 * w)
+    body = from_rotvec_translation(within_s[:, None] * rate, within_s[:, None] * velocity)  # T_0^-1 T(t + within)
+    return T_0 @ body @ se3_torch.inverse(T_0)
+
+
 def motion_within_frame(data, trajectory: TrajectoryCorrection | None, frame_time_s: torch.Tensor,
                         within_s: torch.Tensor) -> torch.Tensor:
     """(N, 4, 4) the corrected rig's motion, in the local frame, from each frame's capture time `frame_time_s` to
