@@ -324,6 +324,11 @@ def demo_section(results: Path) -> list[str]:
 
 
 # --- rehearsal ----------------------------------------------------------------------------------------------------
+def timing_label(c: dict[str, Any]) -> str:
+    """A configuration's time effects, `key=value` in lower case, comma-separated ("" without any)."""
+    return ", ".join(f"{k}={v}".lower() for k, v in (c.get("timing") or {}).items())
+
+
 def scene_label(c: dict[str, Any]) -> str:
     """A rehearsal scene by its preset, its drive where it is not the preset's default (the whole drive for kitti360,
     the first subsequence for the others) and its time effects."""
@@ -331,7 +336,7 @@ def scene_label(c: dict[str, Any]) -> str:
     if "drive" in c:
         label += " (whole drive)" if c["drive"] == "full" else " (first subsequence)"
     if c.get("timing"):
-        label += ", " + ", ".join(f"{k}={v}".lower() for k, v in c["timing"].items())
+        label += ", " + timing_label(c)
     return label
 
 
@@ -354,8 +359,8 @@ def rehearsal_section(results: Path) -> list[str]:
                 else f"{n['wall_s'] / 60:.1f} min, {n['peak_rss_mb'] / 1024:.1f} GB")
         if e.get("note"):
             cost += f" ({e['note']})"
-        timing = "".join(f", {k}={v}".lower() for k, v in (c.get("timing") or {}).items())
-        rows.append([c["preset"], c["level"], str(c["seed"]), c.get("drive", "full") + timing,
+        rows.append([c["preset"], c["level"], str(c["seed"]), ", ".join(filter(None, [c.get("drive", "full"),
+                                                                                   timing_label(c)])),
                      f"{n['images']} ({n['megapixels']:.0f} Mpx)", ", ".join(n["subsequences"]), cost,
                      f"{n['disk_mb'] / 1024:.1f} GB"])
     out += table(["preset", "level", "seed", "drive, time effects", "images", "subsequences", "convert", "disk"],

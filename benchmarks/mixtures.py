@@ -11,8 +11,8 @@ Per synthetic scene (`--presets` x `--seeds`, the scenes of `accuracy.py`: extri
    jitter of the rig (0.5; 0.01-0.1 deg, 0.3-3 cm), a smooth drift of the trajectory (0.5; 0.02-0.3 deg, 1-8 cm),
    at least one of them, and with `--time-probability` (default 0: none) time offsets of the cameras (each uniform
    in +- a bound of 1-10 ms, which at the scenes' 6-7 m/s moves a camera by up to 7 cm along the track); and the
-   optimizer outputs: every
-   `bench-<method>-*` pose set the scene holds (from `accuracy.py`), kiss-icp run where missing.
+   optimizer outputs: every `bench-<method>-*` pose set the scene holds (from `accuracy.py`), kiss-icp run where
+   missing.
 2. `--mixtures` benches: each draws `--candidates` pose sets from the pool and runs `drivepose bench` on them and
    `original` (`--metrics`, no plots, no `selected`); one results entry per bench, with every candidate's metric
    values and true errors per subsequence.

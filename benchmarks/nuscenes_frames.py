@@ -42,7 +42,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--rerun", action="store_true")
     args = ap.parse_args(argv)
     # what rehearsal.py's convert and measure_method read
-    args.drive, args.subsequences, args.init = "first", "000", "original"
+    args.drive, args.subsequences, args.init, args.timing = "first", "000", "original", {}
     return args
 
 

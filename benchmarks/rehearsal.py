@@ -152,7 +152,7 @@ def convert(args: argparse.Namespace, results: Results, preset: str, level: str,
     one preset and seed render the same frames (the extrinsic error is drawn from its own random stream and only
     changes `original`): the second level's scene hard-links the first one's frames and gets its own `original`."""
     drive = drive_of(args, preset)
-    timing = getattr(args, "timing", {})
+    timing = args.timing
     key = scene_key(preset, timing)
     on = key.get("timing", {})
     suffix = ("" if not on else "-timed" if on == preset_timing(preset)

@@ -113,8 +113,5 @@ def mean_motion(pose_set, sensor: str, timestamp_ns: int, within_s: np.ndarray, 
     T_a, T_t, T_b = pose_set.T_world_from_sensor(sensor, stamps, outside=outside)
     velocity = T_t[:3, :3].T @ (T_b[:3, 3] - T_a[:3, 3]) / (2 * window_s)
     rate = Rotation.from_matrix(T_a[:3, :3].T @ T_b[:3, :3]).as_rotvec() / (2 * window_s)
-    within_s = np.asarray(within_s, dtype=np.float64)
-    out = np.tile(np.eye(4), (len(within_s), 1, 1))
-    out[:, :3, :3] = Rotation.from_rotvec(within_s[:, None] * rate[None]).as_matrix()
-    out[:, :3, 3] = within_s[:, None] * velocity[None]
-    return out
+    within_s = np.asarray(within_s, dtype=np.float64)[:, None]
+    return se3.from_rotvec_translation(within_s * rate, within_s * velocity)

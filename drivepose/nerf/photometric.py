@@ -194,7 +194,8 @@ class PhotometricProblem:
 
     def atlas(self, sigma: float) -> torch.Tensor:
         """(1, 3, n * H, W) every image at blur `sigma` stacked vertically, so one grid_sample call reads any pixel
-        of any image (bilinear, differentiable in the pixel position). One level is held at a time, built when the
+        of any image (bilinear, differentiable in the pixel position; projections never come near an image's
+        border, which the stacking would blur into its neighbour). One level is held at a time, built when the
         loss first asks for it: the levels are used one after the other, and a float level of a long subsequence is
         gigabytes (4 bytes x 3 colours per pixel)."""
         sigma = float(sigma)

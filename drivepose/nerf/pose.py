@@ -217,7 +217,7 @@ def sweep_motion(data, trajectory: TrajectoryCorrection | None, frame_time_s: to
     constant velocity and rotation rate in the frame's body axes, `drivepose.temporal.mean_motion`'s model), which
     averages out the per-frame pose noise that the interpolation between neighbouring frames carries into a
     sweep; T_cor's gradient flows through the window's ends."""
-    w = float(getattr(data, "sweep_motion_window_s", 0.0))
+    w = data.sweep_motion_window_s
     if w <= 0:
         return motion_within_frame(data, trajectory, frame_time_s, within_s)
 
