@@ -89,17 +89,19 @@ def make_scene(path: str | Path, n_frames: int = 5, cameras: int = 1, lidar: boo
                boxes: Boxes | None = None, subsequences: list[Subsequence] | None = None,
                start_ns: int = EPOCH_NS, dt_ns: int = DT_NS, speed_mps: float = 10.0, points_per_scan: int = 50,
                camera_offset_ns: int = 5_000_000, distortion: dict | None = None, overwrite: bool = False,
-               sensor_fields: dict[str, dict] | None = None) -> Path:
+               sensor_fields: dict[str, dict] | None = None, sizes: dict[str, tuple[int, int]] | None = None) -> Path:
     """Write a tiny scene at `path` and return it.
 
     Sensors: `cam_0 .. cam_{cameras-1}` (camera frames `camera_offset_ns` after the LiDAR's) and `lidar` (the
     reference sensor; without LiDAR, `cam_0` is). The rig trajectory has a sample every `dt_ns / 2` and covers all
     frames. Pose sets: `original` with the nominal extrinsics, `ground_truth` = original (the tiny scene is its own
     truth), any other name = original with perturbed extrinsics (seeded by its position). `sensor_fields` sets
-    more `Sensor` fields by sensor name (`{"cam_0": {"readout_ns": 30_000_000}}`).
+    more `Sensor` fields by sensor name (`{"cam_0": {"readout_ns": 30_000_000}}`); `sizes` gives a camera its own
+    (width, height).
     """
     path = Path(path)
-    cams = [camera_sensor(f"cam_{i}", width, height, distortion) for i in range(cameras)]
+    cams = [camera_sensor(f"cam_{i}", *(sizes or {}).get(f"cam_{i}", (width, height)), distortion)
+            for i in range(cameras)]
     sensors: list[Sensor] = [*cams, *([lidar_sensor()] if lidar else [])]
     sensors = [dataclasses.replace(s, **(sensor_fields or {}).get(s.name, {})) for s in sensors]
     cams = sensors[:cameras]
@@ -114,10 +116,10 @@ def make_scene(path: str | Path, n_frames: int = 5, cameras: int = 1, lidar: boo
         for cam in cams:
             w.add_sensor(cam, frame_t + camera_offset_ns)
             for i in range(n_frames):
-                w.write_image(cam.name, i, image(width, height, i))
+                w.write_image(cam.name, i, image(cam.width, cam.height, i))
                 if masks:
-                    m = np.zeros((height, width), bool)
-                    m[: height // 4, : width // 4] = True
+                    m = np.zeros((cam.height, cam.width), bool)
+                    m[: cam.height // 4, : cam.width // 4] = True
                     w.write_mask(cam.name, i, m)
         if lidar:
             w.add_sensor(sensors[-1], frame_t)

@@ -147,7 +147,7 @@ class SubsequenceData:
         return self.base_T_local_from_rig[i] @ from_rotvec_translation(a * step[:, 3:], a * step[:, :3])
 
     def _load_cameras(self, scene, init: PoseSet, subsequence: Subsequence) -> None:
-        """Every camera image inside the subsequence (padded to one size), its valid pixels and base pose."""
+        """Every camera image inside the subsequence (stacked in one canvas), its valid pixels and base pose."""
         device = self.device
         images, masks_valid, sensor_of, ts_img, frame_of = [], [], [], [], []
         self.camera_dirs: list[torch.Tensor] = []  # per camera sensor: (H*W, 3) unit directions, camera frame
@@ -177,22 +177,27 @@ class SubsequenceData:
                 sensor_of.append(ci)
                 ts_img.append(int(frames.timestamps_ns[i]))
                 frame_of.append(int(i))
-        if self.cameras and len(set(self.camera_size)) > 1:
-            # Keep one (H, W) per subsequence tensor; cameras of different sizes are stored padded.
-            H = max(h for h, _ in self.camera_size)
-            W = max(w for _, w in self.camera_size)
-        else:
-            H, W = self.camera_size[0] if self.camera_size else (1, 1)
-        self.H, self.W = H, W
-        n_img = len(images)
-        self.n_images = n_img
-        img = torch.zeros(n_img, H, W, 3, dtype=torch.uint8)
-        valid = np.zeros((n_img, H, W), bool)
+        # One canvas as wide as the widest camera, the images stacked down it, each in its camera's rows: image k
+        # holds rows image_row0[k] .. image_row0[k + 1]. A narrower camera wastes only the columns right of it
+        # (padding every image to the largest height and width wasted a third of the image memory on KITTI-360's
+        # 188-row perspective cameras beside its 700-row fisheyes).
+        heights = [self.camera_size[c][0] for c in sensor_of]
+        self.H = max((h for h, _ in self.camera_size), default=1)  # the tallest camera (padded render arrays)
+        self.W = W = max((w for _, w in self.camera_size), default=1)
+        self.image_row0 = np.concatenate([[0], np.cumsum(heights, dtype=np.int64)]).astype(np.int64)
+        self.canvas_rows = rows = int(self.image_row0[-1])
+        self._row0 = torch.as_tensor(self.image_row0, device=device)
+        self.n_images = len(images)
+        img = torch.zeros(rows, W, 3, dtype=torch.uint8)
+        valid = np.zeros((rows, W), bool)
         for k, (im, mv) in enumerate(zip(images, masks_valid)):
-            img[k, : im.shape[0], : im.shape[1]] = im
-            valid[k, : mv.shape[0], : mv.shape[1]] = mv
-        self.images = img.reshape(n_img * H * W, 3).to(device)
-        self._valid_image = valid  # (n_img, H, W) for the blurred targets (set_blur_levels)
+            h, w = min(self.camera_size[sensor_of[k]][0], im.shape[0]), min(self.camera_size[sensor_of[k]][1],
+                                                                             im.shape[1])
+            r0 = int(self.image_row0[k])
+            img[r0:r0 + h, :w] = im[:h, :w]
+            valid[r0:r0 + h, :w] = mv[:h, :w]
+        self.images = img.reshape(rows * W, 3).to(device)
+        self._valid_canvas = valid  # (canvas_rows, W) for the blurred targets (set_blur_levels)
         self.blurred: dict[float, torch.Tensor] = {}  # sigma px -> images blurred like self.images (uint8)
         self.valid_pixels = torch.as_tensor(np.nonzero(valid.reshape(-1))[0], dtype=torch.int64, device=device)
         self.image_sensor = torch.as_tensor(np.asarray(sensor_of, dtype=np.int64), device=device)
@@ -342,16 +347,51 @@ class SubsequenceData:
         field cannot represent yet, and the basin of the pose is as wide as the blur. Dynamic pixels are left out
         of the blur (normalised convolution) so moving objects do not bleed into their static neighbours.
         """
-        valid = torch.from_numpy(self._valid_image).float()[:, None]  # (n, 1, H, W)
-        img = self.images.view(self.n_images, self.H, self.W, 3).permute(0, 3, 1, 2).float().cpu()
         for sigma in sorted({float(x) for x in sigmas_px if float(x) > 0}):
             if sigma in self.blurred:
                 continue
-            out = torch.empty(self.n_images, self.H, self.W, 3, dtype=torch.uint8)
-            for a in range(0, self.n_images, 16):  # chunks: bounded memory on long subsequences
-                b = blur_images(img[a:a + 16], valid[a:a + 16], sigma)
-                out[a:a + 16] = b.clamp(0, 255).round().to(torch.uint8).permute(0, 2, 3, 1)
+            out = torch.empty(self.canvas_rows, self.W, 3, dtype=torch.uint8)
+            for a, b, img, valid in self.image_chunks():  # bounded memory on long subsequences
+                r0, r1 = int(self.image_row0[a]), int(self.image_row0[b])
+                blurred = blur_images(img, valid, sigma).clamp(0, 255).round().to(torch.uint8)
+                out[r0:r1] = blurred.permute(0, 2, 3, 1).reshape(r1 - r0, self.W, 3)
             self.blurred[sigma] = out.reshape(-1, 3).to(self.device)
+
+    def image_chunks(self, max_images: int = 16):
+        """(a, b, images (b - a, 3, h, W) float 0-255 on the CPU, valid (b - a, 1, h, W)) for runs of at most
+        `max_images` consecutive images of one camera height, covering every image in order: what a convolution
+        over whole images (the blurred levels) takes, a chunk at a time."""
+        n, W = self.n_images, self.W
+        canvas = self.images.view(self.canvas_rows, W, 3)
+        a = 0
+        while a < n:
+            h = int(self.image_row0[a + 1] - self.image_row0[a])
+            b = a + 1
+            while b < min(n, a + max_images) and int(self.image_row0[b + 1] - self.image_row0[b]) == h:
+                b += 1
+            r0, r1 = int(self.image_row0[a]), int(self.image_row0[b])
+            img = canvas[r0:r1].view(b - a, h, W, 3).permute(0, 3, 1, 2).float().cpu()
+            valid = torch.from_numpy(self._valid_canvas[r0:r1].reshape(b - a, 1, h, W)).float()
+            yield a, b, img, valid
+            a = b
+
+    def pixel_coords(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(image, row, column) of flat canvas pixel indices (those of `images`, `valid_pixels`)."""
+        canvas_row = flat // self.W
+        image = torch.searchsorted(self._row0, canvas_row, right=True) - 1
+        return image, canvas_row - self._row0[image], flat % self.W
+
+    def image_array(self, k: int) -> np.ndarray:
+        """(h, w, 3) uint8 image k as loaded (downscaled)."""
+        h, w = self.camera_size[int(self.image_sensor[k])]
+        r0 = int(self.image_row0[k])
+        return self.images.view(self.canvas_rows, self.W, 3)[r0:r0 + h, :w].cpu().numpy()
+
+    def valid_array(self, k: int) -> np.ndarray:
+        """(h, w) bool: the pixels of image k that are sampled (not dynamic, with a ray)."""
+        h, w = self.camera_size[int(self.image_sensor[k])]
+        r0 = int(self.image_row0[k])
+        return self._valid_canvas[r0:r0 + h, :w].copy()
 
     def _target_rgb(self, flat: torch.Tensor, blur_px: float) -> torch.Tensor:
         """Colours at flat pixel indices, blurred by `blur_px` (linear blend of the two nearest precomputed levels)."""
@@ -375,20 +415,17 @@ class SubsequenceData:
         (blurred by `blur_px` pixels when `set_blur_levels` prepared such levels)."""
         pick = torch.randint(len(self.valid_pixels), (n,), generator=generator, device=self.device)
         flat = self.valid_pixels[pick]
-        image = flat // (self.H * self.W)
-        pixel = flat % (self.H * self.W)
+        image, row, col = self.pixel_coords(flat)
         sensor = self.image_sensor[image]
         dirs = torch.empty(n, 3, device=self.device)
         for ci, cd in enumerate(self.camera_dirs):
             m = sensor == ci
             if bool(m.any()):
-                h, w = self.camera_size[ci]
-                row, col = pixel[m] // self.W, pixel[m] % self.W
-                dirs[m] = cd[(row * w + col).clamp(max=h * w - 1)]
+                dirs[m] = cd[row[m] * self.camera_size[ci][1] + col[m]]
         rgb = self._target_rgb(flat, blur_px)
         batch = {"image": image, "sensor": sensor, "dirs": dirs, "rgb": rgb}
         if self.rolling_shutter:
-            batch["line_s"] = self.line_times_s(sensor, (pixel % self.W).float(), (pixel // self.W).float())
+            batch["line_s"] = self.line_times_s(sensor, col.float(), row.float())
         return batch
 
     def line_times_s(self, sensor: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

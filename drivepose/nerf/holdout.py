@@ -47,18 +47,13 @@ class HeldOutImages:
         self.every, self.offset = every, offset
         sensor = data.image_sensor.cpu().numpy()
         self.train, self.held_out = split_per_camera(sensor, data.image_timestamps_ns, every, offset)
-        hw = data.H * data.W
         valid = data.valid_pixels
-        # The static-pixel masks of every image, before training forgets the held-out ones.
-        self._valid = np.zeros(data.n_images * hw, bool)
-        self._valid[valid.cpu().numpy()] = True
-        self._valid = self._valid.reshape(data.n_images, data.H, data.W)
         is_train = torch.zeros(data.n_images, dtype=torch.bool, device=valid.device)
         is_train[torch.as_tensor(self.train, device=valid.device)] = True
-        data.valid_pixels = valid[is_train[valid // hw]]
+        data.valid_pixels = valid[is_train[data.pixel_coords(valid)[0]]]
 
     def size(self, k: int) -> tuple[int, int]:
-        """(height, width) of image k (its camera's size; images are stored padded to the largest)."""
+        """(height, width) of image k (its camera's size)."""
         return self.data.camera_size[int(self.data.image_sensor[k])]
 
     def camera(self, k: int) -> str:
@@ -66,14 +61,11 @@ class HeldOutImages:
 
     def real(self, k: int) -> np.ndarray:
         """(h, w, 3) uint8 image k as loaded."""
-        h, w = self.size(k)
-        d = self.data
-        return d.images.view(d.n_images, d.H, d.W, 3)[k, :h, :w].cpu().numpy()
+        return self.data.image_array(k)
 
     def static_mask(self, k: int) -> np.ndarray:
         """(h, w) bool: True where image k's pixel is not on a dynamic object (the pixels that are scored)."""
-        h, w = self.size(k)
-        return self._valid[k, :h, :w].copy()
+        return self.data.valid_array(k)  # the canvas keeps every image's mask; training forgets the held-out
 
     def per_camera(self, indices: np.ndarray) -> dict[str, int]:
         out = {c: 0 for c in self.data.cameras}

@@ -185,33 +185,30 @@ class PhotometricProblem:
         self.coeffs = [torch.as_tensor(m.coeffs, dtype=torch.float32, device=dev) if any(m.coeffs) else None
                        for m in data.camera_models]
         self.xi = [m.xi if m.model == "mei" else None for m in data.camera_models]
-        n, H, W = data.n_images, data.H, data.W
-        valid = torch.from_numpy(data._valid_image).float()[:, None]
-        self.valid_atlas = valid.permute(1, 0, 2, 3).reshape(1, 1, n * H, W).to(dev)
+        self.valid_atlas = torch.from_numpy(data._valid_canvas).float()[None, None].to(dev)
+        self._image_size = torch.as_tensor(data.camera_size or [(1, 1)], dtype=torch.float32, device=dev)
         self._atlas_sigma: float | None = None  # the pyramid level `atlas` holds (built on first use)
         self._atlas: torch.Tensor | None = None
         self.pairs = torch.zeros(0, 2, dtype=torch.int64, device=dev)  # (point, image) observations
 
     def atlas(self, sigma: float) -> torch.Tensor:
-        """(1, 3, n * H, W) every image at blur `sigma` stacked vertically, so one grid_sample call reads any pixel
-        of any image (bilinear, differentiable in the pixel position; projections never come near an image's
-        border, which the stacking would blur into its neighbour). One level is held at a time, built when the
+        """(1, 3, canvas rows, W) every image at blur `sigma` in the data's canvas (images stacked vertically), so
+        one grid_sample call reads any pixel of any image (bilinear, differentiable in the pixel position; reads
+        are clamped to their image, so none blends in its neighbour). One level is held at a time, built when the
         loss first asks for it: the levels are used one after the other, and a float level of a long subsequence is
         gigabytes (4 bytes x 3 colours per pixel)."""
         sigma = float(sigma)
         if sigma != self._atlas_sigma:
             self._atlas = None  # release the previous level before the next one is built
             d = self.data
-            n, H, W = d.n_images, d.H, d.W
-            images = d.images.view(n, H, W, 3)
-            level = torch.empty(3, n, H, W)
-            for a in range(0, n, 16):  # chunks: one float copy of 16 images at a time
-                img = images[a:a + 16].permute(0, 3, 1, 2).float().cpu() / 255.0
+            level = torch.empty(3, d.canvas_rows, d.W)
+            for a, b, img, valid in d.image_chunks():  # one float copy of a few images at a time
+                img = img / 255.0
                 if sigma > 0:
-                    valid = torch.from_numpy(d._valid_image[a:a + 16]).float()[:, None]
                     img = blur_images(img, valid, sigma)
-                level[:, a:a + 16] = img.permute(1, 0, 2, 3)
-            self._atlas, self._atlas_sigma = level.reshape(1, 3, n * H, W).to(d.device), sigma
+                r0, r1 = int(d.image_row0[a]), int(d.image_row0[b])
+                level[:, r0:r1] = img.permute(1, 0, 2, 3).reshape(3, r1 - r0, d.W)
+            self._atlas, self._atlas_sigma = level[None].to(d.device), sigma
         return self._atlas
 
     def current_points(self) -> torch.Tensor:
@@ -323,9 +320,12 @@ class PhotometricProblem:
 
     def _sample(self, atlas: torch.Tensor, uv: torch.Tensor, image: torch.Tensor, mode: str = "bilinear"):
         """Values (N, C) of the atlas at pixel `uv` of image `image` (pixel centres at integers, OpenCV)."""
-        n, H, W = self.data.n_images, self.data.H, self.data.W
-        gx = (uv[:, 0] + 0.5) / W * 2.0 - 1.0
-        gy = (uv[:, 1] + image.to(uv.dtype) * H + 0.5) / (n * H) * 2.0 - 1.0
+        d = self.data
+        size = self._image_size[d.image_sensor[image]]  # (N, 2) height, width
+        u = torch.minimum(uv[:, 0].clamp(min=0.0), size[:, 1] - 1)  # a read past the border: the border's colour
+        v = torch.minimum(uv[:, 1].clamp(min=0.0), size[:, 0] - 1)
+        gx = (u + 0.5) / d.W * 2.0 - 1.0
+        gy = (v + d._row0[image].to(uv.dtype) + 0.5) / d.canvas_rows * 2.0 - 1.0
         grid = torch.stack([gx, gy], dim=1).view(1, 1, -1, 2)
         out = F.grid_sample(atlas, grid, mode=mode, padding_mode="border", align_corners=False)
         return out[0, :, 0].T

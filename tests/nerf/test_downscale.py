@@ -134,7 +134,7 @@ def test_subsequence_data_loads_block_means_any_pooled_masks_and_their_cameras(m
     h, w = 25 // factor, 33 // factor
     assert (data.H, data.W) == (h, w) and data.camera_size == [(h, w)] * 2
     images = data.images.view(data.n_images, h, w, 3).numpy()
-    valid = data._valid_image
+    valid = data._valid_canvas.reshape(data.n_images, h, w)
     for k, (ci, frame) in enumerate(zip(data.image_sensor.numpy(), data.image_frame_index)):
         cam = data.cameras[ci]
         rgb = masked_scene.load_image(cam, int(frame))[: h * factor, : w * factor].astype(np.float64)

@@ -253,7 +253,7 @@ def test_the_atlas_holds_one_pyramid_level_built_like_the_blurred_images(scene):
     problem = PhotometricProblem(data, occupancy_of(data, cfg), PhotometricSettings(max_points=3000), seed=0)
     n, H, W = data.n_images, data.H, data.W
     images = data.images.view(n, H, W, 3).permute(0, 3, 1, 2).float() / 255.0
-    valid = torch.from_numpy(data._valid_image).float()[:, None]
+    valid = torch.from_numpy(data._valid_canvas.reshape(n, 1, H, W)).float()
     for sigma in (2.0, 0.0, 2.0):
         expected = images if sigma == 0 else blur_images(images, valid, sigma)
         atlas = problem.atlas(sigma)
