@@ -497,21 +497,40 @@ def fisheye_section(results: Path) -> list[str]:
 
 
 # --- selection over mixtures -------------------------------------------------------------------------------------
-def mixtures_section(results: Path) -> list[str]:
-    entries = load("mixtures", results)
+def mixtures_command(c: dict[str, Any], results_name: str) -> str:
+    """The `mixtures.py` command line of a summary's config (options at their defaults left out)."""
+    from mixtures import METRICS
+
+    parts = [f"{PY}mixtures.py --presets {' '.join(c['presets'])} --seeds {' '.join(map(str, c['seeds']))}"]
+    defaults = {"mixtures": 6, "candidates": 5, "pool": 10}
+    parts += [f"--{k} {c[k]}" for k, v in defaults.items() if c.get(k, v) != v]
+    if c.get("time_probability"):
+        parts.append(f"--time-probability {c['time_probability']:g}")
+    if c["metrics"] != METRICS:
+        parts.append(f"--metrics {c['metrics']}")
+    parts += [f"--set {o}" for o in c.get("metric_overrides", [])]
+    if results_name != "mixtures":
+        parts.append(f"--out benchmarks/results/{results_name}.json")
+    return " ".join(parts)
+
+
+def mixtures_section(results: Path, results_name: str = "mixtures") -> list[str]:
+    entries = load(results_name, results)
     summaries = [e for e in entries if e["config"].get("summary")]
     if not summaries:
-        return ["No mixture results yet: run `benchmarks/mixtures.py`.", ""]
+        return [f"No results yet: run `benchmarks/mixtures.py --out benchmarks/results/{results_name}.json`.", ""]
     out = []
     for e in summaries:
         c, n = e["config"], e["numbers"]
         benches = [b for b in entries if not b["config"].get("summary") and b["config"]["preset"] in c["presets"]
-                   and b["config"]["seed"] in c["seeds"] and b["config"]["metrics"] == c["metrics"]]
+                   and b["config"]["seed"] in c["seeds"] and b["config"]["metrics"] == c["metrics"]
+                   and b["config"].get("time_probability") == c.get("time_probability")]
         out += [f"### {n['all']['benches']} benches on {', '.join(c['presets'])}, seeds "
                 f"{', '.join(map(str, c['seeds']))}: {n['all']['rows']} (bench, subsequence) choices", "",
-                "```", f"{PY}mixtures.py --presets {' '.join(c['presets'])} --seeds {' '.join(map(str, c['seeds']))}"
-                + (f" --mixtures {c['mixtures']}" if c["mixtures"] != 6 else ""), "```",
-                provenance(benches + [e]), "", f"Metrics: {c['metrics']}.", ""]
+                "```", mixtures_command(c, results_name), "```",
+                provenance(benches + [e]), "", f"Metrics: {c['metrics']}."
+                + (f" Time offsets: a drawn candidate's cameras get them with probability {c['time_probability']:g}."
+                   if c.get("time_probability") else ""), ""]
         parts = [("all", n["all"]), *n["presets"].items()]
         rows = []
         for name, part in parts:
@@ -545,7 +564,9 @@ SECTIONS: dict[str, Callable[[Path], list[str]]] = {"accuracy": accuracy_section
                                                      "speed": speed_section, "demo_timing": demo_section,
                                                      "rehearsal": rehearsal_section,
                                                      "photometric_bias": photometric_bias_section,
-                                                     "mixtures": mixtures_section, "time_offsets": time_section,
+                                                     "mixtures": mixtures_section,
+                                                     "mixtures_nvs": lambda r: mixtures_section(r, "mixtures_nvs"),
+                                                     "time_offsets": time_section,
                                                      "nuscenes_frames": nuscenes_frames_section,
                                                      "fisheye": fisheye_section, "time_bias": time_bias_section}
 
