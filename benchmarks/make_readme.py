@@ -499,14 +499,14 @@ def fisheye_section(results: Path) -> list[str]:
 # --- selection over mixtures -------------------------------------------------------------------------------------
 def mixtures_command(c: dict[str, Any], results_name: str) -> str:
     """The `mixtures.py` command line of a summary's config (options at their defaults left out)."""
-    from mixtures import METRICS
+    from mixtures import parse_args
 
+    default = vars(parse_args([]))
     parts = [f"{PY}mixtures.py --presets {' '.join(c['presets'])} --seeds {' '.join(map(str, c['seeds']))}"]
-    defaults = {"mixtures": 6, "candidates": 5, "pool": 10}
-    parts += [f"--{k} {c[k]}" for k, v in defaults.items() if c.get(k, v) != v]
+    parts += [f"--{k} {c[k]}" for k in ("mixtures", "candidates", "pool") if c.get(k, default[k]) != default[k]]
     if c.get("time_probability"):
         parts.append(f"--time-probability {c['time_probability']:g}")
-    if c["metrics"] != METRICS:
+    if c["metrics"] != default["metrics"]:
         parts.append(f"--metrics {c['metrics']}")
     parts += [f"--set {o}" for o in c.get("metric_overrides", [])]
     if results_name != "mixtures":
@@ -524,7 +524,8 @@ def mixtures_section(results: Path, results_name: str = "mixtures") -> list[str]
         c, n = e["config"], e["numbers"]
         benches = [b for b in entries if not b["config"].get("summary") and b["config"]["preset"] in c["presets"]
                    and b["config"]["seed"] in c["seeds"] and b["config"]["metrics"] == c["metrics"]
-                   and b["config"].get("time_probability") == c.get("time_probability")]
+                   and b["config"].get("time_probability") == c.get("time_probability")
+                   and b["config"].get("metric_overrides", []) == c.get("metric_overrides", [])]
         out += [f"### {n['all']['benches']} benches on {', '.join(c['presets'])}, seeds "
                 f"{', '.join(map(str, c['seeds']))}: {n['all']['rows']} (bench, subsequence) choices", "",
                 "```", mixtures_command(c, results_name), "```",

@@ -191,8 +191,8 @@ class SubsequenceData:
         img = torch.zeros(rows, W, 3, dtype=torch.uint8)
         valid = np.zeros((rows, W), bool)
         for k, (im, mv) in enumerate(zip(images, masks_valid)):
-            h, w = min(self.camera_size[sensor_of[k]][0], im.shape[0]), min(self.camera_size[sensor_of[k]][1],
-                                                                             im.shape[1])
+            ch, cw = self.camera_size[sensor_of[k]]
+            h, w = min(ch, im.shape[0]), min(cw, im.shape[1])
             r0 = int(self.image_row0[k])
             img[r0:r0 + h, :w] = im[:h, :w]
             valid[r0:r0 + h, :w] = mv[:h, :w]
@@ -351,16 +351,15 @@ class SubsequenceData:
             if sigma in self.blurred:
                 continue
             out = torch.empty(self.canvas_rows, self.W, 3, dtype=torch.uint8)
-            for a, b, img, valid in self.image_chunks():  # bounded memory on long subsequences
-                r0, r1 = int(self.image_row0[a]), int(self.image_row0[b])
+            for r0, r1, img, valid in self.image_chunks():  # bounded memory on long subsequences
                 blurred = blur_images(img, valid, sigma).clamp(0, 255).round().to(torch.uint8)
                 out[r0:r1] = blurred.permute(0, 2, 3, 1).reshape(r1 - r0, self.W, 3)
             self.blurred[sigma] = out.reshape(-1, 3).to(self.device)
 
     def image_chunks(self, max_images: int = 16):
-        """(a, b, images (b - a, 3, h, W) float 0-255 on the CPU, valid (b - a, 1, h, W)) for runs of at most
-        `max_images` consecutive images of one camera height, covering every image in order: what a convolution
-        over whole images (the blurred levels) takes, a chunk at a time."""
+        """(first canvas row, end row, images (n, 3, h, W) float 0-255 on the CPU, valid (n, 1, h, W)) for runs of
+        at most `max_images` consecutive images of one camera height, covering the canvas in order: what a
+        convolution over whole images (the blurred levels) takes, a chunk at a time."""
         n, W = self.n_images, self.W
         canvas = self.images.view(self.canvas_rows, W, 3)
         a = 0
@@ -372,7 +371,7 @@ class SubsequenceData:
             r0, r1 = int(self.image_row0[a]), int(self.image_row0[b])
             img = canvas[r0:r1].view(b - a, h, W, 3).permute(0, 3, 1, 2).float().cpu()
             valid = torch.from_numpy(self._valid_canvas[r0:r1].reshape(b - a, 1, h, W)).float()
-            yield a, b, img, valid
+            yield r0, r1, img, valid
             a = b
 
     def pixel_coords(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -381,17 +380,19 @@ class SubsequenceData:
         image = torch.searchsorted(self._row0, canvas_row, right=True) - 1
         return image, canvas_row - self._row0[image], flat % self.W
 
-    def image_array(self, k: int) -> np.ndarray:
-        """(h, w, 3) uint8 image k as loaded (downscaled)."""
+    def _image_window(self, k: int) -> tuple[slice, slice]:
+        """(rows, columns) of image k in the canvas."""
         h, w = self.camera_size[int(self.image_sensor[k])]
         r0 = int(self.image_row0[k])
-        return self.images.view(self.canvas_rows, self.W, 3)[r0:r0 + h, :w].cpu().numpy()
+        return slice(r0, r0 + h), slice(0, w)
+
+    def image_array(self, k: int) -> np.ndarray:
+        """(h, w, 3) uint8 image k as loaded (downscaled)."""
+        return self.images.view(self.canvas_rows, self.W, 3)[self._image_window(k)].cpu().numpy()
 
     def valid_array(self, k: int) -> np.ndarray:
         """(h, w) bool: the pixels of image k that are sampled (not dynamic, with a ray)."""
-        h, w = self.camera_size[int(self.image_sensor[k])]
-        r0 = int(self.image_row0[k])
-        return self._valid_canvas[r0:r0 + h, :w].copy()
+        return self._valid_canvas[self._image_window(k)].copy()
 
     def _target_rgb(self, flat: torch.Tensor, blur_px: float) -> torch.Tensor:
         """Colours at flat pixel indices, blurred by `blur_px` (linear blend of the two nearest precomputed levels)."""

@@ -202,11 +202,10 @@ class PhotometricProblem:
             self._atlas = None  # release the previous level before the next one is built
             d = self.data
             level = torch.empty(3, d.canvas_rows, d.W)
-            for a, b, img, valid in d.image_chunks():  # one float copy of a few images at a time
+            for r0, r1, img, valid in d.image_chunks():  # one float copy of a few images at a time
                 img = img / 255.0
                 if sigma > 0:
                     img = blur_images(img, valid, sigma)
-                r0, r1 = int(d.image_row0[a]), int(d.image_row0[b])
                 level[:, r0:r1] = img.permute(1, 0, 2, 3).reshape(3, r1 - r0, d.W)
             self._atlas, self._atlas_sigma = level[None].to(d.device), sigma
         return self._atlas
