@@ -267,7 +267,8 @@ def true_errors(scene: Any, estimate: Any, truth: Any, ids: list[str]) -> dict[s
 def whole_drive_errors(estimate: Any, reference: Any, subsequences: list[Any]) -> dict[str, float]:
     """ATE after one rigid alignment of the refined part of the drive, and the joins: the change of the position
     error between the last frame of a subsequence and the first of the next, against the frame-to-frame change
-    inside the subsequences (what the per-frame jitter leaves)."""
+    inside the subsequences (what the per-frame jitter leaves: its rms, 95th percentile and maximum, the fair
+    match for the largest of a few joins)."""
     import numpy as np
 
     from drivepose.compare import align_poses
@@ -284,6 +285,8 @@ def whole_drive_errors(estimate: Any, reference: Any, subsequences: list[Any]) -
     return {"ate_m": float(np.sqrt((err ** 2).sum(1).mean())),
             "join_jump_max_m": float(step[join].max()) if join.any() else 0.0,
             "step_inside_rms_m": float(np.sqrt((step[~join] ** 2).mean())) if (~join).any() else 0.0,
+            "step_inside_p95_m": float(np.percentile(step[~join], 95)) if (~join).any() else 0.0,
+            "step_inside_max_m": float(step[~join].max()) if (~join).any() else 0.0,
             "joins": int(join.sum())}
 
 
@@ -377,12 +380,18 @@ def method_row(preset: str, level: str, seed: int, method: str, n: dict[str, Any
     r, t, a = n["extrinsic_rotation_deg"], n["extrinsic_translation_cm"], n["ate_subsequences_cm"]
     whole = n.get("whole_drive")
     joins = (f"{whole['before']['ate_cm']:.1f} → {whole['after']['ate_cm']:.1f} (join ≤ "
-             f"{whole['after']['join_jump_max_cm']:.2f}, step {whole['after']['step_inside_rms_cm']:.2f})"
-             if whole else "-")
+             f"{whole['after']['join_jump_max_cm']:.2f}, step {step_inside(whole['after'])})" if whole else "-")
     return (f"{head} {r['before']['median']:.2f} → {r['after']['median']:.3f} ({r['after']['max']:.3f}) | "
             f"{t['before']['median']:.1f} → {t['after']['median']:.2f} ({t['after']['max']:.2f}) | "
             f"{a['before']:.2f} → {a['after']:.2f} | {joins} | {'yes' if n['every_camera_better'] else 'no'} | "
             f"{n['wall_s']:.0f} | {n['peak_rss_mb'] or 0:.0f} |")
+
+
+def step_inside(w: dict[str, float]) -> str:
+    """The frame-to-frame change inside the subsequences: rms, and p95 / max where measured."""
+    if "step_inside_max_cm" not in w:
+        return f"rms {w['step_inside_rms_cm']:.2f}"
+    return f"rms {w['step_inside_rms_cm']:.2f}, p95 {w['step_inside_p95_cm']:.2f}, max {w['step_inside_max_cm']:.2f}"
 
 
 HEADER = ("| preset | level | seed | method | ext. rot deg median (max) | ext. trans cm median (max) | "
