@@ -561,6 +561,21 @@ def mixtures_section(results: Path, results_name: str = "mixtures") -> list[str]
     return out
 
 
+def scaling_section(results: Path) -> list[str]:
+    import scaling
+
+    entries = [e for e in load("scaling", results) if e["numbers"].get("status") != "failed"]
+    if not entries:
+        return ["No scaling results yet: run `benchmarks/scaling.py`.", ""]
+    axes = [a for a in ("frames", "image", "cameras") if any(e["config"]["axis"] == a for e in entries)]
+    out = [provenance(entries), "", scaling.report(entries, axes), ""]
+    failed = [f"{e['config']['axis']} {e['config']['size']:g}" for e in load("scaling", results)
+              if e["numbers"].get("status") == "failed"]
+    if failed:
+        out += [f"Failed points: {', '.join(failed)}.", ""]
+    return out + ["![scaling](results/scaling.png)", ""]
+
+
 SECTIONS: dict[str, Callable[[Path], list[str]]] = {"accuracy": accuracy_section, "selection": selection_section,
                                                      "speed": speed_section, "demo_timing": demo_section,
                                                      "rehearsal": rehearsal_section,
@@ -569,7 +584,8 @@ SECTIONS: dict[str, Callable[[Path], list[str]]] = {"accuracy": accuracy_section
                                                      "mixtures_nvs": lambda r: mixtures_section(r, "mixtures_nvs"),
                                                      "time_offsets": time_section,
                                                      "nuscenes_frames": nuscenes_frames_section,
-                                                     "fisheye": fisheye_section, "time_bias": time_bias_section}
+                                                     "fisheye": fisheye_section, "time_bias": time_bias_section,
+                                                     "scaling": scaling_section}
 
 
 def render(text: str, results: Path) -> str:

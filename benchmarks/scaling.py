@@ -18,8 +18,9 @@ Axes (the `kitti360` rig unless said):
 - `image`: image scale 0.25, 0.5, 1 (native 1408x376), the optimizer and the NVS fit working at the 0.25 size
   (`images.downscale` = 4 x scale): what the native images cost once they are downscaled;
 - `cameras`: the `nuscenes` rig with 2 and 6 cameras, image scale 0.25.
-The report fits, per axis and step, the exponent b of time ~ size^b (least squares in log-log) and draws
-`results/scaling.png`. Target: b <= 1.1 in frames for every step, near 0 for optimize in image size.
+The report fits, per axis and step, the exponent b of time ~ size^b (least squares in log-log), the exponent of the
+part that grows (time = a + c size^b, from the differences of three points: a fixed cost does not flatten it) and
+draws `results/scaling.png`. Target: b <= 1.1 in frames for every step, near 0 for optimize in image size.
 """
 from __future__ import annotations
 
@@ -107,26 +108,43 @@ def exponent(sizes: list[float], values: list[float]) -> float | None:
     return sum((x - mx) * (y - my) for x, y in pts) / sxx if sxx else None
 
 
-def report(results: Results, axes: list[str], png: Path) -> str:
-    lines = ["| axis | step | sizes | wall s | peak RSS MB | exponent (time) | exponent (RSS) |",
-             "|---|---|---|---|---|---|---|"]
+def growth_exponent(sizes: list[float], values: list[float]) -> float | None:
+    """b of the part that grows, for value = a + c size^b on three sizes in one ratio r: the fixed cost a (start-up,
+    imports, fixed iteration budgets) cancels in the differences, (v3 - v2) / (v2 - v1) = r^b. The plain log-log
+    exponent reads a step with a large fixed cost as flatter than it grows."""
+    if len(sizes) != 3 or not math.isclose(sizes[2] / sizes[1], sizes[1] / sizes[0], rel_tol=1e-6):
+        return None
+    d1, d2 = values[1] - values[0], values[2] - values[1]
+    if d1 <= 0 or d2 <= 0:
+        return None
+    return math.log(d2 / d1) / math.log(sizes[1] / sizes[0])
+
+
+def _fmt(b: float | None) -> str:
+    return "-" if b is None else f"{b:.2f}"
+
+
+def report(entries: list[dict[str, Any]], axes: list[str], png: Path | None = None) -> str:
+    """The table of every axis and step; with `png`, the plot too."""
+    lines = ["| axis | step | sizes | wall s | peak RSS MB | exponent (time) | exponent of the growing part (time) "
+             "| exponent (RSS) |", "|---|---|---|---|---|---|---|---|"]
     series: dict[str, dict[str, tuple[list, list, list]]] = {}
     for axis in axes:
-        entries = sorted((e for e in results.entries if e["config"]["axis"] == axis
-                          and e["numbers"].get("status") != "failed"), key=lambda e: e["config"]["size"])
+        points = sorted((e for e in entries if e["config"]["axis"] == axis and e["numbers"].get("status") != "failed"),
+                        key=lambda e: e["config"]["size"])
         for step in STEPS:
-            got = [(e["config"]["size"], e["numbers"][step]) for e in entries if step in e["numbers"]]
+            got = [(e["config"]["size"], e["numbers"][step]) for e in points if step in e["numbers"]]
             if not got:
                 continue
             sizes = [s for s, _ in got]
             wall = [n["wall_s"] for _, n in got]
             rss = [n["peak_rss_mb"] for _, n in got]
             series.setdefault(axis, {})[step] = (sizes, wall, rss)
-            b_t, b_m = exponent(sizes, wall), exponent(sizes, rss)
             lines.append(f"| {axis} | {step} | {', '.join(f'{s:g}' for s in sizes)} | "
                          f"{', '.join(f'{w:.0f}' for w in wall)} | {', '.join(f'{m:.0f}' for m in rss)} | "
-                         f"{'-' if b_t is None else f'{b_t:.2f}'} | {'-' if b_m is None else f'{b_m:.2f}'} |")
-    if series:
+                         f"{_fmt(exponent(sizes, wall))} | {_fmt(growth_exponent(sizes, wall))} | "
+                         f"{_fmt(exponent(sizes, rss))} |")
+    if series and png is not None:
         draw(series, png)
     return "\n".join(lines)
 
@@ -177,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
                 entry = results.measured(config, lambda: run_point(args, axis, p), args.rerun)
                 failed |= entry["numbers"].get("status") == "failed"
                 print(axis, p, entry["numbers"], flush=True)
-    print(report(results, args.axes, args.png))
+    print(report(results.entries, args.axes, args.png))
     print(f"\nresults: {args.out}\nplot: {args.png}")
     return 1 if failed else 0
 

@@ -1,0 +1,33 @@
+"""benchmarks/scaling.py's exponents: the growing part's exponent sees through a fixed cost."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.fixture
+def scaling(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    sys.modules.pop("scaling", None)
+    import scaling
+
+    return scaling
+
+
+@pytest.mark.parametrize("b", [0.5, 1.0, 2.0])
+def test_the_growing_part_keeps_its_exponent_under_a_fixed_cost(scaling, b):
+    sizes = [1.0, 2.0, 4.0]
+    times = [50.0 + 3.0 * s ** b for s in sizes]
+    assert scaling.growth_exponent(sizes, times) == pytest.approx(b)
+    assert scaling.exponent(sizes, times) < 0.5 * b  # the log-log fit reads the fixed cost as flatness
+
+
+def test_the_growing_part_needs_three_sizes_in_one_ratio_and_growth(scaling):
+    assert scaling.growth_exponent([1.0, 2.0], [1.0, 2.0]) is None
+    assert scaling.growth_exponent([1.0, 2.0, 3.0], [1.0, 2.0, 3.0]) is None
+    assert scaling.growth_exponent([1.0, 2.0, 4.0], [5.0, 4.0, 6.0]) is None
+    assert scaling.growth_exponent([0.25, 0.5, 1.0], [10.0, 12.0, 16.0]) == pytest.approx(1.0)
