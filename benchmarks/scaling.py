@@ -108,14 +108,15 @@ def exponent(sizes: list[float], values: list[float]) -> float | None:
     return sum((x - mx) * (y - my) for x, y in pts) / sxx if sxx else None
 
 
-def growth_exponent(sizes: list[float], values: list[float]) -> float | None:
+def growth_exponent(sizes: list[float], values: list[float], min_growth: float = 0.2) -> float | None:
     """b of the part that grows, for value = a + c size^b on three sizes in one ratio r: the fixed cost a (start-up,
     imports, fixed iteration budgets) cancels in the differences, (v3 - v2) / (v2 - v1) = r^b. The plain log-log
-    exponent reads a step with a large fixed cost as flatter than it grows."""
+    exponent reads a step with a large fixed cost as flatter than it grows. None where the first step grows by less
+    than `min_growth` of its value: a difference within the timing noise would make the ratio noise."""
     if len(sizes) != 3 or not math.isclose(sizes[2] / sizes[1], sizes[1] / sizes[0], rel_tol=1e-6):
         return None
     d1, d2 = values[1] - values[0], values[2] - values[1]
-    if d1 <= 0 or d2 <= 0:
+    if d1 <= min_growth * values[0] or d2 <= 0:
         return None
     return math.log(d2 / d1) / math.log(sizes[1] / sizes[0])
 

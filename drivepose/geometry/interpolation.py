@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from ..errors import DriveposeError
 from . import se3
@@ -48,7 +48,7 @@ def interpolate_poses(
     idx = np.clip(np.searchsorted(ts, qs, side="right") - 1, 0, len(ts) - 2)
     alpha = (qs - ts[idx]) / (ts[idx + 1] - ts[idx])
     translation = (1.0 - alpha)[:, None] * T[idx, :3, 3] + alpha[:, None] * T[idx + 1, :3, 3]
-    rotations = Slerp(ts, Rotation.from_matrix(T[:, :3, :3]))(qs).as_matrix()
+    rotations = _slerp(T[:, :3, :3], idx, alpha)
     # Exact samples are returned bit-for-bit (SLERP round trips are only accurate to ~1e-16).
     out = se3.make(rotations, translation)
     exact = np.isin(q_clamped, t)
@@ -57,6 +57,19 @@ def interpolate_poses(
     if outside == "extrapolate" and out_of_range.any():
         out[out_of_range] = _extrapolate(t, T, q[out_of_range])
     return out
+
+
+def _slerp(R: np.ndarray, idx: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) SLERP between rotations R[idx] and R[idx + 1] at fractions `alpha`, the formula of scipy's `Slerp`
+    (R_i exp(alpha log(R_i^-1 R_i+1))) on the queried segments only: a `Slerp` over the whole trajectory converts
+    every sample on every call, which made each lookup cost the drive's length (quadratic over a drive)."""
+    if len(idx) == 0:
+        return np.zeros((0, 3, 3))
+    segments, inverse = np.unique(idx, return_inverse=True)
+    start = Rotation.from_matrix(R[segments])
+    delta = (start.inv() * Rotation.from_matrix(R[segments + 1])).as_rotvec()
+    inverse = inverse.reshape(-1)
+    return (start[inverse] * Rotation.from_rotvec(alpha[:, None] * delta[inverse])).as_matrix()
 
 
 def _extrapolate(t: np.ndarray, T: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -328,11 +328,15 @@ class SubsequenceData:
         """Local box around the LiDAR points within `max_distance_m` (horizontally) of the trajectory."""
         rig = self.scan_T_local_from_rig[:, :3, 3].cpu().numpy().astype(np.float64)
         p = self.points_local
-        # horizontal distance to the nearest of ~16 trajectory samples, one sample at a time: the (points x samples)
-        # array at once took 7 s and 400 MB per default-preset subsequence
+        # horizontal distance to the nearest of ~16 trajectory samples, one sample at a time on blocks of points
+        # that stay in the CPU cache: the (points x samples) array at once took 7 s and 400 MB per default-preset
+        # subsequence, and whole-array passes slow down more than linearly once a drive's points outgrow the cache
         d = np.full(len(p), np.inf)
-        for x, y in rig[::max(1, len(rig) // 16), :2]:
-            np.minimum(d, np.sqrt((p[:, 0] - x) ** 2 + (p[:, 1] - y) ** 2), out=d)
+        samples = rig[::max(1, len(rig) // 16), :2]
+        for a in range(0, len(p), 1 << 16):
+            block, nearest = p[a:a + (1 << 16)], d[a:a + (1 << 16)]
+            for x, y in samples:
+                np.minimum(nearest, np.sqrt((block[:, 0] - x) ** 2 + (block[:, 1] - y) ** 2), out=nearest)
         p = p[d <= max_distance_m]
         lo = np.minimum(p.min(axis=0), rig.min(axis=0)) - margin_m
         hi = np.maximum(p.max(axis=0), rig.max(axis=0)) + margin_m

@@ -97,3 +97,19 @@ def test_trajectory_at_uses_the_same_model():
     with pytest.raises(DriveposeError, match="outside"):
         traj.at(t[-1] + 1)
     assert np.array_equal(traj.at(t[-1] + 1, outside="clamp")[0], T[-1])
+
+
+def test_rotations_match_scipy_slerp_over_the_whole_trajectory():
+    # interpolate_poses SLERPs only the queried segments; scipy's Slerp over every sample is the reference.
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rng = np.random.default_rng(3)
+    n = 200
+    t = np.cumsum(rng.integers(50_000_000, 150_000_000, n)).astype(np.int64)
+    R = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.3, (n, 3)), axis=0))
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3] = R.as_matrix()
+    q = np.sort(rng.integers(t[0], t[-1], 500))
+    expected = Slerp((t - t[0]) * 1e-9, R)((q - t[0]) * 1e-9).as_matrix()
+    np.testing.assert_allclose(interpolate_poses(t, T, q)[:, :3, :3], expected, atol=1e-12)
+    assert interpolate_poses(t, T, np.zeros(0, np.int64)).shape == (0, 4, 4)
