@@ -25,8 +25,10 @@ preset's drift and jitter), converted once under `--work`:
 - `lidar-spin` / `lidar-spin-ignored`: sweeps that are not motion-compensated, placed point by point at their
   times on the current trajectory, and taken as instantaneous.
 The synchronised, global-shutter, compensated case is `benchmarks/accuracy.py`'s run of the same scene
-(`pose.time_offsets` `auto` on a scene whose metadata promises synchronisation: the code path without time). The
-extrinsic and ATE ratios against it are reported where `accuracy.json` holds that seed.
+(`pose.time_offsets` `auto` on a scene whose metadata promises synchronisation: the code path without time); the
+case `synchronised` runs it here, so that a case and its baseline can come from one commit. The extrinsic and ATE
+ratios are against this file's `synchronised` entry of the seed where it holds one (`against_synchronised.baseline`
+"synchronised case"), otherwise against `accuracy.json`'s run ("accuracy.py").
 
 Resumable like accuracy.py: a configuration that `--out` holds is not rerun (`--rerun` reruns it).
 """
@@ -51,6 +53,7 @@ CASES = {
     # and the refinement's trajectory fixed at stage 2's: what holds the common offset once the scans are fixed
     "offsets-not-in-stage-0-trajectory-fixed": ({}, ["photometric.calibrate_time=false", "refine.trajectory_lr=0"]),
     "offsets-from-true-offsets": ({}, []),  # init TRUE_OFFSETS_INIT, time calibrated: does dt stay at the truth?
+    "synchronised": ({}, []),  # the accuracy benchmark's run, here at this benchmark's commit: the ratios' baseline
     "synchronised-on": ({}, ["pose.time_offsets=on"]),
     "synchronised-from-truth": ({}, ["pose.time_offsets=on"]),  # init ground_truth (INITS)
     "rolling-shutter": ({"timing.rolling_shutter_ms": 30.0}, []),
@@ -137,16 +140,21 @@ def drive_motion(scene_path: Path) -> dict[str, Any]:
     return out
 
 
-def baseline(path: Path, seed: int) -> dict[str, Any] | None:
-    """The accuracy benchmark's numbers of the synchronised scene of `seed` (moisst, default budget)."""
-    if not path.exists():
-        return None
+def baseline(results: Results, accuracy: Path, seed: int) -> tuple[dict[str, Any] | None, str]:
+    """(numbers, source) of the synchronised scene of `seed` (moisst, default budget): this benchmark's
+    `synchronised` case where `results` holds it, else the accuracy benchmark's run."""
+    for e in results.entries:
+        c = e["config"]
+        if c.get("case") == "synchronised" and c.get("seed") == seed and e["numbers"].get("status") != "failed":
+            return e["numbers"], "synchronised case"
+    if not accuracy.exists():
+        return None, ""
     want = {"method": "moisst", "preset": "default", "seed": seed, "level": LEVEL, "init": "original",
             "budget": "default", "overrides": []}
-    for e in json.loads(path.read_text())["entries"]:
+    for e in json.loads(accuracy.read_text())["entries"]:
         if e["config"] == want and e["numbers"].get("status") != "failed":
-            return e["numbers"]
-    return None
+            return e["numbers"], "accuracy.py"
+    return None, ""
 
 
 def with_true_offsets(scene_path: Path) -> None:
@@ -160,14 +168,17 @@ def with_true_offsets(scene_path: Path) -> None:
         scene.write_pose_set(start)
 
 
-def measure_case(args: argparse.Namespace, scene_path: Path, config: dict[str, Any]) -> dict[str, Any]:
+def measure_case(args: argparse.Namespace, results: Results, scene_path: Path, config: dict[str, Any]
+                 ) -> dict[str, Any]:
     if config["init"] == TRUE_OFFSETS_INIT:
         with_true_offsets(scene_path)
     numbers = measure(scene_path, config, args.rerun)
     numbers["time_offsets"] = time_errors(scene_path, pose_set_name(f"bench-{config['method']}", config))
     errors = [abs(v["error_ms"]) for v in numbers["time_offsets"].values()]
     numbers["time_offset_error_ms"] = {"median": sorted(errors)[len(errors) // 2], "max": max(errors)}
-    base = baseline(args.accuracy, config["seed"]) if config["init"] in ("original", TRUE_OFFSETS_INIT) else None
+    base, source = (baseline(results, args.accuracy, config["seed"])
+                    if config["init"] in ("original", TRUE_OFFSETS_INIT) and config["case"] != "synchronised"
+                    else (None, ""))
     if base is not None:
         numbers["against_synchronised"] = {
             "rotation_ratio": numbers["extrinsic_rotation_deg"]["after"]["median"]
@@ -177,7 +188,7 @@ def measure_case(args: argparse.Namespace, scene_path: Path, config: dict[str, A
             "ate_subsequences_ratio": numbers["ate_subsequences_cm"]["after"] / base["ate_subsequences_cm"]["after"],
             "synchronised_rotation_deg": base["extrinsic_rotation_deg"]["after"]["median"],
             "synchronised_translation_cm": base["extrinsic_translation_cm"]["after"]["median"],
-            "synchronised_ate_subsequences_cm": base["ate_subsequences_cm"]["after"]}
+            "synchronised_ate_subsequences_cm": base["ate_subsequences_cm"]["after"], "baseline": source}
     return numbers
 
 
@@ -190,6 +201,8 @@ def row(config: dict[str, Any], n: dict[str, Any]) -> str:
     ratios = f"{ratio['rotation_ratio']:.2f} / {ratio['translation_ratio']:.2f}" if ratio else "n/a"
     if ratio and "ate_subsequences_ratio" in ratio:
         ratios += f" / {ratio['ate_subsequences_ratio']:.2f}"
+    if ratio and ratio.get("baseline") == "synchronised case":
+        ratios += " (same commit)"
     return (f"{head} {offsets} | {n['time_offset_error_ms']['median']:.2f} ({n['time_offset_error_ms']['max']:.2f}) | "
             f"{n['extrinsic_rotation_deg']['after']['median']:.3f} / "
             f"{n['extrinsic_translation_cm']['after']['median']:.2f} | {ratios} | {n['wall_s']:.0f} |")
@@ -211,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
             config = {"method": args.method, "preset": "default", "seed": seed, "level": LEVEL,
                       "init": INITS.get(case, "original"),
                       "budget": "default", "overrides": overrides, "case": case, "offset_ms": args.offset_ms}
-            entry = results.measured(config, lambda: measure_case(args, scene_path, config), args.rerun)
+            entry = results.measured(config, lambda: measure_case(args, results, scene_path, config), args.rerun)
             rows.append(row(config, entry["numbers"]))
             print(rows[-1], flush=True)
         if any(c.startswith("offsets") for c in args.cases):  # the drive that the offsets are estimated on
