@@ -315,6 +315,16 @@ def measure_method(args: argparse.Namespace, scene_path: Path, config: dict[str,
     return numbers
 
 
+def pose_set_lost(results: Results, config: dict[str, Any], scene_path: Path) -> bool:
+    """Whether the stored run of `config` wrote a pose set that its scene no longer holds (the scene was converted
+    again): the bench needs it, so the run is measured again."""
+    from drivepose import open_scene
+
+    stored = results.find(config)
+    name = stored["numbers"].get("pose_set") if stored else None
+    return name is not None and name not in open_scene(scene_path).pose_sets()
+
+
 def _no_images() -> dict[str, Any]:
     return {"image_rotation_deg": None, "image_translation_m": None, "spread_rotation_deg": None,
             "spread_translation_m": None}
@@ -419,7 +429,8 @@ def main(argv: list[str] | None = None) -> int:
                       "subsequences": args.subsequences, "init": init, "budget": args.budget,
                       "overrides": method_overrides(args, method), **({"device": args.device} if args.device else {}),
                       **scene_key(preset, args.timing), **drive_key(args, preset)}
-            entry = results.measured(config, lambda: measure_method(args, scene_path, config), args.rerun)
+            entry = results.measured(config, lambda: measure_method(args, scene_path, config),
+                                     args.rerun or pose_set_lost(results, config, scene_path))
             failed |= entry["numbers"].get("status") == "failed"
             if "pose_set" in entry["numbers"]:
                 names[method] = entry["numbers"]["pose_set"]
