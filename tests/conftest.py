@@ -1,8 +1,10 @@
 """Shared fixtures: tiny synthetic scenes are generated once per session, never downloaded."""
 from __future__ import annotations
 
+import importlib
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -29,3 +31,17 @@ def tiny_scene(tiny_scene_master, tmp_path) -> Path:
     dst = tmp_path / "tiny"
     shutil.copytree(tiny_scene_master, dst, symlinks=True)
     return dst
+
+
+@pytest.fixture
+def benchmark_module(monkeypatch):
+    """`load(name)` imports module `name` of benchmarks/ afresh (the folder is not a package; its modules import
+    each other by plain name)."""
+    folder = Path(__file__).resolve().parents[1] / "benchmarks"
+
+    def load(name: str):
+        monkeypatch.syspath_prepend(str(folder))
+        sys.modules.pop(name, None)
+        return importlib.import_module(name)
+
+    return load

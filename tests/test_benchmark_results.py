@@ -3,21 +3,14 @@ entries."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-
 
 @pytest.fixture
-def Results(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    sys.modules.pop("_common", None)
-    from _common import Results
-
-    return Results
+def Results(benchmark_module):
+    return benchmark_module("_common").Results
 
 
 def stored(path: Path) -> list[tuple[int, int]]:

@@ -1,21 +1,12 @@
 """benchmarks/scaling.py's exponents: the growing part's exponent sees through a fixed cost."""
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
-
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
 @pytest.fixture
-def scaling(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))
-    sys.modules.pop("scaling", None)
-    import scaling
-
-    return scaling
+def scaling(benchmark_module):
+    return benchmark_module("scaling")
 
 
 @pytest.mark.parametrize("b", [0.5, 1.0, 2.0])
