@@ -564,12 +564,13 @@ def mixtures_section(results: Path, results_name: str = "mixtures") -> list[str]
 def scaling_section(results: Path) -> list[str]:
     import scaling
 
-    entries = [e for e in load("scaling", results) if e["numbers"].get("status") != "failed"]
+    everything = load("scaling", results)
+    entries = [e for e in everything if e["numbers"].get("status") != "failed"]
     if not entries:
         return ["No scaling results yet: run `benchmarks/scaling.py`.", ""]
     axes = [a for a in ("frames", "image", "cameras") if any(e["config"]["axis"] == a for e in entries)]
     out = [provenance(entries), "", scaling.report(entries, axes), ""]
-    failed = [f"{e['config']['axis']} {e['config']['size']:g}" for e in load("scaling", results)
+    failed = [f"{e['config']['axis']} {e['config']['size']:g}" for e in everything
               if e["numbers"].get("status") == "failed"]
     if failed:
         out += [f"Failed points: {', '.join(failed)}.", ""]

@@ -282,11 +282,12 @@ def whole_drive_errors(estimate: Any, reference: Any, subsequences: list[Any]) -
     for k, s in enumerate(subsequences):
         piece[s.contains(t)] = k
     join = piece[1:] != piece[:-1]
+    inside = step[~join] if (~join).any() else np.zeros(1)
     return {"ate_m": float(np.sqrt((err ** 2).sum(1).mean())),
             "join_jump_max_m": float(step[join].max()) if join.any() else 0.0,
-            "step_inside_rms_m": float(np.sqrt((step[~join] ** 2).mean())) if (~join).any() else 0.0,
-            "step_inside_p95_m": float(np.percentile(step[~join], 95)) if (~join).any() else 0.0,
-            "step_inside_max_m": float(step[~join].max()) if (~join).any() else 0.0,
+            "step_inside_rms_m": float(np.sqrt((inside ** 2).mean())),
+            "step_inside_p95_m": float(np.percentile(inside, 95)),
+            "step_inside_max_m": float(inside.max()),
             "joins": int(join.sum())}
 
 
