@@ -290,11 +290,24 @@ def stages_block(entries: list[dict[str, Any]]) -> list[str]:
                                                                           else [])
 
 
+def objective_block(entries: list[dict[str, Any]]) -> list[str]:
+    repeats = entries[0]["config"]["repeats"]
+    out = ["### The photometric objective per evaluation, `default` preset", "", "```",
+           f"{PY}speed.py objective --repeats {repeats}", "```", provenance(entries), ""]
+    rows = [[e["config"]["stage"], e["config"]["scene"], num(e["numbers"]["s_per_evaluation"], 3),
+             f"x{e['numbers']['ratio_to_global_shutter']:.2f}", str(e["numbers"]["observations"])] for e in entries]
+    out += table(["stage", "scene", "CPU s per evaluation", "against global shutter", "observations"], rows)
+    return out + [""] + notes(entries, lambda e: f"{e['config']['stage']}, {e['config']['scene']}") + (
+        [""] if any(e.get("note") for e in entries) else [])
+
+
 def speed_section(results: Path) -> list[str]:
     entries = load("speed", results)
     scale = [e for e in entries if e["config"]["question"] == "scaleout"]
     stage = [e for e in entries if e["config"]["question"] == "stages"]
+    objective = [e for e in entries if e["config"]["question"] == "objective"]
     out = scaleout_block(scale) if scale else []
+    out += objective_block(objective) if objective else []
     for preset in sorted({e["config"]["preset"] for e in stage}, key=lambda p: p != "default"):
         out += stages_block([e for e in stage if e["config"]["preset"] == preset])
     return out or ["No speed results yet: run `benchmarks/speed.py`.", ""]

@@ -1,11 +1,20 @@
-"""Speed and scaling: the bench's metric stage with each executor, and the optimizers' wall time per stage.
+"""Speed and scaling: the bench's metric stage with each executor, the optimizers' wall time per stage, and the
+photometric objective's cost per evaluation.
 
 ```
 .venv/bin/python benchmarks/speed.py scaleout --preset default --runs sequential process-1 process-2
 .venv/bin/python benchmarks/speed.py stages --methods moisst soac nerfacto kiss-icp --threads auto 1
 .venv/bin/python benchmarks/speed.py stages --preset tiny --budget short --methods moisst \
     --out benchmarks/work/speed-tiny.json                              # a smoke run
+.venv/bin/python benchmarks/speed.py objective --repeats 10
 ```
+- `objective`: the photometric objective (colour spread, its gradient included) that stage 0 and the refinement
+  evaluate at every step, on the `default` scene (seed 0, level 2:0.2) with global shutters, with 30 ms rolling
+  shutters (`timing.rolling_shutter_ms=30`, the scene of `time_offsets.py`) and with raw sweeps
+  (`timing.lidar_spin=true`), built from `original` with the defaults: without a trajectory correction (stage 0)
+  and with a zero one whose residuals train (the refinement). Recorded per scene and stage: CPU seconds per
+  evaluation (median of `--repeats`, torch on one thread, so other jobs on the machine barely change it; the wall
+  time beside it), observations, and the ratio to the global-shutter scene.
 - `scaleout`: the synthetic scene of `--preset` (seed 0) gets three pose sets derived from `ground_truth`
   (cameras off by 1 deg / 10 cm; every rig pose off by 0.2 deg / 5 cm; both), and `drivepose bench` scores them,
   `original` and the reference with `--metrics` on every subsequence, once per run of `--runs`: `sequential`,
@@ -23,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import statistics
 import sys
 from pathlib import Path
 from typing import Any
@@ -57,11 +67,77 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     stages.add_argument("--methods", nargs="+", default=["moisst", "soac", "nerfacto", "kiss-icp"])
     stages.add_argument("--budget", default="default", help="a row of OPTIMIZER_BUDGETS in _common.py")
     stages.add_argument("--threads", nargs="+", default=["auto"], help="OMP_NUM_THREADS values; auto: unset")
-    for p in (scale, stages):
+    obj = sub.add_parser("objective", help="the photometric objective's time per evaluation")
+    obj.add_argument("--repeats", type=int, default=10)
+    for p in (scale, stages, obj):
         p.add_argument("--preset", choices=["default", "tiny"], default="default")
         p.add_argument("--out", type=Path, default=RESULTS / "speed.json")
         p.add_argument("--work", type=Path, default=WORK)
     return ap.parse_args(argv)
+
+
+# --- the photometric objective ------------------------------------------------------------------------------------
+OBJECTIVE_SCENES = {"global shutter": {}, "rolling shutter 30 ms": {"timing.rolling_shutter_ms": 30.0},
+                    "raw sweeps": {"timing.lidar_spin": "true"}}
+
+
+def objective_seconds(scene_path: Path, refinement: bool, repeats: int) -> dict[str, Any]:
+    """Median seconds of one objective evaluation with its backward pass on subsequence 000 from `original`."""
+    import time
+
+    import torch
+
+    from drivepose import open_scene
+    from drivepose.config import load_config
+    from drivepose.nerf.data import LidarFilter, SubsequenceData
+    from drivepose.nerf.model import occupancy_of
+    from drivepose.nerf.photometric import PhotometricProblem, PhotometricSettings
+    from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection
+    from drivepose_optimizers.moisst.config import Config
+
+    torch.set_num_threads(1)
+    scene = open_scene(scene_path)
+    init = scene.pose_set("original")
+    cfg = load_config(Config, None, [])
+    cameras = [s for s in scene.cameras() if s in init.extrinsics]
+    lidars = [s for s in scene.lidars() if s in init.extrinsics]
+    data = SubsequenceData(scene, init, scene.subsequences()[0], cameras, lidars, torch.device("cpu"),
+                           LidarFilter(dynamic_margin_m=cfg.sampling.dynamic_margin_m), seed=0)
+    p = cfg.pose
+    trajectory = TrajectoryCorrection(data.knot_tau, p.trajectory_frequencies, p.trajectory_hidden, p.trajectory_layers,
+                                      p.translation_unit_m, p.trajectory_rotation_unit_rad) if refinement else None
+    settings = (PhotometricSettings.refinement if refinement else PhotometricSettings.alignment)(cfg)
+    problem = PhotometricProblem(data, occupancy_of(data, cfg), settings, seed=0, trajectory=trajectory)
+    corrected = [s for s in [*cameras, *lidars] if s != init.reference_sensor]
+    extrinsic = ExtrinsicCorrection(corrected, 1, p.translation_unit_m, p.rotation_unit_rad)
+    extrinsic.params.requires_grad_(True)
+    problem.update_visibility(extrinsic, 0)
+    gain, bias = torch.ones(len(cameras), 3), torch.zeros(len(cameras), 3)
+    wall, cpu = [], []
+    for _ in range(repeats + 1):  # the first builds the image pyramid's level
+        start, start_cpu = time.perf_counter(), time.process_time()
+        loss, _ = problem.loss(extrinsic, 0, settings.blur_px[-1], gain, bias)
+        (loss + problem.trajectory_prior()).backward()
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    # CPU seconds of the one torch thread: what the evaluation costs, whatever else shares the machine
+    return {"s_per_evaluation": statistics.median(cpu[1:]), "wall_s_per_evaluation": statistics.median(wall[1:]),
+            "observations": int(len(problem.pairs))}
+
+
+def objective(args: argparse.Namespace, results: Results) -> None:
+    for stage, refinement in (("stage 0", False), ("refinement", True)):
+        base = None
+        for label, options in OBJECTIVE_SCENES.items():
+            scene = synthetic_scene(args.work, "default", SEED, {**LEVEL, **options})
+            config = {"question": "objective", "scene": label, "stage": stage, "preset": "default", "seed": SEED,
+                      "level": "2:0.2", "repeats": args.repeats}
+            numbers = objective_seconds(scene, refinement, args.repeats)
+            base = base or numbers["s_per_evaluation"]
+            numbers["ratio_to_global_shutter"] = numbers["s_per_evaluation"] / base
+            results.put(config, numbers)
+            print(f"{stage}, {label}: {numbers['s_per_evaluation']:.3f} s per evaluation "
+                  f"({numbers['observations']} observations, x{numbers['ratio_to_global_shutter']:.2f})", flush=True)
 
 
 # --- scale-out ----------------------------------------------------------------------------------------------------
@@ -164,7 +240,7 @@ def stages(args: argparse.Namespace, results: Results) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     results = Results(args.out, "speed")
-    (scaleout if args.question == "scaleout" else stages)(args, results)
+    {"scaleout": scaleout, "stages": stages, "objective": objective}[args.question](args, results)
     print(f"results: {args.out}")
     return 0
 

@@ -286,6 +286,10 @@ class SubsequenceData:
                                         device=device)
         self.scan_T_local_from_rig = self._base_poses(init, self.scan_timestamps_ns, scan_shift_ns)
         self.scan_time_s = self._time_s(self.scan_timestamps_ns + scan_shift_ns)
+        # how far each sweep's rays are from its stamp (s): the span `nerf.pose.point_motion` interpolates over
+        self.scan_half_span_s = torch.zeros(len(scan_ts), device=device)
+        if self.lidar_time_s is not None:
+            self.scan_half_span_s.scatter_reduce_(0, self.lidar_scan, self.lidar_time_s.abs(), "amax")
         self.T_rig_from_lidar = torch.as_tensor(np.stack([init.T_rig_from_sensor(s) for s in self.lidars]),
                                                 dtype=torch.float32, device=device)
         self.points_local = np.concatenate(occ_points)  # for the occupancy grid and the field's box
@@ -432,6 +436,10 @@ class SubsequenceData:
         if self.rolling_shutter:
             batch["line_s"] = self.line_times_s(sensor, col.float(), row.float())
         return batch
+
+    def half_readout_s(self, sensor: torch.Tensor) -> torch.Tensor:
+        """(N,) half the readout (s) of cameras `sensor`: a line's time runs +- this around its image's."""
+        return torch.tensor([r[0] / 2 for r in self.camera_readout], device=self.device)[sensor]
 
     def line_times_s(self, sensor: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """(N,) capture time (s) of loaded pixels (u, v) of cameras `sensor` relative to their image's stamp (and

@@ -80,7 +80,7 @@ def render_image(model, T_local_from_camera: torch.Tensor, k: int, chunk: int = 
     """(h, w, 3) float32 colours in [0, 1] of every pixel of image k of `model.data`, with the camera pose
     `T_local_from_camera[k]` (from `model.camera_poses`; a rolling-shutter camera's lines moved to their times),
     rendered `chunk` rays at a time."""
-    from .pose import motion_within_frame
+    from .pose import line_motion
 
     d = model.data
     ci = int(d.image_sensor[k])
@@ -97,7 +97,8 @@ def render_image(model, T_local_from_camera: torch.Tensor, k: int, chunk: int = 
         if rolling:
             pixel = torch.arange(start, start + n, device=d.device)
             line_s = d.line_times_s(sensor[:n], (pixel % w).float(), (pixel // w).float())
-            T_rays = motion_within_frame(d, model.trajectory, d.image_time_s[k].expand(n), line_s) @ T_rays
+            image = torch.full((n,), k, device=d.device)
+            T_rays = line_motion(d, model.trajectory, d.image_time_s, image).at(line_s) @ T_rays
         rgb = model.render_camera(dc, sensor[:n], T_rays, generator)["rgb"]
         out.append(rgb.float().cpu())
     return torch.cat(out).clamp(0.0, 1.0).view(h, w, 3).numpy()

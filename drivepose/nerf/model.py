@@ -17,7 +17,7 @@ from .pose import (
     compose_sensor_poses,
     image_capture_tau,
     image_rig_poses,
-    motion_within_frame,
+    line_motion,
     sweep_motion,
 )
 from .render import composite_weights, stratified_samples
@@ -93,8 +93,7 @@ class SubsequenceModel(nn.Module):
         T = T_local_from_camera[batch["image"]]
         if "line_s" not in batch:
             return T
-        frame_time = self.data.image_time_s[batch["image"]]
-        return motion_within_frame(self.data, self.trajectory, frame_time, batch["line_s"]) @ T
+        return line_motion(self.data, self.trajectory, self.data.image_time_s, batch["image"]).at(batch["line_s"]) @ T
 
     def lidar_ray_poses(self, T_local_from_lidar: torch.Tensor, batch: dict) -> torch.Tensor:
         """(N, 4, 4) the pose of each LiDAR ray of `batch`: its scan's pose (`lidar_poses`), moved to the ray's
@@ -102,8 +101,7 @@ class SubsequenceModel(nn.Module):
         T = T_local_from_lidar[batch["scan"]]
         if "time_s" not in batch:
             return T
-        return sweep_motion(self.data, self.trajectory, self.data.scan_time_s[batch["scan"]],
-                            batch["time_s"]) @ T
+        return sweep_motion(self.data, self.trajectory, batch["scan"], batch["time_s"]) @ T
 
     def lidar_poses(self, extrinsic: ExtrinsicCorrection, group: int = 0) -> torch.Tensor:
         """(n_scans, 4, 4) T_local_from_lidar of every scan (the reference LiDAR has no E_cor)."""

@@ -32,8 +32,8 @@ from .pose import (
     image_capture_tau,
     image_capture_time_s,
     image_rig_poses,
-    motion_within_frame,
-    sweep_motion,
+    line_motion,
+    sweep_points,
 )
 
 
@@ -246,13 +246,13 @@ class PhotometricProblem:
         the pose of that line's time (`frame_time_s`: the images' capture times, default without dt correction)."""
         d = self.data
         points = self.points if points is None else points
-        uv, z, inside = self._project_with(se3_torch.inverse(T_local_from_camera)[image], points[point], image,
-                                           margin_px)
+        T_camera_from_local = se3_torch.inverse(T_local_from_camera)[image]
+        uv, z, inside = self._project_with(T_camera_from_local, points[point], image, margin_px)
         if d.rolling_shutter:
-            frame_time = (d.image_time_s if frame_time_s is None else frame_time_s).detach()[image]
+            frame_time = (d.image_time_s if frame_time_s is None else frame_time_s).detach()
             line_s = d.line_times_s(d.image_sensor[image], uv[:, 0].detach(), uv[:, 1].detach())
-            T_line = motion_within_frame(d, self.motion_trajectory, frame_time, line_s) @ T_local_from_camera[image]
-            uv, z, inside = self._project_with(se3_torch.inverse(T_line), points[point], image, margin_px)
+            seen = line_motion(d, self.motion_trajectory, frame_time, image).undo(line_s, points[point])
+            uv, z, inside = self._project_with(T_camera_from_local, seen, image, margin_px)
         return uv, z, inside
 
     def _project_with(self, T_camera_from_local: torch.Tensor, points: torch.Tensor, image: torch.Tensor,
@@ -405,9 +405,8 @@ def scan_points(data: SubsequenceData, trajectory, scan: torch.Tensor, ray: torc
     out = []
     for a in range(0, len(scan), chunk):
         T = T_scan[scan[a:a + chunk]]
-        if time_s is not None:
-            T = sweep_motion(data, trajectory, data.scan_time_s[scan[a:a + chunk]], time_s[a:a + chunk]) @ T
-        out.append((T[:, :3, :3] @ ray[a:a + chunk, :, None])[:, :, 0] + T[:, :3, 3])
+        x = (T[:, :3, :3] @ ray[a:a + chunk, :, None])[:, :, 0] + T[:, :3, 3]
+        out.append(x if time_s is None else sweep_points(data, trajectory, scan[a:a + chunk], time_s[a:a + chunk], x))
     return torch.cat(out) if out else ray.new_zeros(0, 3)
 
 

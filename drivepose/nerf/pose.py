@@ -17,7 +17,8 @@ Time (drivepose/temporal.py): where the run calibrates time offsets, `ExtrinsicC
 is then the initial trajectory interpolated at the capture time, `SubsequenceData.rig_at(t + dt)` (the pose set's
 own linear + SLERP model, differentiable in dt). Rolling-shutter lines and LiDAR points of sweeps that are not
 motion-compensated take the corrected rig's motion from their frame's capture time to their own
-(`motion_within_frame`).
+(`motion_within_frame` for points; `line_motion` for camera lines, which evaluates the corrected rig per image at
+its capture time and the two ends of its readout and interpolates between them).
 
 At constant velocity a time offset is exactly an along-track translation, so the two parameters would share one
 valley that Adam crawls along. `dt` is therefore parametrised *net of* the run's mean rig velocity `v_mean`
@@ -28,6 +29,7 @@ recovered by `T_rig_from_sensor = Trans(-dt . v_mean) . T_rig_from_sensor_init .
 """
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -152,6 +154,11 @@ class TrajectoryCorrection(nn.Module):
         self.mlp = nn.Sequential(*mods, last)
         self.residuals = nn.Parameter(torch.zeros(len(self.knots), 6)) if residuals else None
 
+    @property
+    def finest_period_tau(self) -> float:
+        """The period (in tau) of the MLP's finest Fourier band; without bands, the whole span."""
+        return 2.0 ** (1 - self.n_frequencies) if self.n_frequencies else 2.0
+
     def set_frequency_weights(self, weights: Sequence[float]) -> None:
         if self.n_frequencies:
             self.frequency_weights.copy_(torch.as_tensor(weights, dtype=torch.float32))
@@ -210,27 +217,149 @@ def image_capture_time_s(data, extrinsic: ExtrinsicCorrection, group: int = 0) -
     return data.image_time_s if dt is None else data.image_time_s + dt[data.image_sensor]
 
 
-def sweep_motion(data, trajectory: TrajectoryCorrection | None, frame_time_s: torch.Tensor,
+class FrameMotion:
+    """The corrected rig's motion over some frames (a rolling-shutter image's readout, a raw sweep's spin), for a
+    batch of observations (`frame_motion`): per frame, the rig's pose at its capture time and at its knots
+    (sorted times around it) with the body-frame step (translation, rotation vector) from each knot to the next;
+    per observation, the index `frame` of its frame among them."""
+
+    def __init__(self, T_capture: torch.Tensor, knot_s: torch.Tensor, T_knot: torch.Tensor, steps: torch.Tensor,
+                 frame: torch.Tensor):
+        self.T_capture, self.knot_s, self.T_knot, self.steps, self.frame = T_capture, knot_s, T_knot, steps, frame
+
+    def _rig(self, within_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The rig at each observation's time as its (N, 4, 4) pose at the knot before and the (N, 3) rotation
+        vector and translation of its body-frame motion since: linear in translation and SLERP in rotation between
+        knots, continued past the ends (the trajectory model)."""
+        knots = self.knot_s[self.frame]  # (N, K) times from the capture time
+        i = (torch.searchsorted(knots, within_s.detach()[:, None].contiguous(), right=True)[:, 0] - 1).clamp(
+            0, knots.shape[1] - 2)
+        k0, k1 = knots.gather(1, i[:, None])[:, 0], knots.gather(1, i[:, None] + 1)[:, 0]
+        a = ((within_s - k0) / (k1 - k0).clamp(min=1e-9))[:, None]
+        step = self.steps[self.frame, i]
+        return self.T_knot[self.frame, i], a * step[:, 3:], a * step[:, :3]
+
+    def at(self, within_s: torch.Tensor) -> torch.Tensor:
+        """(N, 4, 4) the motion, in the local frame, from each observation's capture time to `within_s` (N,)
+        later: left-multiplied onto a sensor's pose at the capture time it gives the pose at that time."""
+        T_knot, rotvec, t = self._rig(within_s)
+        return T_knot @ from_rotvec_translation(rotvec, t) @ se3_torch.inverse(self.T_capture[self.frame])
+
+    def apply(self, within_s: torch.Tensor, points_local: torch.Tensor) -> torch.Tensor:
+        """(N, 3) `at(within_s) . points_local`, in vector products (as `undo`)."""
+        T_knot, rotvec, t = self._rig(within_s)
+        T0 = self.T_capture[self.frame]
+        in_rig = _rotate(se3_torch.so3_exp(rotvec), _rotate_back(T0[:, :3, :3], points_local - T0[:, :3, 3])) + t
+        return _rotate(T_knot[:, :3, :3], in_rig) + T_knot[:, :3, 3]
+
+    def undo(self, within_s: torch.Tensor, points_local: torch.Tensor) -> torch.Tensor:
+        """(N, 3) `at(within_s)^-1 . points_local`: a point as a camera's capture-time pose must see it to see it
+        from its line's pose. Vector products instead of 4x4 ones: this runs on every observation of stage 0 and
+        the refinement, where batched 4x4 products (and their gradients) are most of the CPU time."""
+        T_knot, rotvec, t = self._rig(within_s)
+        T0 = self.T_capture[self.frame]
+        in_rig = _rotate_back(se3_torch.so3_exp(rotvec), _rotate_back(T_knot[:, :3, :3], points_local -
+                                                                       T_knot[:, :3, 3]) - t)
+        return _rotate(T0[:, :3, :3], in_rig) + T0[:, :3, 3]
+
+
+def _rotate(R: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """(N, 3) R v for (N, 3, 3) R, elementwise (small batched matrix products are slow on a CPU)."""
+    return (R * v[:, None, :]).sum(-1)
+
+
+def _rotate_back(R: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """(N, 3) R^T v for (N, 3, 3) R."""
+    return (R * v[:, :, None]).sum(-2)
+
+
+KNOTS_PER_PERIOD = 64  # T_cor's MLP is a chord between knots this fraction of its finest Fourier band's period apart
+
+
+def frame_motion(data, trajectory: TrajectoryCorrection | None, frame_time_s: torch.Tensor,
+                 half_span_s: torch.Tensor, frame: torch.Tensor) -> FrameMotion:
+    """The corrected rig's motion around frames captured at `frame_time_s` (n,) whose observations are at most
+    `half_span_s` (n,) from it; `frame` (N,): each observation's frame. The corrected rig (the initial trajectory
+    times `T_cor`; None = identity) is evaluated once per frame at its knots: the capture time, the span's ends and
+    evenly between them (`KNOTS_PER_PERIOD` per period of T_cor's finest band), and every trajectory sample inside
+    the span; an observation's motion is interpolated between them with the trajectory model (linear + SLERP).
+    The initial trajectory and T_cor's per-sample residuals are linear between those samples, so this is
+    `motion_within_frame` but for T_cor's smooth MLP part, taken as linear between close knots, at a few dozen
+    trajectory evaluations per frame instead of two per observation."""
+    t, half = frame_time_s, half_span_s
+    n_even = 1
+    if trajectory is not None and len(half):
+        spacing_s = trajectory.finest_period_tau / KNOTS_PER_PERIOD / data.tau_per_s
+        n_even = max(1, math.ceil(2 * float(half.max()) / spacing_s))
+    even = t[:, None] + half[:, None] * torch.linspace(-1.0, 1.0, n_even + 1, device=t.device)
+    samples = data.base_time_s
+    first = torch.searchsorted(samples, (t - half).contiguous(), right=True)  # samples strictly inside the span
+    count = torch.searchsorted(samples, (t + half).contiguous()) - first
+    inner = first[:, None] + torch.arange(int(count.max().clamp(min=0)) if len(count) else 0, device=t.device)
+    inner_s = torch.where(inner < (first + count)[:, None], samples[inner.clamp(max=len(samples) - 1)], t[:, None])
+    knot_s = torch.cat([even, t[:, None], inner_s], 1).sort(dim=1).values
+    n, k = knot_s.shape
+    T = data.rig_at(knot_s.reshape(-1))
+    T0 = data.rig_at(t)
+    if trajectory is not None:
+        T = T @ trajectory.T_rig_from_corrected(data.tau_of_time_s(knot_s.reshape(-1)))
+        T0 = T0 @ trajectory.T_rig_from_corrected(data.tau_of_time_s(t))
+    T = T.reshape(n, k, 4, 4)
+    B = se3_torch.inverse(T[:, :-1]) @ T[:, 1:]  # body-frame motion from each knot to the next
+    steps = torch.cat([B[..., :3, 3], se3_torch.so3_log(B[..., :3, :3].reshape(-1, 3, 3)).reshape(n, k - 1, 3)],
+                      dim=-1)
+    return FrameMotion(T0, knot_s - t[:, None], T[:, :-1], steps, frame)
+
+
+def line_motion(data, trajectory: TrajectoryCorrection | None, frame_time_s: torch.Tensor,
+                image: torch.Tensor) -> FrameMotion:
+    """`frame_motion` over the readout of images `image` (N,: one per observation; `frame_time_s`: every
+    image's capture time, (n_images,)): what moves a rolling-shutter camera's line to its time."""
+    present, frame = torch.unique(image, return_inverse=True)
+    return frame_motion(data, trajectory, frame_time_s[present], data.half_readout_s(data.image_sensor[present]),
+                        frame)
+
+
+def point_motion(data, trajectory: TrajectoryCorrection | None, scan: torch.Tensor) -> FrameMotion:
+    """`frame_motion` over the spin of raw sweeps `scan` (N,: one per LiDAR ray): what places a ray at its time."""
+    present, frame = torch.unique(scan, return_inverse=True)
+    return frame_motion(data, trajectory, data.scan_time_s[present], data.scan_half_span_s[present], frame)
+
+
+def sweep_motion(data, trajectory: TrajectoryCorrection | None, scan: torch.Tensor,
                  within_s: torch.Tensor) -> torch.Tensor:
-    """`motion_within_frame` for the points of a LiDAR sweep. With `data.sweep_motion_window_s` > 0
-    (`pose.sweep_motion_window_s`) it is the corrected rig's mean motion over the frame's time +- that window (a
+    """(N, 4, 4) the motion that places each ray of raw sweeps `scan` (N,) at its time `within_s` (N,) after its
+    sweep's stamp, on the corrected rig: `point_motion`. With `data.sweep_motion_window_s` > 0
+    (`pose.sweep_motion_window_s`) it is the corrected rig's mean motion over the sweep's time +- that window (a
     constant velocity and rotation rate in the frame's body axes, `drivepose.temporal.mean_motion`'s model), which
     averages out the per-frame pose noise that the interpolation between neighbouring frames carries into a
     sweep; T_cor's gradient flows through the window's ends."""
     w = data.sweep_motion_window_s
     if w <= 0:
-        return motion_within_frame(data, trajectory, frame_time_s, within_s)
+        return point_motion(data, trajectory, scan).at(within_s)
+    present, frame = torch.unique(scan, return_inverse=True)
+    t = data.scan_time_s[present]
 
     def corrected(t: torch.Tensor) -> torch.Tensor:
         T = data.rig_at(t)
         return T if trajectory is None else T @ trajectory.T_rig_from_corrected(data.tau_of_time_s(t))
 
-    T_a, T_0, T_b = corrected(frame_time_s - w), corrected(frame_time_s), corrected(frame_time_s + w)
+    T_a, T_0, T_b = corrected(t - w), corrected(t), corrected(t + w)
     R_0 = T_0[:, :3, :3]
     velocity = (R_0.transpose(1, 2) @ (T_b[:, :3, 3] - T_a[:, :3, 3])[..., None])[..., 0] / (2 * w)
     rate = se3_torch.so3_log(T_a[:, :3, :3].transpose(1, 2) @ T_b[:, :3, :3]) / (2 * w)
+    velocity, rate, T_0 = velocity[frame], rate[frame], T_0[frame]
     body = from_rotvec_translation(within_s[:, None] * rate, within_s[:, None] * velocity)  # T_0^-1 T(t + within)
     return T_0 @ body @ se3_torch.inverse(T_0)
+
+
+def sweep_points(data, trajectory: TrajectoryCorrection | None, scan: torch.Tensor, within_s: torch.Tensor,
+                 points_local: torch.Tensor) -> torch.Tensor:
+    """(N, 3) `sweep_motion(...) . points_local`: rays placed at their sweep's stamp moved to their own time."""
+    if data.sweep_motion_window_s <= 0:
+        return point_motion(data, trajectory, scan).apply(within_s, points_local)
+    M = sweep_motion(data, trajectory, scan, within_s)
+    return (M[:, :3, :3] @ points_local[:, :, None])[:, :, 0] + M[:, :3, 3]
 
 
 def motion_within_frame(data, trajectory: TrajectoryCorrection | None, frame_time_s: torch.Tensor,

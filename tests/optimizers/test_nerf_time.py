@@ -204,3 +204,41 @@ def test_a_rolling_shutter_point_is_seen_with_the_pose_of_its_line(moving_scene)
     assert int(m.sum()) > 100
     assert float((again[m] - uv[m]).norm(dim=1).max()) < 0.05
     assert float((naive[m] - uv[m]).norm(dim=1).max()) > 0.3  # far-off lines of a near point: tenths of a pixel
+
+
+def test_the_motion_interpolated_per_frame_is_the_trajectorys_own(moving_scene):
+    """`line_motion` and `point_motion` evaluate the corrected rig once per frame, at knots over the readout or
+    the spin and at the trajectory samples inside it: on a jittered trajectory whose correction has rough
+    per-sample residuals and a non-zero MLP, a line's and a sweep point's motion match `motion_within_frame`'s
+    per-observation one to a quarter of a millimetre and a thousandth of a degree and more; `apply` and `undo`
+    are the motion and its inverse applied to points."""
+    from drivepose.nerf.pose import TrajectoryCorrection, line_motion, motion_within_frame, point_motion
+
+    run = _run(moving_scene, moving_scene.pose_set("original"), "off")
+    data = run.data(run.subsequences[0])
+    p = run.cfg.pose
+    trajectory = TrajectoryCorrection(data.knot_tau, p.trajectory_frequencies, p.trajectory_hidden,
+                                      p.trajectory_layers, p.translation_unit_m, p.trajectory_rotation_unit_rad)
+    g = torch.Generator().manual_seed(0)
+    n = 5000
+    with torch.no_grad():
+        trajectory.residuals.copy_(torch.randn(trajectory.residuals.shape, generator=g) * 0.4)  # ~2 cm, 0.1 deg
+        last = trajectory.mlp[-1]
+        last.weight.copy_(torch.randn(last.weight.shape, generator=g) * 0.3)  # a smooth correction of centimetres
+        image = torch.randint(data.n_images, (n,), generator=g)
+        line_s = (torch.rand(n, generator=g) * 2 - 1) * data.half_readout_s(data.image_sensor[image])
+        ray = torch.randint(len(data.lidar_scan), (n,), generator=g)
+        scan, ray_s = data.lidar_scan[ray], data.lidar_time_s[ray]
+        cases = [(line_motion(data, trajectory, data.image_time_s, image), line_s, data.image_time_s[image]),
+                 (point_motion(data, trajectory, scan), ray_s, data.scan_time_s[scan])]
+        points = torch.randn(n, 3, generator=g) * 10.0
+        for motion, within_s, frame_time_s in cases:
+            interpolated = motion.at(within_s)
+            exact = motion_within_frame(data, trajectory, frame_time_s, within_s)
+            assert float(exact[:, :3, 3].norm(dim=1).median()) > 0.02  # the lines and rays do move: centimetres
+            assert float((interpolated[:, :3, 3] - exact[:, :3, 3]).norm(dim=1).max()) < 2.5e-4
+            angle = se3_torch.so3_log(interpolated[:, :3, :3].transpose(1, 2) @ exact[:, :3, :3]).norm(dim=1)
+            assert float(angle.max()) < np.deg2rad(2e-3)
+            moved = (interpolated[:, :3, :3] @ points[:, :, None])[:, :, 0] + interpolated[:, :3, 3]
+            assert float((motion.apply(within_s, points) - moved).norm(dim=1).max()) < 1e-4
+            assert float((motion.undo(within_s, moved) - points).norm(dim=1).max()) < 1e-4
