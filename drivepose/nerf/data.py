@@ -24,6 +24,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from drivepose.downscale import downscale_rgb, downscale_valid
+from drivepose.dynamic import points_in_boxes
 from drivepose.errors import DriveposeError
 from drivepose.geometry import se3
 from drivepose.geometry.se3_torch import from_rotvec_translation
@@ -51,14 +52,6 @@ def local_frame(positions_world: np.ndarray) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     R_world_from_local = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return se3.inverse(se3.make(R_world_from_local, centre))
-
-
-def _points_in_boxes(points_world: np.ndarray, boxes, margin: float) -> np.ndarray:
-    inside = np.zeros(len(points_world), dtype=bool)
-    for T, size in zip(boxes.T_world_from_box, boxes.size_lwh):
-        p = se3.transform_points(se3.inverse(T), points_world)
-        inside |= (np.abs(p) <= np.asarray(size) / 2 + margin).all(axis=1)
-    return inside
 
 
 def blur_images(images: torch.Tensor, valid: torch.Tensor, sigma_px: float) -> torch.Tensor:
@@ -255,8 +248,8 @@ class SubsequenceData:
                     if len(near) == 0:  # boxes sampled at other times: use the closest sample per object
                         near = _closest_boxes(moving, t)
                     if len(near):
-                        keep &= ~_points_in_boxes(se3.transform_points(T_world_from_lidar, placed), near,
-                                                  lf.dynamic_margin_m)
+                        keep &= ~points_in_boxes(se3.transform_points(T_world_from_lidar, placed), near,
+                                                 lf.dynamic_margin_m)
                 pts, r, placed, times = pts[keep], r[keep], placed[keep], times[keep]
                 if lf.max_points_per_scan and len(pts) > lf.max_points_per_scan:
                     pick = rng.choice(len(pts), lf.max_points_per_scan, replace=False)
