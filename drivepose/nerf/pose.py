@@ -17,8 +17,8 @@ Time (drivepose/temporal.py): where the run calibrates time offsets, `ExtrinsicC
 is then the initial trajectory interpolated at the capture time, `SubsequenceData.rig_at(t + dt)` (the pose set's
 own linear + SLERP model, differentiable in dt). Rolling-shutter lines and LiDAR points of sweeps that are not
 motion-compensated take the corrected rig's motion from their frame's capture time to their own
-(`motion_within_frame` for points; `line_motion` for camera lines, which evaluates the corrected rig per image at
-its capture time and the two ends of its readout and interpolates between them).
+(`motion_within_frame`), evaluated once per frame at knots over its readout or spin and interpolated between them
+(`frame_motion`; `line_motion` for camera lines, `point_motion` and `sweep_motion` for sweep points).
 
 At constant velocity a time offset is exactly an along-track translation, so the two parameters would share one
 valley that Adam crawls along. `dt` is therefore parametrised *net of* the run's mean rig velocity `v_mean`
@@ -368,7 +368,8 @@ def motion_within_frame(data, trajectory: TrajectoryCorrection | None, frame_tim
     `within_s` later (N,: a rolling-shutter line, a LiDAR point): left-multiplied onto a sensor pose at the frame's
     time it gives the pose at the line's or the point's time. The corrected rig is the initial trajectory
     (`data.rig_at`) times `T_cor` (`trajectory`; None = identity), so a sweep is deskewed with the current
-    trajectory, and T_cor's gradient flows through it."""
+    trajectory, and T_cor's gradient flows through it. The definition, evaluated at each observation's own time:
+    the stages use `frame_motion`, its per-frame interpolation, and the tests check one against the other."""
     t1 = frame_time_s + within_s
     T0, T1 = data.rig_at(frame_time_s), data.rig_at(t1)
     if trajectory is not None:
