@@ -202,7 +202,7 @@ def row(config: dict[str, Any], n: dict[str, Any]) -> str:
     if ratio and "ate_subsequences_ratio" in ratio:
         ratios += f" / {ratio['ate_subsequences_ratio']:.2f}"
     if ratio and ratio.get("baseline") == "synchronised case":
-        ratios += " (same commit)"
+        ratios += " (the synchronised case)"
     return (f"{head} {offsets} | {n['time_offset_error_ms']['median']:.2f} ({n['time_offset_error_ms']['max']:.2f}) | "
             f"{n['extrinsic_rotation_deg']['after']['median']:.3f} / "
             f"{n['extrinsic_translation_cm']['after']['median']:.2f} | {ratios} | {n['wall_s']:.0f} |")
