@@ -82,7 +82,19 @@ OBJECTIVE_SCENES = {"global shutter": {}, "rolling shutter 30 ms": {"timing.roll
 
 
 def objective_seconds(scene_path: Path, refinement: bool, repeats: int) -> dict[str, Any]:
-    """Median seconds of one objective evaluation with its backward pass on subsequence 000 from `original`."""
+    """Median seconds of one objective evaluation with its backward pass on subsequence 000 from `original`, torch
+    on one thread."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _objective_seconds(scene_path, refinement, repeats)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _objective_seconds(scene_path: Path, refinement: bool, repeats: int) -> dict[str, Any]:
     import time
 
     import torch
@@ -95,7 +107,6 @@ def objective_seconds(scene_path: Path, refinement: bool, repeats: int) -> dict[
     from drivepose.nerf.pose import ExtrinsicCorrection, TrajectoryCorrection
     from drivepose_optimizers.moisst.config import Config
 
-    torch.set_num_threads(1)
     scene = open_scene(scene_path)
     init = scene.pose_set("original")
     cfg = load_config(Config, None, [])
