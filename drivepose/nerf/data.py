@@ -280,9 +280,8 @@ class SubsequenceData:
         self.scan_T_local_from_rig = self._base_poses(init, self.scan_timestamps_ns, scan_shift_ns)
         self.scan_time_s = self._time_s(self.scan_timestamps_ns + scan_shift_ns)
         # how far each sweep's rays are from its stamp (s): the span `nerf.pose.point_motion` interpolates over
-        self.scan_half_span_s = torch.zeros(len(scan_ts), device=device)
-        if self.lidar_time_s is not None:
-            self.scan_half_span_s.scatter_reduce_(0, self.lidar_scan, self.lidar_time_s.abs(), "amax")
+        self.scan_half_span_s = torch.as_tensor([float(np.abs(t).max()) if len(t) else 0.0 for t in times_all],
+                                                dtype=torch.float32, device=device)
         self.T_rig_from_lidar = torch.as_tensor(np.stack([init.T_rig_from_sensor(s) for s in self.lidars]),
                                                 dtype=torch.float32, device=device)
         self.points_local = np.concatenate(occ_points)  # for the occupancy grid and the field's box
