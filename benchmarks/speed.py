@@ -69,8 +69,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     stages.add_argument("--threads", nargs="+", default=["auto"], help="OMP_NUM_THREADS values; auto: unset")
     obj = sub.add_parser("objective", help="the photometric objective's time per evaluation")
     obj.add_argument("--repeats", type=int, default=10)
-    for p in (scale, stages, obj):
+    for p in (scale, stages):
         p.add_argument("--preset", choices=["default", "tiny"], default="default")
+    for p in (scale, stages, obj):  # `objective` compares scenes of the `default` preset only
         p.add_argument("--out", type=Path, default=RESULTS / "speed.json")
         p.add_argument("--work", type=Path, default=WORK)
     return ap.parse_args(argv)
